@@ -1,0 +1,47 @@
+"""The ``polishcell`` command line.
+
+Bad input exits with status 2 and one line on stderr that names the option or row and the
+reason; no output file is written then.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from typing import NoReturn
+
+from app import plan_command
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse prints the whole usage on an error; one line is what a script can log."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="polishcell",
+        description="Teach-and-polish application for a force-controlled robot cell.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    plan_command.add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except plan_command.UsageError as exc:
+        print(f"polishcell {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

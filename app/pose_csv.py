@@ -1,0 +1,136 @@
+"""CSV files of UR poses and of sampled trajectories (millimetres and radians).
+
+Input: a header naming at least ``x,y,z,rx,ry,rz`` (any order, other columns ignored), one
+taught pose a row: position in mm, rotation vector in rad, robot base frame — the format of
+the UR pendant and of the paper's Tables 1–3.
+
+Output: ``t,x,y,z,rx,ry,rz,qw,qx,qy,qz,s,v`` with t in s, position and s in mm, v in mm/s.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from core.planner import Trajectory
+from core.poses import MM_PER_M
+
+FloatArray = npt.NDArray[np.float64]
+
+POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
+TRAJECTORY_COLUMNS = ("t", "x", "y", "z", "rx", "ry", "rz", "qw", "qx", "qy", "qz", "s", "v")
+
+
+class CsvFormatError(ValueError):
+    """A CSV that cannot be read as poses; the message names the row or column and the reason."""
+
+
+def parse_ur_poses_csv(text: str) -> FloatArray:
+    """Parse CSV text of UR poses.
+
+    Returns
+    -------
+    poses_mm : array, shape (n, 6)
+        ``[x, y, z, rx, ry, rz]`` in mm and rad.
+
+    Raises
+    ------
+    CsvFormatError
+        Missing columns, a value that is not a number or not finite, an empty file, or the same
+        point on two consecutive rows. Rows are numbered as lines of the file (header = 1).
+    """
+    reader = csv.reader(io.StringIO(text.lstrip("\ufeff")))
+    header: list[str] | None = None
+    rows: list[list[float]] = []
+    lines: list[int] = []
+    for row in reader:
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        if header is None:
+            header = [cell.strip().lower() for cell in row]
+            missing = [c for c in POSE_COLUMNS if c not in header]
+            if missing:
+                raise CsvFormatError(
+                    f"header: missing column{'s' if len(missing) > 1 else ''} "
+                    f"{', '.join(missing)} (need {','.join(POSE_COLUMNS)})"
+                )
+            index = [header.index(c) for c in POSE_COLUMNS]
+            continue
+        line = reader.line_num
+        values: list[float] = []
+        for name, i in zip(POSE_COLUMNS, index, strict=True):
+            cell = row[i].strip() if i < len(row) else ""
+            if cell == "":
+                raise CsvFormatError(f"row {line}, column {name}: missing value")
+            try:
+                value = float(cell)
+            except ValueError:
+                raise CsvFormatError(
+                    f"row {line}, column {name}: {cell!r} is not a number"
+                ) from None
+            if not math.isfinite(value):
+                raise CsvFormatError(f"row {line}, column {name}: {cell!r} is not finite")
+            values.append(value)
+        if rows and values[:3] == rows[-1][:3]:
+            raise CsvFormatError(
+                f"row {line}: same position as row {lines[-1]} (consecutive duplicate point)"
+            )
+        rows.append(values)
+        lines.append(line)
+    if header is None:
+        raise CsvFormatError(f"header: the file is empty (need {','.join(POSE_COLUMNS)})")
+    return np.array(rows, dtype=np.float64).reshape(-1, 6)
+
+
+def read_ur_poses_csv(path: str | os.PathLike[str]) -> FloatArray:
+    """Read a CSV file of UR poses; see :func:`parse_ur_poses_csv`."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise CsvFormatError(f"{path}: not a UTF-8 text file") from None
+    return parse_ur_poses_csv(text)
+
+
+def trajectory_table_mm(traj: Trajectory) -> FloatArray:
+    """The trajectory as rows of :data:`TRAJECTORY_COLUMNS`, shape (m, 13), mm / rad / s."""
+    return np.column_stack(
+        [
+            traj.t_s,
+            traj.p_base_m * MM_PER_M,
+            traj.rotvec_base_tcp,
+            traj.q_base_tcp,
+            traj.s_m * MM_PER_M,
+            traj.v_m_per_s * MM_PER_M,
+        ]
+    )
+
+
+def write_trajectory_csv(path: str | os.PathLike[str], traj: Trajectory) -> None:
+    """Write the trajectory atomically: a reader never sees a half-written file."""
+    table = trajectory_table_mm(traj)
+    target = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent or Path("."))
+    try:
+        # mkstemp creates the file 0600; give it the mode a plain open() would have.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+            np.savetxt(
+                fh,
+                table,
+                delimiter=",",
+                fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2,
+            )
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,616 @@
+"""Trajectory planner: taught poses → smooth, constant-speed, orientation-continuous samples.
+
+The paper's Algorithm 1 in four steps, each in its own module:
+
+1. position: a Bézier through (or near) the taught points (:mod:`core.bezier`);
+2. arc length of every span (:mod:`core.arclength`) and a timing law ``u(s)`` (:mod:`core.timing`);
+3. a hexic speed profile ``s(t)`` over the path length (:mod:`core.profile`);
+4. orientation by SQUAD in arc length through the taught orientations (:mod:`core.orientation`).
+
+``plan_path`` does the geometry once; ``sample_trajectory`` samples it on any time grid (the
+simulator runs faster than real time), and ``plan_trajectory`` does both at a control rate.
+
+Everything here is SI: metres, seconds, radians; quaternions wxyz in the robot base frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from core.arclength import (
+    ArcLengthTable,
+    CurveStopsError,
+    adaptive_arc_length,
+    simpson_span_lengths,
+)
+from core.bezier import (
+    DEFAULT_MAX_CONDITION,
+    BezierFit,
+    Parametrization,
+    approximate,
+    chord_length_parameters,
+    composite,
+    interpolate,
+)
+from core.orientation import SquadSpline, respin_minimal
+from core.poses import (
+    check_quaternion,
+    quat_angle_between,
+    rotvec_from_quat,
+    tool_axis_from_quat,
+)
+from core.profile import HexicProfile, ProfileInput
+from core.timing import QuinticTiming, TimingLaw, TimingMethod, build_timing
+
+FloatArray = npt.NDArray[np.float64]
+
+FitMethod = Literal["interpolate", "approximate", "composite"]
+SpinMode = Literal["fixed", "free"]
+
+#: Degree of an approximation when none is given: high enough for a smooth curved path,
+#: low enough to stay well conditioned.
+DEFAULT_APPROXIMATION_DEGREE = 7
+
+#: More samples than this is a typo in the rate or the duration, not a trajectory.
+MAX_SAMPLES = 5_000_000
+
+
+class PlanningError(ValueError):
+    """Input a planner cannot turn into a trajectory; ``errors`` holds one message per problem."""
+
+    def __init__(self, errors: list[str]) -> None:
+        super().__init__("; ".join(errors))
+        self.errors = errors
+
+
+@dataclass(frozen=True)
+class PlanWarning:
+    """Something the planned trajectory does that its user should know about.
+
+    Attributes
+    ----------
+    code : str
+        ``fit_deviation``, ``curve_excursion``, ``tight_curvature``, ``orientation_jump``,
+        ``angular_speed`` or ``timing_not_monotone``.
+    message : str
+        One line for a person, with units.
+    value : float
+        The measured quantity in SI units (m, rad, rad/s).
+    """
+
+    code: str
+    message: str
+    value: float
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """How to build the path, and when to warn.
+
+    Attributes
+    ----------
+    fit : {"interpolate", "approximate", "composite"}
+        ``interpolate``: one Bézier of degree n through all n+1 points (the paper's method).
+        ``approximate``: one least-squares Bézier of ``degree`` (for many points).
+        ``composite``: a C2 chain of cubic Béziers through every point.
+    degree : int, optional
+        Degree for ``approximate``; default ``min(7, n-1)``.
+    parametrization : {"chord", "centripetal"}
+    timing : {"accurate", "quintic"}
+        ``u(s)`` law: dense table (default) or the paper's quintic fit.
+    spin : {"fixed", "free"}
+        ``fixed`` keeps the taught orientations; ``free`` keeps only the tool axes and picks the
+        spin about them that rotates least (for a pad that is symmetric about its axis).
+    """
+
+    fit: FitMethod = "interpolate"
+    degree: int | None = None
+    parametrization: Parametrization = "chord"
+    timing: TimingMethod = "accurate"
+    spin: SpinMode = "fixed"
+    arc_length_rel_tol: float = 1e-10
+    max_condition: float = DEFAULT_MAX_CONDITION
+    fit_deviation_warn_m: float = 0.5e-3
+    excursion_warn_m: float = 10e-3
+    min_radius_warn_m: float = 10e-3
+    orientation_jump_warn_rad: float = math.pi / 2
+    angular_speed_warn_rad_per_s: float = 1.0
+
+    def validate(self, n_points: int | None = None) -> list[str]:
+        errors: list[str] = []
+        if self.fit not in ("interpolate", "approximate", "composite"):
+            errors.append(f"fit: must be interpolate, approximate or composite, got {self.fit!r}")
+        if self.timing not in ("accurate", "quintic"):
+            errors.append(f"timing: must be accurate or quintic, got {self.timing!r}")
+        if self.spin not in ("fixed", "free"):
+            errors.append(f"spin: must be fixed or free, got {self.spin!r}")
+        if self.parametrization not in ("chord", "centripetal"):
+            errors.append(
+                f"parametrization: must be chord or centripetal, got {self.parametrization!r}"
+            )
+        if self.degree is not None:
+            if self.fit != "approximate":
+                errors.append("degree: only applies to fit 'approximate'")
+            elif self.degree < 1:
+                errors.append(f"degree: must be at least 1, got {self.degree}")
+            elif n_points is not None and self.degree > n_points - 1:
+                errors.append(
+                    f"degree: {self.degree} needs at least {self.degree + 1} points, got {n_points}"
+                )
+        for name in (
+            "arc_length_rel_tol",
+            "max_condition",
+            "fit_deviation_warn_m",
+            "excursion_warn_m",
+            "min_radius_warn_m",
+            "orientation_jump_warn_rad",
+            "angular_speed_warn_rad_per_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                errors.append(f"{name}: must be a positive finite number, got {value}")
+        return errors
+
+
+def _finite_positive(name: str, value: float | None, errors: list[str]) -> None:
+    if value is not None and not (math.isfinite(value) and value > 0):
+        errors.append(f"{name}: must be a positive finite number, got {value}")
+
+
+@dataclass(frozen=True)
+class PlannerInput:
+    """Taught poses and how to move through them.
+
+    Attributes
+    ----------
+    p_base_m : array, shape (n, 3)
+        Taught TCP positions in the robot base frame, metres.
+    q_base_tcp : array, shape (n, 4)
+        Taught TCP orientations, unit quaternions wxyz.
+    v_max_m_per_s, duration_s : float
+        Exactly one: cruise speed, or total time of the move.
+    t_acc_s, t_dec_s : float
+        Acceleration and deceleration times (both > 0: the hexic needs a ramp).
+    rate_hz : float
+        Sample (control) rate.
+    v_limit_m_per_s, a_limit_m_per_s2 : float, optional
+        Limits the profile must respect.
+    """
+
+    p_base_m: FloatArray
+    q_base_tcp: FloatArray
+    v_max_m_per_s: float | None = None
+    duration_s: float | None = None
+    t_acc_s: float = 1.0
+    t_dec_s: float = 1.0
+    rate_hz: float = 500.0
+    v_limit_m_per_s: float | None = None
+    a_limit_m_per_s2: float | None = None
+    options: PlannerOptions = field(default_factory=PlannerOptions)
+
+    def validate(self) -> list[str]:
+        """Everything that can be checked before the path exists; empty when valid."""
+        errors: list[str] = []
+        p = np.asarray(self.p_base_m, dtype=np.float64)
+        q = np.asarray(self.q_base_tcp, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3:
+            errors.append(f"p_base_m: must have shape (n, 3), got {p.shape}")
+        if q.ndim != 2 or q.shape[1] != 4:
+            errors.append(f"q_base_tcp: must have shape (n, 4), got {q.shape}")
+        if errors:
+            return errors
+        if p.shape[0] != q.shape[0]:
+            errors.append(f"q_base_tcp: {q.shape[0]} orientations for {p.shape[0]} positions")
+        n = p.shape[0]
+        if n < 2:
+            errors.append(f"p_base_m: a path needs at least 2 taught points, got {n}")
+        for name, arr in (("p_base_m", p), ("q_base_tcp", q)):
+            bad = ~np.isfinite(arr).all(axis=1)
+            if bad.any():
+                errors.append(f"{name}: point {int(np.argmax(bad))} is not finite")
+        if not errors:
+            norms = np.linalg.norm(q, axis=1)
+            if np.any(norms < 1e-9):
+                errors.append(f"q_base_tcp: point {int(np.argmax(norms < 1e-9))} is zero")
+            try:
+                chord_length_parameters(p)
+            except ValueError as exc:
+                errors.append(f"p_base_m: {exc}")
+        errors += self.options.validate(n)
+        if (self.v_max_m_per_s is None) == (self.duration_s is None):
+            errors.append("v_max_m_per_s, duration_s: give exactly one of them")
+        _finite_positive("v_max_m_per_s", self.v_max_m_per_s, errors)
+        _finite_positive("duration_s", self.duration_s, errors)
+        _finite_positive("t_acc_s", self.t_acc_s, errors)
+        _finite_positive("t_dec_s", self.t_dec_s, errors)
+        _finite_positive("rate_hz", self.rate_hz, errors)
+        if (
+            self.duration_s is not None
+            and math.isfinite(self.duration_s)
+            and math.isfinite(self.rate_hz)
+            and self.duration_s * self.rate_hz > MAX_SAMPLES
+        ):
+            errors.append(
+                f"rate_hz: {self.duration_s:g} s at {self.rate_hz:g} Hz is more than "
+                f"{MAX_SAMPLES} samples"
+            )
+        return errors
+
+
+@dataclass(frozen=True)
+class PlannedPath:
+    """The geometry of a path, independent of time.
+
+    Attributes
+    ----------
+    fit : BezierFit
+        The position curve and where each taught point sits on it.
+    table : ArcLengthTable
+        Dense adaptive-Simpson arc-length table of the curve.
+    timing : TimingLaw
+        ``u(s)``.
+    orientation : SquadSpline
+        Orientation as a function of arc length, knots at the taught points.
+    knots_s_m : array, shape (n,)
+        Arc length at each taught point.
+    paper_span_lengths_m : array, shape (n-1,)
+        The paper's five-point Simpson ``L_i``, for comparison with ``table.span_lengths``.
+    warnings : tuple of PlanWarning
+        Geometric warnings (fit deviation, excursion, curvature, orientation jumps, timing law).
+    angular_rate_table : (array (K,), array (K,))
+        Arc length and the tool's rotation per metre there (rad/m): angular speed is this
+        times the path speed, so sampling a trajectory needs no second orientation pass.
+    """
+
+    fit: BezierFit
+    table: ArcLengthTable
+    timing: TimingLaw
+    orientation: SquadSpline
+    knots_s_m: FloatArray
+    paper_span_lengths_m: FloatArray
+    options: PlannerOptions
+    warnings: tuple[PlanWarning, ...]
+    angular_rate_table: tuple[FloatArray, FloatArray]
+
+    @property
+    def length_m(self) -> float:
+        return self.table.length_m
+
+    def angular_rate(self, s_m: npt.ArrayLike) -> FloatArray:
+        """Tool rotation per metre of path, rad/m, shape (m,), from the precomputed table."""
+        s_tab, rate_tab = self.angular_rate_table
+        s = np.asarray(s_m, dtype=np.float64)
+        return np.asarray(np.interp(s, s_tab, rate_tab), dtype=np.float64)
+
+    def sample(self, s_m: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Curve parameter, position (m, 3) and orientation (m, 4) at arc lengths ``s_m``."""
+        s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
+        u = self.timing.u_from_s(s)
+        p = self.fit.curve.evaluate(u)
+        # With an inexact timing law the position sits at the arc length of u, not at s: take
+        # the orientation there so pose and position stay consistent.
+        s_geom = s if self.timing is self.table else self.table.s_from_u(u)
+        return u, p, self.orientation.evaluate(s_geom)
+
+
+def _distance_to_polyline(points: FloatArray, poly: FloatArray) -> FloatArray:
+    """Distance of each point (m, 3) to the polyline through ``poly`` (n, 3)."""
+    a = poly[:-1]
+    ab = poly[1:] - a
+    ap = points[:, None, :] - a[None, :, :]
+    t = np.clip(np.einsum("mnk,nk->mn", ap, ab) / np.einsum("nk,nk->n", ab, ab), 0.0, 1.0)
+    closest = a[None] + t[..., None] * ab[None]
+    return np.asarray(np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1))
+
+
+def _fit_curve(p: FloatArray, options: PlannerOptions) -> BezierFit:
+    if options.fit == "interpolate":
+        return interpolate(
+            p, parametrization=options.parametrization, max_condition=options.max_condition
+        )
+    if options.fit == "composite":
+        return composite(p, parametrization=options.parametrization)
+    degree = options.degree or min(DEFAULT_APPROXIMATION_DEGREE, p.shape[0] - 1)
+    return approximate(
+        p, degree, parametrization=options.parametrization, max_condition=options.max_condition
+    )
+
+
+def plan_path(
+    p_base_m: npt.ArrayLike, q_base_tcp: npt.ArrayLike, options: PlannerOptions | None = None
+) -> PlannedPath:
+    """Geometry of the path through taught poses.
+
+    Parameters
+    ----------
+    p_base_m : array-like, shape (n, 3)
+        Taught positions, metres.
+    q_base_tcp : array-like, shape (n, 4)
+        Taught orientations, wxyz.
+    options : PlannerOptions, optional
+
+    Raises
+    ------
+    PlanningError
+        For input no path can be built from (the messages name the field and the reason).
+    """
+    opts = options or PlannerOptions()
+    p = np.asarray(p_base_m, dtype=np.float64)
+    errors = opts.validate(p.shape[0] if p.ndim == 2 else None)
+    if errors:
+        raise PlanningError(errors)
+    try:
+        fit = _fit_curve(p, opts)
+    except ValueError as exc:
+        raise PlanningError([f"p_base_m: {exc}"]) from exc
+    q = check_quaternion(q_base_tcp)
+    try:
+        table = adaptive_arc_length(fit.curve, fit.u_data, rel_tol=opts.arc_length_rel_tol)
+    except CurveStopsError as exc:
+        near = int(np.argmin(np.abs(fit.u_data - exc.u)))
+        raise PlanningError(
+            [
+                f"p_base_m: the path comes to a stop and turns back at taught point {near}: it "
+                "cannot be run at constant speed; split it into one stroke per direction"
+            ]
+        ) from exc
+    knots_s = table.s_from_u(fit.u_data)
+    knots_s[0], knots_s[-1] = 0.0, table.length_m
+    if opts.spin == "free":
+        q = respin_minimal(q)
+    orientation = SquadSpline.fit(knots_s, q)
+    timing = build_timing(table, fit.u_data, opts.timing)
+    warnings = _geometry_warnings(fit, table, orientation, p, timing, opts)
+    s_rate = _rate_grid(knots_s)
+    return PlannedPath(
+        fit=fit,
+        table=table,
+        timing=timing,
+        orientation=orientation,
+        knots_s_m=knots_s,
+        paper_span_lengths_m=simpson_span_lengths(fit.curve, fit.u_data),
+        options=opts,
+        warnings=tuple(warnings),
+        angular_rate_table=(s_rate, orientation.angular_rate(s_rate)),
+    )
+
+
+#: Rate-table samples per span: SQUAD's rate varies smoothly inside a span.
+RATE_SAMPLES_PER_SPAN = 64
+
+
+def _rate_grid(knots_s: FloatArray) -> FloatArray:
+    t = np.linspace(0.0, 1.0, RATE_SAMPLES_PER_SPAN + 1)[:-1]
+    inner = (knots_s[:-1, None] + np.diff(knots_s)[:, None] * t[None, :]).ravel()
+    return np.asarray(np.concatenate([inner, knots_s[-1:]]), dtype=np.float64)
+
+
+def _geometry_warnings(
+    fit: BezierFit,
+    table: ArcLengthTable,
+    orientation: SquadSpline,
+    p: FloatArray,
+    timing: TimingLaw,
+    opts: PlannerOptions,
+) -> list[PlanWarning]:
+    out: list[PlanWarning] = []
+    if fit.max_deviation > opts.fit_deviation_warn_m:
+        j = int(np.argmax(fit.deviation))
+        out.append(
+            PlanWarning(
+                "fit_deviation",
+                f"the curve misses taught point {j} by {fit.max_deviation * 1e3:.2f} mm "
+                f"(fit deviation above {opts.fit_deviation_warn_m * 1e3:.2f} mm)",
+                fit.max_deviation,
+            )
+        )
+    if p.shape[0] > 2:
+        curve_pts = fit.curve.evaluate(table.u)
+        dist = _distance_to_polyline(curve_pts, p)
+        k = int(np.argmax(dist))
+        if dist[k] > opts.excursion_warn_m:
+            span = int(np.clip(np.searchsorted(fit.u_data, table.u[k]) - 1, 0, p.shape[0] - 2))
+            advice = (
+                "teach another point where the path turns sharply"
+                if fit.method == "composite"
+                else "one Bézier through many points swings between them; use fit 'composite'"
+            )
+            out.append(
+                PlanWarning(
+                    "curve_excursion",
+                    f"the curve strays {dist[k] * 1e3:.1f} mm from the taught polyline between "
+                    f"points {span} and {span + 1}: {advice}",
+                    float(dist[k]),
+                )
+            )
+    _, d1, d2 = fit.curve.derivatives(table.u, 2)
+    bend = np.linalg.norm(np.cross(d1, d2), axis=1)
+    radius = np.linalg.norm(d1, axis=1) ** 3 / np.where(bend > 0, bend, np.inf)
+    k = int(np.argmin(radius))
+    if radius[k] < opts.min_radius_warn_m:
+        near = int(np.argmin(np.abs(fit.u_data - table.u[k])))
+        out.append(
+            PlanWarning(
+                "tight_curvature",
+                f"the curve turns with a radius of {radius[k] * 1e3:.1f} mm near taught point "
+                f"{near} (below {opts.min_radius_warn_m * 1e3:.0f} mm): the tool cannot follow "
+                "it at constant speed and contact; teach more points there or use fit "
+                "'composite'",
+                float(radius[k]),
+            )
+        )
+    q = orientation.q
+    angles = quat_angle_between(q[:-1], q[1:])
+    for j in (int(i) for i in np.flatnonzero(angles > opts.orientation_jump_warn_rad)):
+        out.append(
+            PlanWarning(
+                "orientation_jump",
+                f"taught orientations of points {j} and {j + 1} are "
+                f"{math.degrees(float(angles[j])):.1f}° apart (more than "
+                f"{math.degrees(opts.orientation_jump_warn_rad):.0f}°): check the teach",
+                float(angles[j]),
+            )
+        )
+    if isinstance(timing, QuinticTiming) and not timing.is_monotone:
+        out.append(
+            PlanWarning(
+                "timing_not_monotone",
+                "the quintic u(s) fit turns back along the path: the tool would stall or "
+                "reverse; use timing 'accurate'",
+                0.0,
+            )
+        )
+    return out
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """Samples of a planned trajectory.
+
+    Attributes (m = number of samples)
+    ----------------------------------
+    t_s : (m,) time, s
+    p_base_m : (m, 3) TCP position in the base frame, m
+    q_base_tcp : (m, 4) TCP orientation, wxyz, hemisphere-continuous
+    rotvec_base_tcp : (m, 3) the same as UR rotation vectors (angle in [0, π]), rad
+    s_m : (m,) arc length, m
+    v_m_per_s : (m,) planned path speed
+    a_m_per_s2 : (m,) planned tangential acceleration
+    u : (m,) Bézier parameter
+    tool_axis_base : (m, 3) tool z axis in the base frame (the force axis)
+    omega_rad_per_s : (m,) tool angular speed
+    """
+
+    t_s: FloatArray
+    p_base_m: FloatArray
+    q_base_tcp: FloatArray
+    rotvec_base_tcp: FloatArray
+    s_m: FloatArray
+    v_m_per_s: FloatArray
+    a_m_per_s2: FloatArray
+    u: FloatArray
+    tool_axis_base: FloatArray
+    omega_rad_per_s: FloatArray
+    path: PlannedPath
+    profile: HexicProfile
+    warnings: tuple[PlanWarning, ...]
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.t_s.shape[0])
+
+    @property
+    def duration_s(self) -> float:
+        return self.profile.duration_s
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m
+
+    @property
+    def fit_max_deviation_m(self) -> float:
+        return self.path.fit.max_deviation
+
+    @property
+    def peak_angular_speed_rad_per_s(self) -> float:
+        return float(np.max(self.omega_rad_per_s))
+
+    def resample(self, t_s: npt.ArrayLike) -> Trajectory:
+        """The same trajectory on another time grid."""
+        return sample_trajectory(self.path, self.profile, t_s)
+
+
+def time_grid(duration_s: float, rate_hz: float) -> FloatArray:
+    """``t_k = k / rate`` for k = 0 … ceil(duration · rate): the last one is at or past the end."""
+    n = math.ceil(duration_s * rate_hz - 1e-9)
+    return np.arange(n + 1, dtype=np.float64) / rate_hz
+
+
+def sample_trajectory(path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLike) -> Trajectory:
+    """Sample a planned path moving with ``profile`` at times ``t_s`` (shape (m,), any grid)."""
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise ValueError(f"t_s must be a finite 1-d array, got shape {t.shape}")
+    prof = profile.evaluate(t)
+    u, p, q = path.sample(prof.s_m)
+    omega = path.angular_rate(prof.s_m) * np.abs(prof.v_m_per_s)
+    traj = Trajectory(
+        t_s=t,
+        p_base_m=p,
+        q_base_tcp=q,
+        rotvec_base_tcp=rotvec_from_quat(q),
+        s_m=prof.s_m,
+        v_m_per_s=prof.v_m_per_s,
+        a_m_per_s2=prof.a_m_per_s2,
+        u=u,
+        tool_axis_base=tool_axis_from_quat(q),
+        omega_rad_per_s=np.asarray(omega, dtype=np.float64),
+        path=path,
+        profile=profile,
+        warnings=path.warnings,
+    )
+    # Nothing non-finite may leave the planner: its samples become robot commands.
+    for name in ("p_base_m", "q_base_tcp", "rotvec_base_tcp", "s_m", "v_m_per_s", "u"):
+        if not np.isfinite(getattr(traj, name)).all():
+            raise PlanningError([f"{name}: the planner produced a non-finite sample"])
+    return replace(traj, warnings=path.warnings + tuple(_motion_warnings(traj)))
+
+
+def _motion_warnings(traj: Trajectory) -> list[PlanWarning]:
+    limit = traj.path.options.angular_speed_warn_rad_per_s
+    if traj.n_samples == 0:
+        return []
+    k = int(np.argmax(traj.omega_rad_per_s))
+    peak = float(traj.omega_rad_per_s[k])
+    if peak <= limit:
+        return []
+    return [
+        PlanWarning(
+            "angular_speed",
+            f"peak tool angular speed {peak:.2f} rad/s at t = {traj.t_s[k]:.2f} s exceeds "
+            f"{limit:.2f} rad/s: slow down or smooth the taught orientations",
+            peak,
+        )
+    ]
+
+
+def plan_trajectory(inp: PlannerInput, t_s: npt.ArrayLike | None = None) -> Trajectory:
+    """Plan through the taught poses and sample at ``inp.rate_hz`` (or on the grid ``t_s``).
+
+    Raises
+    ------
+    PlanningError
+        Invalid input or an infeasible profile; ``errors`` names each field and reason.
+    """
+    errors = inp.validate()
+    if errors:
+        raise PlanningError(errors)
+    path = plan_path(inp.p_base_m, inp.q_base_tcp, inp.options)
+    pin = ProfileInput(
+        length_m=path.length_m,
+        v_max_m_per_s=inp.v_max_m_per_s,
+        t_acc_s=inp.t_acc_s,
+        t_dec_s=inp.t_dec_s,
+        duration_s=inp.duration_s,
+        v_limit_m_per_s=inp.v_limit_m_per_s,
+        a_limit_m_per_s2=inp.a_limit_m_per_s2,
+    )
+    errors = pin.validate()
+    if errors:
+        raise PlanningError(errors)
+    profile = HexicProfile.from_input(pin)
+    if t_s is None:
+        if profile.duration_s * inp.rate_hz > MAX_SAMPLES:
+            raise PlanningError(
+                [
+                    f"rate_hz: {profile.duration_s:.1f} s at {inp.rate_hz:g} Hz is more than "
+                    f"{MAX_SAMPLES} samples"
+                ]
+            )
+        t_s = time_grid(profile.duration_s, inp.rate_hz)
+    return sample_trajectory(path, profile, t_s)
