@@ -172,12 +172,10 @@ def adaptive_arc_length(
 
     # Seed: each span cut into pieces no longer than max_interval.
     pieces = np.maximum(np.ceil(np.diff(knots) / max_interval).astype(int), 1)
-    a = np.concatenate(
-        [
-            np.linspace(k0, k1, p + 1)[:-1]
-            for k0, k1, p in zip(knots[:-1], knots[1:], pieces, strict=True)
-        ]
-    )
+    span = np.repeat(np.arange(pieces.shape[0]), pieces)
+    first = np.repeat(np.cumsum(pieces) - pieces, pieces)
+    frac = (np.arange(span.shape[0]) - first) / pieces[span]
+    a = knots[span] + frac * (knots[span + 1] - knots[span])
     b = np.concatenate([a[1:], knots[-1:]])
     f = curve.speed(np.concatenate([a, (a + b) / 2, b]))
     n0 = a.shape[0]

@@ -96,6 +96,26 @@ def bernstein_matrix(degree: int, u: npt.ArrayLike) -> FloatArray:
     return binom * up * vp[:, ::-1]
 
 
+def _bernstein_pair(degree: int, u: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Bases of degree n and n-1 at ``u`` from one pair of power tables (n ≥ 1)."""
+    m = u.shape[0]
+    up = np.empty((m, degree + 1))
+    vp = np.empty((m, degree + 1))
+    up[:, 0] = 1.0
+    vp[:, 0] = 1.0
+    up[:, 1:] = u[:, None]
+    vp[:, 1:] = (1.0 - u)[:, None]
+    np.cumprod(up, axis=1, out=up)
+    np.cumprod(vp, axis=1, out=vp)
+    bn = _binomials(degree) * up * vp[:, ::-1]
+    bn1 = _binomials(degree - 1) * up[:, :-1] * vp[:, -2::-1]
+    return bn, bn1
+
+
+def _binomials(n: int) -> FloatArray:
+    return np.array([comb(n, i) for i in range(n + 1)], dtype=np.float64)
+
+
 @dataclass(frozen=True)
 class RationalBezier:
     """A rational Bézier curve.
@@ -320,9 +340,10 @@ def _least_squares_control_points(
     p[0], p[-1] = d[0], d[-1]
     if degree == 1:
         return p, 1.0
-    cond = float(np.linalg.cond(inner))
+    sol, _, _, sv = np.linalg.lstsq(inner, rhs, rcond=None)
+    cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
     _check_condition(cond, max_condition, f"lower the degree (now {degree})")
-    p[1:-1] = np.linalg.lstsq(inner, rhs, rcond=None)[0]
+    p[1:-1] = sol
     return p, cond
 
 
@@ -357,6 +378,7 @@ def approximate(
     parametrization: Parametrization = "chord",
     max_condition: float = DEFAULT_MAX_CONDITION,
     max_iterations: int = 100,
+    rel_tol: float = 1e-3,
 ) -> BezierFit:
     """Least-squares Bézier of a chosen degree through many data points, ends clamped.
 
@@ -397,38 +419,56 @@ def approximate(
     p, cond = _least_squares_control_points(d, u, degree, w, max_condition)
     n_inner = degree - 1
 
-    def cost(p: FloatArray, u: FloatArray) -> float:
-        return float(np.sum((_rational_basis(degree, u, w) @ p - d) ** 2))
+    def basis(u: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Rational basis R (N, n+1), the degree n-1 Bernstein basis and W(u)."""
+        bn, bn1 = _bernstein_pair(degree, u)
+        zw = bn * w
+        wsum = zw.sum(axis=1)
+        return zw / wsum[:, None], bn1, wsum
 
-    current = cost(p, u)
+    def tangent_of(p: FloatArray, r: FloatArray, bn1: FloatArray, wsum: FloatArray) -> FloatArray:
+        # Quotient rule on the homogeneous curve [Σ z w P, Σ z w]: B' = (A' - W' B) / W.
+        hom = np.hstack([p * w[:, None], w[:, None]])
+        dh = bn1 @ (degree * np.diff(hom, axis=0))
+        c = r @ p
+        return np.asarray((dh[:, :-1] - dh[:, -1:] * c) / wsum[:, None], dtype=np.float64)
+
+    r, bn1, wsum = basis(u)
+    current = float(np.sum((r @ p - d) ** 2))
     best_p, best_u = p, u  # the best iterate whose feet are still in the data's order
     damping, nu = 1e-3, 2.0
-    scale = float(np.sum(d**2)) + 1.0
     inner = slice(1, n_pts - 1)
     for _ in range(max_iterations if n_inner > 0 else 0):
-        r = _rational_basis(degree, u, w)
         res = r @ p - d
-        tangent = RationalBezier(p, w).derivative(u, 1)
+        tangent = tangent_of(p, r, bn1, wsum)
         tt = np.einsum("ij,ij->i", tangent, tangent)
+        unit_t = np.zeros_like(tangent)
+        unit_t[inner] = tangent[inner] / np.sqrt(tt[inner])[:, None]  # ends: u fixed
         ri = r[:, 1:-1]
-        p_scale = np.repeat(np.einsum("ja,ja->a", ri, ri), dim)  # diag(JᵀJ) of the P block
+        # Normal matrix with the feet eliminated: Σ_j (R_j R_jᵀ) ⊗ (I - t̂ t̂ᵀ/(1+λ))
+        # = kron(RᵀR, I) - VᵀV/(1+λ) with V_j = R_j ⊗ t̂_j: two matrix products, no loops.
+        rtr = np.kron(ri.T @ ri, np.eye(dim))
+        v = (ri[:, :, None] * unit_t[:, None, :]).reshape(n_pts, -1)
+        vtv = v.T @ v
+        rt_res = (ri.T @ res).reshape(-1)
+        vt_res = v.T @ np.einsum("ij,ij->i", unit_t, res)
+        p_scale = np.diag(rtr).copy()
         while True:
             # Marquardt-scaled damping on both blocks: (1+λ)|t_j|² δu_j = -t_j·(r_j + R_j δP).
-            u_den = tt[inner] * (1.0 + damping)
-            proj = np.broadcast_to(np.eye(dim), (n_pts, dim, dim)).copy()
-            proj[inner] -= (
-                np.einsum("ij,ik->ijk", tangent[inner], tangent[inner]) / u_den[:, None, None]
-            )
-            m = np.einsum("ja,jb,jkl->akbl", ri, ri, proj).reshape(n_inner * dim, -1)
-            g = np.einsum("ja,jkl,jl->ak", ri, proj, res).reshape(-1)
+            m = rtr - vtv / (1.0 + damping)
+            g = rt_res - vt_res / (1.0 + damping)
             dp = np.linalg.solve(m + damping * np.diag(p_scale), -g).reshape(n_inner, dim)
+            moved = res + ri @ dp
             du = np.zeros(n_pts)
-            du[inner] = -np.einsum("ij,ij->i", tangent[inner], (res + ri @ dp)[inner]) / u_den
-            predicted = current - float(np.sum((res + ri @ dp + tangent * du[:, None]) ** 2))
+            du[inner] = -np.einsum("ij,ij->i", tangent[inner], moved[inner]) / (
+                tt[inner] * (1.0 + damping)
+            )
+            predicted = current - float(np.sum((moved + tangent * du[:, None]) ** 2))
             p_new = p.copy()
             p_new[1:-1] += dp
             u_new = np.clip(u + du, 0.0, 1.0)
-            trial = cost(p_new, u_new)
+            r_new, bn1_new, wsum_new = basis(u_new)
+            trial = float(np.sum((r_new @ p_new - d) ** 2))
             rho = (current - trial) / predicted if predicted > 0 else -1.0
             if rho > 0:
                 break
@@ -443,9 +483,13 @@ def approximate(
         nu = 2.0
         gain = current - trial
         p, u, current = p_new, u_new, trial
+        r, bn1, wsum = r_new, bn1_new, wsum_new
         if np.all(np.diff(u) > 0):
             best_p, best_u = p, u
-        if gain <= 1e-16 * scale:
+        # Stop when an iteration buys less than 0.1 % of the squared error (on noisy teach data
+        # it is then within a fraction of a percent of its optimum), or the
+        # RMS distance is already below a nanometre.
+        if gain <= rel_tol * current or current <= n_pts * 1e-18:
             break
     p, u = best_p, best_u
     curve = RationalBezier(p, w)

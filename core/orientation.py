@@ -144,12 +144,14 @@ def _span_angles(spline: SquadSpline) -> tuple[FloatArray, FloatArray]:
 def _slerp_by_angle(q0: FloatArray, q1: FloatArray, theta: FloatArray, t: FloatArray) -> FloatArray:
     """Slerp with the 4-D angle given: ``sin((1-t)θ)/sin θ · q0 + sin(tθ)/sin θ · q1``.
 
-    Written with ``sinc`` so that θ → 0 is exact (the weights become 1-t and t) with no branch.
-    SQUAD's pairs are neighbours on a hemisphere-continuous sequence, so θ stays well below π.
+    Below θ = 1e-6 the weights are those of lerp, 1-t and t, which agree with slerp's to
+    O(θ²) ~ 1e-12. SQUAD's pairs are neighbours on a hemisphere-continuous sequence, so θ stays
+    well below π and sin θ away from zero otherwise.
     """
-    den = np.sinc(theta / np.pi)
-    w0 = (1.0 - t) * np.sinc((1.0 - t) * theta / np.pi) / den
-    w1 = t * np.sinc(t * theta / np.pi) / den
+    small = theta < 1e-6
+    inv = 1.0 / np.sin(np.where(small, 1.0, theta))
+    w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) * inv)
+    w1 = np.where(small, t, np.sin(t * theta) * inv)
     return np.asarray(w0[:, None] * q0 + w1[:, None] * q1, dtype=np.float64)
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -258,8 +259,6 @@ class PlannedPath:
         Orientation as a function of arc length, knots at the taught points.
     knots_s_m : array, shape (n,)
         Arc length at each taught point.
-    paper_span_lengths_m : array, shape (n-1,)
-        The paper's five-point Simpson ``L_i``, for comparison with ``table.span_lengths``.
     warnings : tuple of PlanWarning
         Geometric warnings (fit deviation, excursion, curvature, orientation jumps, timing law).
     angular_rate_table : (array (K,), array (K,))
@@ -272,7 +271,6 @@ class PlannedPath:
     timing: TimingLaw
     orientation: SquadSpline
     knots_s_m: FloatArray
-    paper_span_lengths_m: FloatArray
     options: PlannerOptions
     warnings: tuple[PlanWarning, ...]
     angular_rate_table: tuple[FloatArray, FloatArray]
@@ -280,6 +278,11 @@ class PlannedPath:
     @property
     def length_m(self) -> float:
         return self.table.length_m
+
+    @cached_property
+    def paper_span_lengths_m(self) -> FloatArray:
+        """The paper's five-point Simpson ``L_i`` (n-1,), beside ``table.span_lengths``."""
+        return simpson_span_lengths(self.fit.curve, self.fit.u_data)
 
     def angular_rate(self, s_m: npt.ArrayLike) -> FloatArray:
         """Tool rotation per metre of path, rad/m, shape (m,), from the precomputed table."""
@@ -298,14 +301,24 @@ class PlannedPath:
         return u, p, self.orientation.evaluate(s_geom)
 
 
-def _distance_to_polyline(points: FloatArray, poly: FloatArray) -> FloatArray:
-    """Distance of each point (m, 3) to the polyline through ``poly`` (n, 3)."""
-    a = poly[:-1]
-    ab = poly[1:] - a
-    ap = points[:, None, :] - a[None, :, :]
-    t = np.clip(np.einsum("mnk,nk->mn", ap, ab) / np.einsum("nk,nk->n", ab, ab), 0.0, 1.0)
-    closest = a[None] + t[..., None] * ab[None]
-    return np.asarray(np.linalg.norm(points[:, None, :] - closest, axis=2).min(axis=1))
+def _distance_to_polyline(
+    points: FloatArray, span: npt.NDArray[np.intp], poly: FloatArray
+) -> FloatArray:
+    """Distance of each curve point (m, 3) to the taught polyline ``poly`` (n, 3).
+
+    Point k belongs to span ``span[k]``; only that span's chord and its two neighbours are
+    searched, which keeps this O(m) for hundreds of taught points. It can only overstate the
+    distance to the whole polyline where a far part of the path folds back within reach.
+    """
+    n_seg = poly.shape[0] - 1
+    best = np.full(points.shape[0], np.inf)
+    for offset in (-1, 0, 1):
+        j = np.clip(span + offset, 0, n_seg - 1)
+        a = poly[j]
+        ab = poly[j + 1] - a
+        t = np.clip(np.einsum("ij,ij->i", points - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
+    return best
 
 
 def _fit_curve(p: FloatArray, options: PlannerOptions) -> BezierFit:
@@ -373,19 +386,22 @@ def plan_path(
         timing=timing,
         orientation=orientation,
         knots_s_m=knots_s,
-        paper_span_lengths_m=simpson_span_lengths(fit.curve, fit.u_data),
         options=opts,
         warnings=tuple(warnings),
         angular_rate_table=(s_rate, orientation.angular_rate(s_rate)),
     )
 
 
-#: Rate-table samples per span: SQUAD's rate varies smoothly inside a span.
-RATE_SAMPLES_PER_SPAN = 64
+#: Rate-table samples in all, and per span at least and at most: SQUAD's rate is a smooth
+#: function inside each span, so a few dozen samples a span interpolate it well.
+RATE_SAMPLES = 1024
+RATE_SAMPLES_PER_SPAN = (4, 64)
 
 
 def _rate_grid(knots_s: FloatArray) -> FloatArray:
-    t = np.linspace(0.0, 1.0, RATE_SAMPLES_PER_SPAN + 1)[:-1]
+    lo, hi = RATE_SAMPLES_PER_SPAN
+    per_span = int(np.clip(RATE_SAMPLES // (knots_s.shape[0] - 1), lo, hi))
+    t = np.linspace(0.0, 1.0, per_span + 1)[:-1]
     inner = (knots_s[:-1, None] + np.diff(knots_s)[:, None] * t[None, :]).ravel()
     return np.asarray(np.concatenate([inner, knots_s[-1:]]), dtype=np.float64)
 
@@ -409,12 +425,13 @@ def _geometry_warnings(
                 fit.max_deviation,
             )
         )
+    curve_pts, d1, d2 = fit.curve.derivatives(table.u, 2)
     if p.shape[0] > 2:
-        curve_pts = fit.curve.evaluate(table.u)
-        dist = _distance_to_polyline(curve_pts, p)
+        spans = np.clip(np.searchsorted(fit.u_data, table.u, side="right") - 1, 0, len(p) - 2)
+        dist = _distance_to_polyline(curve_pts, spans, p)
         k = int(np.argmax(dist))
         if dist[k] > opts.excursion_warn_m:
-            span = int(np.clip(np.searchsorted(fit.u_data, table.u[k]) - 1, 0, p.shape[0] - 2))
+            span = int(spans[k])
             advice = (
                 "teach another point where the path turns sharply"
                 if fit.method == "composite"
@@ -428,7 +445,6 @@ def _geometry_warnings(
                     float(dist[k]),
                 )
             )
-    _, d1, d2 = fit.curve.derivatives(table.u, 2)
     bend = np.linalg.norm(np.cross(d1, d2), axis=1)
     radius = np.linalg.norm(d1, axis=1) ** 3 / np.where(bend > 0, bend, np.inf)
     k = int(np.argmin(radius))

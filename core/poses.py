@@ -140,6 +140,11 @@ def _first_zero_row(a: FloatArray) -> tuple[int, ...] | None:
 
 def _normalise_rows(a: FloatArray) -> FloatArray:
     """Divide each non-zero row by its norm."""
+    sq = np.einsum("...i,...i->...", a, a)[..., np.newaxis]
+    # The common case, norms comfortably inside the float range, costs one pass.
+    if np.all((sq > 1e-280) & (sq < 1e280)):
+        fast: FloatArray = a / np.sqrt(sq)
+        return fast
     # Dividing by the largest component first keeps the squares in range: without it a row of
     # 1e200 would have norm inf and normalise to zero, and a row of 1e-200 norm 0.
     scale = np.max(np.abs(a), axis=-1, keepdims=True)
