@@ -14,6 +14,7 @@ Units are whatever the points are in; the planner passes metres.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from math import comb
 from typing import Literal, Protocol
 
@@ -27,6 +28,10 @@ Parametrization = Literal["chord", "centripetal"]
 #: Refuse a solve whose matrix condition number exceeds this: past it the control points
 #: amplify rounding and teach noise enough that the curve can swing far between data points.
 DEFAULT_MAX_CONDITION = 1e8
+
+#: Up to this degree curves are evaluated by Horner in the power basis (fast); above it by
+#: the Bernstein basis (no cancellation).
+POWER_BASIS_MAX_DEGREE = 12
 
 
 class Curve(Protocol):
@@ -96,6 +101,21 @@ def bernstein_matrix(degree: int, u: npt.ArrayLike) -> FloatArray:
     return binom * up * vp[:, ::-1]
 
 
+def _horner_derivatives(c: FloatArray, x: FloatArray, order: int) -> list[FloatArray]:
+    """``[p(x), p'(x), …]`` for ``p(x) = Σ_k c_k x^k`` (c shape (n+1, d)), each (m, d)."""
+    out: list[FloatArray] = []
+    ct = np.ascontiguousarray(c.T)  # (d, n+1): rows of length m below, numpy's fast layout
+    for _ in range(order + 1):
+        acc = np.empty((ct.shape[0], x.shape[0]))
+        acc[:] = ct[:, -1:]
+        for k in range(ct.shape[1] - 2, -1, -1):
+            acc *= x
+            acc += ct[:, k : k + 1]
+        out.append(acc.T)
+        ct = ct[:, 1:] * np.arange(1, ct.shape[1]) if ct.shape[1] > 1 else ct * 0.0
+    return out
+
+
 def _bernstein_pair(degree: int, u: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Bases of degree n and n-1 at ``u`` from one pair of power tables (n ≥ 1)."""
     m = u.shape[0]
@@ -162,25 +182,60 @@ class RationalBezier:
         """``[w_i P_i, w_i]``, shape (n+1, d+1)."""
         return np.hstack([self.control_points * self.weights[:, None], self.weights[:, None]])
 
+    @cached_property
+    def _power_coefficients(self) -> tuple[FloatArray, FloatArray]:
+        """Homogeneous curve in the power basis about u = 0 and about u = 1.
+
+        ``H(u) = Σ_k c_k u^k`` with ``c_k = C(n,k) Σ_{i≤k} (-1)^(k-i) C(k,i) H_i``, and the
+        same for the reversed control points in ``1 - u``. Horner costs n multiply-adds per
+        sample instead of building an (m, n+1) Bernstein matrix. The conversion cancels (its
+        entries reach C(n,k)·C(k,i), 2·10⁴ at degree 12); expanding about the nearer end keeps
+        ``|u|`` or ``|1-u|`` ≤ ½, which damps that by 2^-k, and above
+        :data:`POWER_BASIS_MAX_DEGREE` the Bernstein basis is used instead.
+        """
+        n = self.degree
+        hom = self.homogeneous_control_points()
+        m = np.zeros((n + 1, n + 1))
+        for k in range(n + 1):
+            for i in range(k + 1):
+                m[k, i] = comb(n, k) * comb(k, i) * (-1) ** (k - i)
+        return np.asarray(m @ hom, dtype=np.float64), np.asarray(m @ hom[::-1], dtype=np.float64)
+
+    def _homogeneous_derivatives(self, u: npt.ArrayLike, order: int) -> list[FloatArray]:
+        """``[H(u), H'(u), …]`` of the homogeneous curve, each (m, d+1)."""
+        uu = np.atleast_1d(np.asarray(u, dtype=np.float64))
+        n = self.degree
+        out: list[FloatArray] = []
+        if n <= POWER_BASIS_MAX_DEGREE:
+            c0, c1 = self._power_coefficients
+            upper = uu > 0.5
+            lo = _horner_derivatives(c0, uu[~upper], order)
+            hi = _horner_derivatives(c1, 1.0 - uu[upper], order)
+            for k in range(order + 1):
+                h = np.empty((uu.shape[0], c0.shape[1]))
+                h[~upper] = lo[k]
+                h[upper] = hi[k] if k % 2 == 0 else -hi[k]  # d/du = -d/d(1-u)
+                out.append(h)
+            return out
+        q = self.homogeneous_control_points()
+        for k in range(order + 1):
+            if k > n:
+                out.append(np.zeros((uu.shape[0], q.shape[1])))
+                continue
+            out.append(bernstein_matrix(n - k, uu) @ q)
+            q = (n - k) * np.diff(q, axis=0)
+        return out
+
     def evaluate(self, u: npt.ArrayLike) -> FloatArray:
         """Points ``B(u)``, shape (m, d), for ``u`` of shape (m,)."""
-        h = bernstein_matrix(self.degree, u) @ self.homogeneous_control_points()
-        return h[:, :-1] / h[:, -1:]
+        h = self._homogeneous_derivatives(u, 0)[0]
+        return np.asarray(h[:, :-1] / h[:, -1:], dtype=np.float64)
 
     def derivatives(self, u: npt.ArrayLike, order: int = 1) -> list[FloatArray]:
         """``[B(u), B'(u), …, B^(order)(u)]``, each of shape (m, d); derivatives in ``u``."""
         if order < 0:
             raise ValueError(f"order must be ≥ 0, got {order}")
-        n = self.degree
-        hom = self.homogeneous_control_points()
-        hders: list[FloatArray] = []
-        q = hom
-        for k in range(order + 1):
-            if k > n:
-                hders.append(np.zeros((np.atleast_1d(u).shape[0], hom.shape[1])))
-                continue
-            hders.append(bernstein_matrix(n - k, u) @ q)
-            q = (n - k) * np.diff(q, axis=0)
+        hders = self._homogeneous_derivatives(u, order)
         a = [h[:, :-1] for h in hders]
         w = [h[:, -1:] for h in hders]
         out: list[FloatArray] = []

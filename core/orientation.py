@@ -25,6 +25,7 @@ so rotations near π whose rotation vectors flip sign (paper Table 1, P2 → P3)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -93,6 +94,11 @@ class SquadSpline:
             b[:-1] = quat_multiply(qi, quat_exp((seg[:-1] - hl * omega) / 2.0))
         return cls(s, qq, a, b)
 
+    @cached_property
+    def _span_angles(self) -> tuple[FloatArray, FloatArray]:
+        """4-D angles of each span's outer (q_i, q_i+1) and inner (a_i, b_i) pair."""
+        return _angle4(self.q[:-1], self.q[1:]), _angle4(self.a, self.b)
+
     def span_index(self, s_m: FloatArray) -> tuple[npt.NDArray[np.intp], FloatArray]:
         """Span of each arc length and the local parameter τ ∈ [0, 1] in it."""
         k = self.knots_s_m
@@ -108,11 +114,21 @@ class SquadSpline:
         """
         ss = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
         i, tau = self.span_index(ss)
-        theta_q, theta_ab = _span_angles(self)
-        outer = _slerp_by_angle(self.q[i], self.q[i + 1], theta_q[i], tau)
-        inner = _slerp_by_angle(self.a[i], self.b[i], theta_ab[i], tau)
-        theta = _angle4(outer, inner)
-        return _slerp_by_angle(outer, inner, theta, 2.0 * tau * (1.0 - tau))
+        theta_q, theta_ab = self._span_angles
+        # Work on (4, m) arrays: numpy is several times faster on long rows than on (m, 4).
+        q_t, a_t, b_t = self._columns
+        outer = _slerp_by_angle(q_t[:, i], q_t[:, i + 1], theta_q[i], tau)
+        inner = _slerp_by_angle(a_t[:, i], b_t[:, i], theta_ab[i], tau)
+        out = _slerp_by_angle(outer, inner, _angle4(outer, inner, 0), 2.0 * tau * (1.0 - tau))
+        return np.ascontiguousarray(out.T)
+
+    @cached_property
+    def _columns(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return (
+            np.ascontiguousarray(self.q.T),
+            np.ascontiguousarray(self.a.T),
+            np.ascontiguousarray(self.b.T),
+        )
 
     def angular_rate(self, s_m: npt.ArrayLike, ds_m: float = 1e-6) -> FloatArray:
         """``|dθ/ds|``: rotation angle per metre of path (rad/m), shape (m,).
@@ -129,30 +145,28 @@ class SquadSpline:
         )
 
 
-def _angle4(q0: FloatArray, q1: FloatArray) -> FloatArray:
+def _angle4(q0: FloatArray, q1: FloatArray, axis: int = -1) -> FloatArray:
     """4-D angle between unit quaternions, accurate over [0, π] (arccos of the dot is not)."""
+    d = q1 - q0
+    s = q1 + q0
     return np.asarray(
-        2.0 * np.arctan2(np.linalg.norm(q1 - q0, axis=-1), np.linalg.norm(q1 + q0, axis=-1)),
+        2.0 * np.arctan2(np.sqrt((d * d).sum(axis=axis)), np.sqrt((s * s).sum(axis=axis))),
         dtype=np.float64,
     )
 
 
-def _span_angles(spline: SquadSpline) -> tuple[FloatArray, FloatArray]:
-    return _angle4(spline.q[:-1], spline.q[1:]), _angle4(spline.a, spline.b)
-
-
 def _slerp_by_angle(q0: FloatArray, q1: FloatArray, theta: FloatArray, t: FloatArray) -> FloatArray:
-    """Slerp with the 4-D angle given: ``sin((1-t)θ)/sin θ · q0 + sin(tθ)/sin θ · q1``.
+    """Slerp of quaternion columns (4, m) with the 4-D angle θ (m,) given.
 
-    Below θ = 1e-6 the weights are those of lerp, 1-t and t, which agree with slerp's to
-    O(θ²) ~ 1e-12. SQUAD's pairs are neighbours on a hemisphere-continuous sequence, so θ stays
-    well below π and sin θ away from zero otherwise.
+    ``sin((1-t)θ)/sin θ · q0 + sin(tθ)/sin θ · q1``. Below θ = 1e-6 the weights are those of
+    lerp, 1-t and t, which agree with slerp's to O(θ²) ~ 1e-12. SQUAD's pairs are neighbours on
+    a hemisphere-continuous sequence, so θ stays well below π and sin θ away from zero.
     """
     small = theta < 1e-6
     inv = 1.0 / np.sin(np.where(small, 1.0, theta))
     w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) * inv)
     w1 = np.where(small, t, np.sin(t * theta) * inv)
-    return np.asarray(w0[:, None] * q0 + w1[:, None] * q1, dtype=np.float64)
+    return np.asarray(w0 * q0 + w1 * q1, dtype=np.float64)
 
 
 def respin_minimal(q: npt.ArrayLike) -> FloatArray:

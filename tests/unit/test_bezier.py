@@ -223,3 +223,17 @@ def test_composite_bezier_segments_reproduce_the_curve() -> None:
         np.testing.assert_allclose(
             bz.RationalBezier.polynomial(seg).evaluate(t), fit.curve.evaluate(u), atol=1e-12
         )
+
+
+@pytest.mark.parametrize("degree", [1, 4, 8, 12, 13, 20])
+@pytest.mark.parametrize("rational", [False, True])
+def test_power_basis_and_bernstein_evaluation_agree(degree: int, rational: bool) -> None:
+    """Horner in the power basis (degree ≤ 12) against the Bernstein matrix, with derivatives."""
+    c = random_curve(np.random.default_rng(100 + degree), degree, rational)
+    u = np.linspace(0, 1, 301)
+    hom = c.homogeneous_control_points()
+    h = bz.bernstein_matrix(degree, u) @ hom
+    np.testing.assert_allclose(c.evaluate(u), h[:, :-1] / h[:, -1:], rtol=0, atol=1e-11)
+    dh = bz.bernstein_matrix(degree - 1, u) @ (degree * np.diff(hom, axis=0))
+    d1 = (dh[:, :-1] - dh[:, -1:] * (h[:, :-1] / h[:, -1:])) / h[:, -1:]
+    np.testing.assert_allclose(c.derivative(u, 1), d1, rtol=0, atol=1e-9 * (1 + np.abs(d1).max()))
