@@ -1,0 +1,1 @@
+"""The polishcell application: command line today; service, worker and API later."""

@@ -1,0 +1,1 @@
+"""Browser UI (templates, static files) and the viser 3D scene. Empty until the service exists."""
