@@ -442,7 +442,7 @@ def approximate(
     scaling and Nielsen's damping update. Each ``u_j`` enters only its own residual, so the
     step eliminates it in closed form and solves only a small dense system in the control
     points: ~0.5 ms per iteration for 200 points, where ``scipy.optimize.least_squares`` on the
-    same problem spends 0.3–20 s (it has no way to exploit that structure) for the same or a
+    same problem spent 0.2–20 s in our trials (it cannot exploit that structure) for the same or a
     worse result. The problem has a nearly flat direction (feet and control points sliding
     together along the curve), so convergence is linear at high degree; the iteration stops
     after ``max_iterations`` and reports the deviation it reached, which is what the planner

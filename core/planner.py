@@ -292,13 +292,28 @@ class PlannedPath:
 
     def sample(self, s_m: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Curve parameter, position (m, 3) and orientation (m, 4) at arc lengths ``s_m``."""
+        u, p, q, _, _ = self.sample_with_arc(s_m)
+        return u, p, q
+
+    def sample_with_arc(
+        self, s_m: npt.ArrayLike
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """As :meth:`sample`, plus where the samples really are along the curve.
+
+        Returns ``u, p, q, s_geom, ds_geom_ds``: the arc length the position reaches and its
+        rate per metre of requested arc. Both are ``s`` and 1 with the accurate timing law; the
+        quintic law lands elsewhere, and pose, orientation and angular speed must follow the
+        position, not the request.
+        """
         s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
         u = self.timing.u_from_s(s)
         p = self.fit.curve.evaluate(u)
-        # With an inexact timing law the position sits at the arc length of u, not at s: take
-        # the orientation there so pose and position stay consistent.
-        s_geom = s if self.timing is self.table else self.table.s_from_u(u)
-        return u, p, self.orientation.evaluate(s_geom)
+        if isinstance(self.timing, QuinticTiming):
+            s_geom = self.table.s_from_u(u)
+            ratio = self.fit.curve.speed(u) * self.timing.du_ds(s)
+        else:
+            s_geom, ratio = s, np.ones_like(s)
+        return u, p, self.orientation.evaluate(s_geom), s_geom, ratio
 
 
 def _distance_to_polyline(
@@ -473,12 +488,13 @@ def _geometry_warnings(
             )
         )
     if isinstance(timing, QuinticTiming) and not timing.is_monotone:
+        back = -timing.min_du_ds
         out.append(
             PlanWarning(
                 "timing_not_monotone",
-                "the quintic u(s) fit turns back along the path: the tool would stall or "
-                "reverse; use timing 'accurate'",
-                0.0,
+                f"the quintic u(s) fit turns back along the path (du/ds down to "
+                f"-{back:.3g} per m): the tool would stall or reverse; use timing 'accurate'",
+                back,
             )
         )
     return out
@@ -553,8 +569,8 @@ def sample_trajectory(path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLi
     if t.ndim != 1 or not np.isfinite(t).all():
         raise ValueError(f"t_s must be a finite 1-d array, got shape {t.shape}")
     prof = profile.evaluate(t)
-    u, p, q = path.sample(prof.s_m)
-    omega = path.angular_rate(prof.s_m) * np.abs(prof.v_m_per_s)
+    u, p, q, s_geom, ratio = path.sample_with_arc(prof.s_m)
+    omega = path.angular_rate(s_geom) * np.abs(ratio * prof.v_m_per_s)
     traj = Trajectory(
         t_s=t,
         p_base_m=p,

@@ -83,12 +83,21 @@ class QuinticTiming:
         u = np.polynomial.polynomial.polyval(sigma, self.coefficients)
         return np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
 
+    def du_ds(self, s_m: npt.ArrayLike) -> FloatArray:
+        """``du/ds`` in 1/m at arc lengths ``s_m`` (shape (m,))."""
+        sigma = np.clip(np.asarray(s_m, dtype=np.float64) / self.length_m, 0.0, 1.0)
+        d = np.polynomial.polynomial.polyder(self.coefficients)
+        return np.asarray(np.polynomial.polynomial.polyval(sigma, d) / self.length_m)
+
+    @property
+    def min_du_ds(self) -> float:
+        """Smallest ``du/ds`` (1/m) on the path, on a fine grid; ≤ 0 means the law turns back."""
+        return float(np.min(self.du_ds(np.linspace(0.0, self.length_m, 2001))))
+
     @property
     def is_monotone(self) -> bool:
-        """Whether ``du/dσ > 0`` on [0, 1] (checked on a fine grid)."""
-        d = np.polynomial.polynomial.polyder(self.coefficients)
-        slope = np.polynomial.polynomial.polyval(np.linspace(0.0, 1.0, 2001), d)
-        return bool(np.all(slope > 0))
+        """Whether ``du/ds > 0`` along the whole path (checked on a fine grid)."""
+        return self.min_du_ds > 0
 
 
 def build_timing(
