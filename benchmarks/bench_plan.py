@@ -423,7 +423,11 @@ def main(argv: list[str] | None = None) -> None:
             ratio = r_timing.median_s / pc_timing.median_s
             ratio_min = r_timing.min_s / pc_timing.min_s
             not_slower = ratio >= 1.0
-            all_not_slower &= not_slower
+            # The reference inverts a dense arc-length table, which is the accurate law's work;
+            # the paper's quintic law is timed for information, not held to the reference.
+            like_for_like = law == "accurate"
+            if like_for_like:
+                all_not_slower &= not_slower
             goal_text = "—"
             if case.goal_ms is not None and law == "accurate":
                 met = pc_timing.median_s * 1e3 < case.goal_ms
@@ -443,7 +447,7 @@ def main(argv: list[str] | None = None) -> None:
                 f"| {ms(pc_timing.median_s)} ({ms(pc_timing.min_s)}) "
                 f"| {ms(r_timing.median_s)} ({ms(r_timing.min_s)}) "
                 f"| {ratio:.2f} | {ratio_min:.2f} | {goal_text} "
-                f"| {'PASS' if not_slower else 'FAIL'} |"
+                f"| {('PASS' if not_slower else 'FAIL') if like_for_like else 'n/a (info)'} |"
             )
             err = cruise_speed_error(traj.t_s, traj.p_base_m, traj.profile)
             codes = sorted({w.code for w in traj.warnings})
@@ -474,7 +478,8 @@ def main(argv: list[str] | None = None) -> None:
             if c.name != "Table 1 composite, 500 Hz, 30 s"
         )
         + " (the composite row uses the Table 1 reference). Ratio > 1: polishcell is faster. "
-        "Each row's reference is re-timed alongside it.",
+        "Each row's reference is re-timed alongside it. The reference inverts a dense "
+        "arc-length table like the accurate law; quintic rows are for information.",
         "",
         "## Cruise-phase speed error (finite-difference |Δp|/Δt vs planned v_max, t1 < t < t2)",
         "",
@@ -490,7 +495,7 @@ def main(argv: list[str] | None = None) -> None:
         "## Summary",
         "",
         *summary,
-        f"- Not slower than the scipy reference on every row: "
+        f"- Not slower than the scipy reference on every like-for-like (accurate) row: "
         f"**{'PASS' if all_not_slower else 'FAIL'}**",
         f"- Total benchmark time {time.perf_counter() - t_start:.1f} s",
     ]
