@@ -45,7 +45,7 @@ from core.poses import (
     rotvec_from_quat,
     tool_axis_from_quat,
 )
-from core.profile import HexicProfile, ProfileInput
+from core.profile import HexicProfile, ProfileInput, positive_number_error
 from core.timing import QuinticTiming, TimingLaw, TimingMethod, build_timing
 
 FloatArray = npt.NDArray[np.float64]
@@ -152,15 +152,10 @@ class PlannerOptions:
             "orientation_jump_warn_rad",
             "angular_speed_warn_rad_per_s",
         ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                errors.append(f"{name}: must be a positive finite number, got {value}")
+            message = positive_number_error(name, getattr(self, name))
+            if message is not None:
+                errors.append(message)
         return errors
-
-
-def _finite_positive(name: str, value: float | None, errors: list[str]) -> None:
-    if value is not None and not (math.isfinite(value) and value > 0):
-        errors.append(f"{name}: must be a positive finite number, got {value}")
 
 
 @dataclass(frozen=True)
@@ -225,21 +220,10 @@ class PlannerInput:
         errors += self.options.validate(n)
         if (self.v_max_m_per_s is None) == (self.duration_s is None):
             errors.append("v_max_m_per_s, duration_s: give exactly one of them")
-        _finite_positive("v_max_m_per_s", self.v_max_m_per_s, errors)
-        _finite_positive("duration_s", self.duration_s, errors)
-        _finite_positive("t_acc_s", self.t_acc_s, errors)
-        _finite_positive("t_dec_s", self.t_dec_s, errors)
-        _finite_positive("rate_hz", self.rate_hz, errors)
-        if (
-            self.duration_s is not None
-            and math.isfinite(self.duration_s)
-            and math.isfinite(self.rate_hz)
-            and self.duration_s * self.rate_hz > MAX_SAMPLES
-        ):
-            errors.append(
-                f"rate_hz: {self.duration_s:g} s at {self.rate_hz:g} Hz is more than "
-                f"{MAX_SAMPLES} samples"
-            )
+        for name in ("v_max_m_per_s", "duration_s", "t_acc_s", "t_dec_s", "rate_hz"):
+            message = positive_number_error(name, getattr(self, name))
+            if message is not None:
+                errors.append(message)
         return errors
 
 

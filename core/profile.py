@@ -93,8 +93,11 @@ def _as_time_array(x: float | npt.ArrayLike, name: str) -> FloatArray:
     return arr
 
 
-def _number_message(name: str, value: object) -> str | None:
-    """Return why ``value`` is not a usable (positive, finite) number, or None if it is."""
+def positive_number_error(name: str, value: object) -> str | None:
+    """Why ``value`` is not a positive finite number (``"name: reason"``), or None if it is.
+
+    ``None`` as the value is not an error: optional fields check their presence elsewhere.
+    """
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
@@ -160,7 +163,7 @@ class ProfileInput:
             "v_limit_m_per_s",
             "a_limit_m_per_s2",
         ):
-            msg = _number_message(name, getattr(self, name))
+            msg = positive_number_error(name, getattr(self, name))
             if msg is not None:
                 messages.append(msg)
 

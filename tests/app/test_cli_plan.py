@@ -534,6 +534,14 @@ def test_missing_points_file(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert not out.exists()
 
 
+def test_absurd_sample_count_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A typo in --rate or --duration must not try to allocate billions of samples."""
+    out = tmp_path / "out.csv"
+    run = run_cli_capsys([str(TABLES["table1"]), "--duration", "1e6", "--rate", "1e6"], out, capsys)
+    _assert_one_line_error(run, ["--rate", "samples"])
+    assert not out.exists()
+
+
 def test_output_directory_missing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "no" / "such" / "out.csv"
     run = run_cli_capsys([str(TABLES["table1"])], out, capsys)
