@@ -174,10 +174,6 @@ class RationalBezier:
     def dimension(self) -> int:
         return int(self.control_points.shape[1])
 
-    @property
-    def is_polynomial(self) -> bool:
-        return bool(np.all(self.weights == self.weights[0]))
-
     def homogeneous_control_points(self) -> FloatArray:
         """``[w_i P_i, w_i]``, shape (n+1, d+1)."""
         return np.hstack([self.control_points * self.weights[:, None], self.weights[:, None]])
@@ -400,25 +396,6 @@ def _least_squares_control_points(
     _check_condition(cond, max_condition, f"lower the degree (now {degree})")
     p[1:-1] = sol
     return p, cond
-
-
-def project_parameters(
-    curve: RationalBezier, points: FloatArray, u0: FloatArray, iterations: int = 8
-) -> FloatArray:
-    """Newton refinement of ``u`` so that each ``curve(u_j)`` is the closest point to ``D_j``.
-
-    Solves ``(B(u) - D)·B'(u) = 0`` from ``u0``; the first and last parameters stay 0 and 1.
-    """
-    u = u0.copy()
-    for _ in range(iterations):
-        c, c1, c2 = curve.derivatives(u, 2)
-        r = c - points
-        g = np.einsum("ij,ij->i", r, c1)
-        h = np.einsum("ij,ij->i", c1, c1) + np.einsum("ij,ij->i", r, c2)
-        step = np.where(h > 0, g / np.where(h > 0, h, 1.0), 0.0)
-        u = np.clip(u - step, 0.0, 1.0)
-        u[0], u[-1] = 0.0, 1.0
-    return u
 
 
 def _rational_basis(degree: int, u: FloatArray, w: FloatArray) -> FloatArray:
