@@ -418,13 +418,13 @@ def approximate(
     parameters ``u_j`` (an orthogonal-distance fit), by Levenberg–Marquardt with Marquardt
     scaling and Nielsen's damping update. Each ``u_j`` enters only its own residual, so the
     step eliminates it in closed form and solves only a small dense system in the control
-    points: ~0.5 ms per iteration for 200 points, where ``scipy.optimize.least_squares`` on the
-    same problem spent 0.2–20 s in our trials (it cannot exploit that structure) for the same or a
-    worse result. The problem has a nearly flat direction (feet and control points sliding
-    together along the curve), so convergence is linear at high degree; the iteration stops
-    after ``max_iterations`` and reports the deviation it reached, which is what the planner
-    warns on. Chord-length parameters start it; the result is the best iterate whose feet stay
-    in the data's order.
+    points: about 0.25 ms per iteration for 200 points, where ``scipy.optimize.least_squares``
+    on the same problem spent 0.2–20 s in our trials (it cannot exploit that structure) for the
+    same or a worse result. The problem has a nearly flat direction (feet and control points
+    sliding together along the curve), so convergence is linear at high degree; it stops when
+    an iteration gains less than ``rel_tol`` of the squared error, or after ``max_iterations``,
+    and reports the deviation it reached, which is what the planner warns on. Chord-length
+    parameters start it; the result is the best iterate whose feet stay in the data's order.
 
     Parameters
     ----------
