@@ -1,0 +1,520 @@
+"""Force controllers along the tool axis: the paper's baselines, ABBIFC, Duan's, and polishcell's.
+
+All controllers work on one axis, the tool axis, in a **depth** coordinate: positive is into
+the surface (the paper's ``B`` points the other way, ``B = -x``). Each returns the commanded
+offset ``e = x_t - x_d`` along the tool axis that the worker adds to the planned pose.
+
+One interface (polymetis-style): ``reset(sample_time_s, offset_m)`` then
+``step(inp) -> offset_m`` every control tick, on plain floats — no numpy, no containers, no
+exceptions in the cycle. A non-finite input latches ``faulted`` and returns the last good
+offset (a hold); only ``reset`` clears it, so nothing resumes by itself.
+
+Laws in the depth frame, with ``δF = F_d - F_m`` and semi-implicit Euler at ``T_s`` (eq. 28):
+
+- ``ConstantImpedance`` (eq. 15): ``M ë + C ė + K e = δF`` (``damping="relative"``, on
+  ``Ḃ_t - Ḃ_d``), or ``M ë + C (ė + ẋ_d) + K e = δF`` (``"absolute"``, on ``Ḃ_t`` alone). The
+  paper does not say which its baseline was.
+- ``Abbifc`` (eqs. 22–24, 29 as published): ``M ë + C (ė - ẋ_d) + K̂ e = δF`` — eq. 29's
+  ``-C(Ḃ_t - 2Ḃ_d)`` is relative damping plus a push ``C ẋ_d``. Eq. 26 rearranged gives
+  ``M ë + C (ė + ẋ_d) + K̂ e = δF`` instead (absolute damping): ``variant="eq26"``.
+  ``K̂ = F_d K_e / (F_ref - 2 F_d)`` from eqs. 22–23, ``F_ref = K_e (x_d - x_s)`` the force at
+  the reference, estimated as ``F_m - K_e e`` (the paper's ideal robot, ``B_a = B_t``).
+- ``AdaptiveVariableImpedance`` (Duan et al. 2018): ``M ë + (C + ΔC) ė = δF``,
+  ``ΔC = C Φ / (ė + ε)``, ``Φ_k = Φ_{k-1} + σ (F_m - F_d)_{k-1} / C``.
+- ``PolishcellController``: see its docstring.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+
+class AxisInput:
+    """What a controller reads each tick; one instance is reused (no allocation per tick).
+
+    Attributes
+    ----------
+    force_measured_n : float
+        Contact force along the tool axis, compressive positive, gravity-compensated (N).
+    force_desired_n : float
+        Desired contact force this tick (N), ramps included.
+    ref_velocity_m_per_s : float
+        ``ẋ_d``: rate of the planned reference along the tool axis, depth positive (m/s).
+    actual_offset_m : float
+        ``x_a - x_d``: the robot's actual TCP offset from the reference along the axis (m).
+    """
+
+    __slots__ = ("actual_offset_m", "force_desired_n", "force_measured_n", "ref_velocity_m_per_s")
+
+    def __init__(
+        self,
+        force_measured_n: float = 0.0,
+        force_desired_n: float = 0.0,
+        ref_velocity_m_per_s: float = 0.0,
+        actual_offset_m: float = 0.0,
+    ) -> None:
+        self.force_measured_n = force_measured_n
+        self.force_desired_n = force_desired_n
+        self.ref_velocity_m_per_s = ref_velocity_m_per_s
+        self.actual_offset_m = actual_offset_m
+
+
+class ForceController(Protocol):
+    """The interface every controller implements."""
+
+    name: str
+    faulted: bool
+    fault_reason: str
+
+    def reset(self, sample_time_s: float, offset_m: float = 0.0) -> None: ...
+
+    def step(self, inp: AxisInput) -> float: ...
+
+
+def _finite(inp: AxisInput) -> bool:
+    return (
+        math.isfinite(inp.force_measured_n)
+        and math.isfinite(inp.force_desired_n)
+        and math.isfinite(inp.ref_velocity_m_per_s)
+        and math.isfinite(inp.actual_offset_m)
+    )
+
+
+class _Admittance:
+    """Shared state and integration: offset ``e``, its rate ``v``, fault latch."""
+
+    name = "admittance"
+
+    def __init__(self) -> None:
+        self.faulted = False
+        self.fault_reason = ""
+        self.dt = 0.002
+        self.e = 0.0
+        self.v = 0.0
+
+    def reset(self, sample_time_s: float, offset_m: float = 0.0) -> None:
+        if not (math.isfinite(sample_time_s) and sample_time_s > 0):
+            raise ValueError(f"sample_time_s: must be positive and finite (got {sample_time_s})")
+        if not math.isfinite(offset_m):
+            raise ValueError(f"offset_m: must be finite (got {offset_m})")
+        self.dt = sample_time_s
+        self.e = offset_m
+        self.v = 0.0
+        self.faulted = False
+        self.fault_reason = ""
+        self._reset_extra()
+
+    def _reset_extra(self) -> None:
+        """Controller-specific state."""
+
+    def _fault(self, reason: str) -> float:
+        if not self.faulted:
+            self.faulted = True
+            self.fault_reason = reason
+        self.v = 0.0
+        return self.e
+
+    def _integrate(self, accel: float) -> float:
+        """Semi-implicit Euler (eq. 28); a non-finite result faults instead of leaving."""
+        v = self.v + accel * self.dt
+        e = self.e + v * self.dt
+        if not (math.isfinite(v) and math.isfinite(e)):
+            return self._fault("controller state became non-finite")
+        self.v = v
+        self.e = e
+        return e
+
+
+def _check_gains(**gains: float) -> None:
+    for name, value in gains.items():
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name}: must be finite and ≥ 0 (got {value})")
+
+
+class ConstantImpedance(_Admittance):
+    """The paper's baseline, eq. 15, with fixed ``M_r, C_r, K_r``.
+
+    Parameters
+    ----------
+    mass_kg, damping_n_s_per_m, stiffness_n_per_m : float
+        ``M_r > 0``, ``C_r ≥ 0``, ``K_r ≥ 0``.
+    damping : {"relative", "absolute"}
+        Damping on ``ė = ẋ_t - ẋ_d`` or on the commanded rate ``ẋ_t`` alone.
+    """
+
+    def __init__(
+        self,
+        mass_kg: float = 1.0,
+        damping_n_s_per_m: float = 40.0,
+        stiffness_n_per_m: float = 0.0,
+        damping: Literal["relative", "absolute"] = "relative",
+    ) -> None:
+        super().__init__()
+        _check_gains(damping_n_s_per_m=damping_n_s_per_m, stiffness_n_per_m=stiffness_n_per_m)
+        if not (math.isfinite(mass_kg) and mass_kg > 0):
+            raise ValueError(f"mass_kg: must be positive (got {mass_kg})")
+        if damping not in ("relative", "absolute"):
+            raise ValueError(f"damping: must be 'relative' or 'absolute' (got {damping!r})")
+        self.m = mass_kg
+        self.c = damping_n_s_per_m
+        self.k = stiffness_n_per_m
+        self.absolute = damping == "absolute"
+        self.name = f"constant-{damping}"
+
+    def step(self, inp: AxisInput) -> float:
+        if self.faulted:
+            return self.e
+        if not _finite(inp):
+            return self._fault("non-finite controller input")
+        rate = self.v + inp.ref_velocity_m_per_s if self.absolute else self.v
+        df = inp.force_desired_n - inp.force_measured_n
+        return self._integrate((df - self.c * rate - self.k * self.e) / self.m)
+
+
+class Abbifc(_Admittance):
+    """ABBIFC as published: eq. 29 with the adaptive stiffness of eqs. 22–24.
+
+    ``K̂ = F_d K_e / (F_ref - 2 F_d)`` crosses zero at ``F_ref = 2 F_d`` and is negative below
+    it. Guarded here: where the denominator is below ``denominator_floor_n`` (or negative) the
+    stiffness is 0 (pure damping, the baseline's ``K_r = 0``); elsewhere it is clipped to
+    ``[0, stiffness_max_n_per_m]``. ``K_e`` is the recipe's nominal stiffness: the paper assumes
+    it known.
+
+    Parameters
+    ----------
+    variant : {"eq29", "eq26"}
+        The published law (eq. 29: damping ``C (ė - ẋ_d)``) or eq. 26 rearranged
+        (``C (ė + ẋ_d)``): the two disagree in the corrector's sign.
+    """
+
+    def __init__(
+        self,
+        mass_kg: float = 1.0,
+        damping_n_s_per_m: float = 40.0,
+        ke_nominal_n_per_m: float = 5000.0,
+        stiffness_max_n_per_m: float = 20000.0,
+        denominator_floor_n: float = 0.5,
+        variant: Literal["eq29", "eq26"] = "eq29",
+    ) -> None:
+        super().__init__()
+        _check_gains(
+            damping_n_s_per_m=damping_n_s_per_m,
+            stiffness_max_n_per_m=stiffness_max_n_per_m,
+            denominator_floor_n=denominator_floor_n,
+        )
+        for name, value in (("mass_kg", mass_kg), ("ke_nominal_n_per_m", ke_nominal_n_per_m)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be positive (got {value})")
+        if variant not in ("eq29", "eq26"):
+            raise ValueError(f"variant: must be 'eq29' or 'eq26' (got {variant!r})")
+        self.m = mass_kg
+        self.c = damping_n_s_per_m
+        self.ke = ke_nominal_n_per_m
+        self.k_max = stiffness_max_n_per_m
+        self.floor = denominator_floor_n
+        self.sign = -1.0 if variant == "eq29" else 1.0
+        self.name = "abbifc" if variant == "eq29" else "abbifc-eq26"
+        self.k_hat = 0.0
+
+    def _reset_extra(self) -> None:
+        self.k_hat = 0.0
+
+    def adaptive_stiffness(self, force_measured_n: float, force_desired_n: float) -> float:
+        """``K̂`` for this tick (eqs. 22–24, guarded and bounded), N/m."""
+        f_ref = force_measured_n - self.ke * self.e
+        den = f_ref - 2.0 * force_desired_n
+        if den <= self.floor:
+            return 0.0
+        return min(force_desired_n * self.ke / den, self.k_max) if force_desired_n > 0 else 0.0
+
+    def step(self, inp: AxisInput) -> float:
+        if self.faulted:
+            return self.e
+        if not _finite(inp):
+            return self._fault("non-finite controller input")
+        self.k_hat = self.adaptive_stiffness(inp.force_measured_n, inp.force_desired_n)
+        df = inp.force_desired_n - inp.force_measured_n
+        rate = self.v + self.sign * inp.ref_velocity_m_per_s
+        return self._integrate((df - self.c * rate - self.k_hat * self.e) / self.m)
+
+
+class AdaptiveVariableImpedance(_Admittance):
+    """Duan et al. (2018): damping adapted from the integrated force error, ``K = 0``.
+
+    ``ΔC ė = C Φ ė / (ė + ε)`` acts like integral action while the tool moves and fades as
+    ``ė → 0``. Guards: ``ε`` takes the sign of ``ė`` so the denominator never crosses zero,
+    and ``C + ΔC`` is kept at or above ``min_damping_ratio · C`` (negative damping would be
+    unstable by itself).
+    """
+
+    def __init__(
+        self,
+        mass_kg: float = 1.0,
+        damping_n_s_per_m: float = 60.0,
+        sigma: float = 0.02,
+        epsilon_m_per_s: float = 1e-4,
+        min_damping_ratio: float = 0.1,
+    ) -> None:
+        super().__init__()
+        _check_gains(sigma=sigma, min_damping_ratio=min_damping_ratio)
+        for name, value in (
+            ("mass_kg", mass_kg),
+            ("damping_n_s_per_m", damping_n_s_per_m),
+            ("epsilon_m_per_s", epsilon_m_per_s),
+        ):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be positive (got {value})")
+        self.m = mass_kg
+        self.c = damping_n_s_per_m
+        self.sigma = sigma
+        self.eps = epsilon_m_per_s
+        self.c_min = min_damping_ratio * damping_n_s_per_m
+        self.name = "adaptive"
+        self.phi = 0.0
+        self.prev_error_n = 0.0
+
+    def _reset_extra(self) -> None:
+        self.phi = 0.0
+        self.prev_error_n = 0.0
+
+    def step(self, inp: AxisInput) -> float:
+        if self.faulted:
+            return self.e
+        if not _finite(inp):
+            return self._fault("non-finite controller input")
+        # Φ(t) = Φ(t-λ) + σ (f_e - f_d)(t-λ) / b, with λ one sample.
+        self.phi += self.sigma * self.prev_error_n / self.c
+        self.prev_error_n = inp.force_measured_n - inp.force_desired_n
+        den = self.v + (self.eps if self.v >= 0 else -self.eps)
+        c_total = max(self.c + self.c * self.phi / den, self.c_min)
+        df = inp.force_desired_n - inp.force_measured_n
+        return self._integrate((df - c_total * self.v) / self.m)
+
+
+@dataclass(frozen=True)
+class PolishcellGains:
+    """Parameters of :class:`PolishcellController` (SI units).
+
+    Attributes
+    ----------
+    bandwidth_rad_s : float
+        Rate at which the commanded offset converges on its target.
+    ke_min_n_per_m, ke_max_n_per_m : float
+        The range the environment stiffness is known to lie in (the recipe's); the estimate
+        starts at the maximum, the safe side.
+    ke_margin : float
+        The stiffness used is the estimate times this (≥ 1): it keeps ``K̂ > K_e / 2`` with room.
+    delay_s : float
+        The robot's command-to-motion delay the target is predicted over.
+    surface_filter_hz : float
+        Corner frequency of the surface-velocity estimate (noise against lag).
+    max_rate_m_per_s : float
+        Bound on the commanded offset rate.
+    """
+
+    bandwidth_rad_s: float = 12.0
+    ke_min_n_per_m: float = 500.0
+    ke_max_n_per_m: float = 20000.0
+    ke_margin: float = 1.2
+    delay_s: float = 0.034
+    surface_filter_hz: float = 0.5
+    max_rate_m_per_s: float = 0.02
+
+    def validate(self) -> list[str]:
+        errors = []
+        for name in (
+            "bandwidth_rad_s",
+            "ke_min_n_per_m",
+            "ke_max_n_per_m",
+            "surface_filter_hz",
+            "max_rate_m_per_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                errors.append(f"{name}: must be positive and finite (got {value})")
+        if not (math.isfinite(self.delay_s) and self.delay_s >= 0):
+            errors.append(f"delay_s: must be ≥ 0 (got {self.delay_s})")
+        if not (math.isfinite(self.ke_margin) and self.ke_margin >= 1):
+            errors.append(f"ke_margin: must be ≥ 1 (got {self.ke_margin})")
+        if not errors and self.ke_min_n_per_m > self.ke_max_n_per_m:
+            errors.append(
+                f"ke_min_n_per_m: {self.ke_min_n_per_m:g} is above ke_max_n_per_m "
+                f"{self.ke_max_n_per_m:g}"
+            )
+        return errors
+
+
+class PolishcellController:
+    """polishcell's default: target-offset control with the environment estimated online.
+
+    The force and the robot's actual position along the axis are both measured, so the
+    surface's position along the axis is observable: ``ŝ = e_a - F_m / K̂``. The offset that
+    would give the desired force when the present command takes effect is
+    ``e* = ŝ + v̂_s τ + F_d / K̂`` (``v̂_s`` the surface's rate along the axis, ``τ`` the robot's
+    delay), and the command moves towards it with feed-forward:
+    ``ė = ω (e* - e) + v̂_s + Ḟ_d / K̂``.
+
+    Why: with ``K̂ = K_e`` the estimate ``ŝ`` is the surface itself, independent of the robot,
+    so the loop ``ė = ω (e* - e)`` contains no delay at all — the robot's 34 ms no longer limit
+    the gain. With ``r = K_e / K̂ ≠ 1`` the delayed robot feeds back with gain ``1 - r``:
+    ``ė = ω ((1 - r) e_a + r s + F_d/K̂ - e)``; since ``|ω / (jω' + ω)| ≤ 1`` the loop is stable
+    for any delay and any ω while ``|1 - r| < 1`` (small gain), i.e. ``K̂ > K_e / 2``. Past
+    ``r = 2`` it is negative feedback with gain ``r - 1``, stable while the delay margin lasts:
+    with ω = 12 rad/s behind a UR servo (34 ms + 10 ms) up to ``r ≈ 4`` (tested). At rest
+    ``F = F_d`` whatever ``K̂`` is. Feeding ``v̂_s`` and ``Ḟ_d`` forward removes the steady error a
+    moving surface (``C·v`` for an impedance law) or a force ramp would leave.
+
+    ``K̂`` starts at the top of the known range (``r ≤ 1``, stable but slow on soft parts) and
+    is identified from the contact itself by recursive least squares of ``F = K (e_a - s)`` over
+    firm-contact samples; the value used is the estimate times ``ke_margin``, within range.
+    Contact loss (``F_m ≤ 0``) makes ``e*`` lie ``F_d/K̂`` beyond the actual position, so the
+    tool is pushed back onto the surface at the bounded rate.
+    """
+
+    name = "polishcell"
+
+    def __init__(self, gains: PolishcellGains | None = None) -> None:
+        self.gains = gains or PolishcellGains()
+        errors = self.gains.validate()
+        if errors:
+            raise ValueError("; ".join(errors))
+        self.faulted = False
+        self.fault_reason = ""
+        self.dt = 0.002
+        self.e = 0.0
+        self.ke_hat = self.gains.ke_max_n_per_m
+        self.s_hat = 0.0
+        self.s_obs = 0.0
+        self.v_s = 0.0
+        self.fd_prev = 0.0
+        self._started = False
+        self._init_rls()
+
+    def _init_rls(self) -> None:
+        # Least squares of F = K·e_a + b + c·t (e_a in mm, t in s since the first sample): the
+        # t term absorbs a surface drifting along the axis, which would otherwise read as a
+        # softer part (the offset moves while the force stays put).
+        self._n = 0
+        self._t = 0.0
+        self._sxx = self._sx1 = self._sxt = self._s11 = self._s1t = self._stt = 0.0
+        self._sxf = self._s1f = self._stf = self._sff = 0.0
+
+    def reset(self, sample_time_s: float, offset_m: float = 0.0) -> None:
+        if not (math.isfinite(sample_time_s) and sample_time_s > 0):
+            raise ValueError(f"sample_time_s: must be positive and finite (got {sample_time_s})")
+        if not math.isfinite(offset_m):
+            raise ValueError(f"offset_m: must be finite (got {offset_m})")
+        self.dt = sample_time_s
+        self.e = offset_m
+        self.ke_hat = self.gains.ke_max_n_per_m
+        self.s_hat = offset_m
+        self.s_obs = offset_m
+        self.v_s = 0.0
+        self.fd_prev = 0.0
+        self._started = False
+        self.faulted = False
+        self.fault_reason = ""
+        self._init_rls()
+
+    def _update_stiffness(self, e_a: float, force_n: float, fd: float, fd_rate: float) -> None:
+        g = self.gains
+        self._t += self.dt
+        # Only a changing desired force makes the depth move for a reason the model knows;
+        # light touches are mostly noise.
+        if fd_rate == 0.0 or force_n < 0.3 * max(fd, 1e-9):
+            return
+        x, t = e_a * 1e3, self._t
+        self._sxx += x * x
+        self._sx1 += x
+        self._sxt += x * t
+        self._s11 += 1.0
+        self._s1t += t
+        self._stt += t * t
+        self._sxf += x * force_n
+        self._s1f += force_n
+        self._stf += t * force_n
+        self._sff += force_n * force_n
+        self._n += 1
+        if self._n < 50:
+            return
+        # Cramer's rule on the 3x3 normal equations: the slope is K in N/mm.
+        a, b, c = self._sxx, self._sx1, self._sxt
+        d, e_, f = self._s11, self._s1t, self._stt
+        det = a * (d * f - e_ * e_) - b * (b * f - e_ * c) + c * (b * e_ - d * c)
+        if not (math.isfinite(det) and abs(det) > 1e-300):
+            return
+        num = (
+            self._sxf * (d * f - e_ * e_)
+            - b * (self._s1f * f - e_ * self._stf)
+            + c * (self._s1f * e_ - d * self._stf)
+        )
+        slope = num / det  # N/mm
+        # Trust the slope only once its standard error is below 10 %: early in the ramp the
+        # force is a few noise widths and the slope can come out anywhere, and an estimate
+        # below K_e / 2 would destabilise the loop.
+        theta1 = (
+            a * (self._s1f * f - e_ * self._stf)
+            - self._sxf * (b * f - e_ * c)
+            + c * (b * self._stf - self._s1f * c)
+        ) / det
+        theta2 = (
+            a * (d * self._stf - e_ * self._s1f)
+            - b * (b * self._stf - e_ * self._s1f)
+            + self._sxf * (b * e_ - d * c)
+        ) / det
+        sse = self._sff - slope * self._sxf - theta1 * self._s1f - theta2 * self._stf
+        var_f = max(sse, 0.0) / (self._n - 3)
+        var_slope = var_f * (d * f - e_ * e_) / det
+        if not (math.isfinite(slope) and slope > 0 and var_slope < (0.1 * slope) ** 2):
+            return
+        self.ke_hat = min(max(slope * 1e3 * g.ke_margin, g.ke_min_n_per_m), g.ke_max_n_per_m)
+
+    def step(self, inp: AxisInput) -> float:
+        if self.faulted:
+            return self.e
+        if not _finite(inp):
+            self.faulted = True
+            self.fault_reason = "non-finite controller input"
+            return self.e
+        g = self.gains
+        f = inp.force_measured_n
+        fd = inp.force_desired_n
+        e_a = inp.actual_offset_m
+        if not self._started:
+            self.fd_prev = fd
+            self.s_obs = e_a - max(f, 0.0) / self.ke_hat
+            self._started = True
+        fd_rate = (fd - self.fd_prev) / self.dt
+        self.fd_prev = fd
+        self._update_stiffness(e_a, f, fd, fd_rate)
+        k = self.ke_hat
+        s_new = e_a - max(f, 0.0) / k
+        # A critically damped tracking observer (position, rate) on ŝ: a differentiated ŝ
+        # would carry the force noise divided by Ts straight into the feed-forward.
+        w = 2.0 * math.pi * g.surface_filter_hz
+        innov = s_new - self.s_obs
+        self.s_obs += (self.v_s + 2.0 * w * innov) * self.dt
+        self.v_s += w * w * innov * self.dt
+        self.s_hat = s_new
+        target = s_new + self.v_s * g.delay_s + fd / k
+        rate = g.bandwidth_rad_s * (target - self.e) + self.v_s + fd_rate / k
+        rate = min(max(rate, -g.max_rate_m_per_s), g.max_rate_m_per_s)
+        e = self.e + rate * self.dt
+        if not math.isfinite(e):
+            self.faulted = True
+            self.fault_reason = "controller state became non-finite"
+            return self.e
+        self.e = e
+        return e
+
+
+CONTROLLERS = {
+    "constant-relative": lambda: ConstantImpedance(damping="relative"),
+    "constant-absolute": lambda: ConstantImpedance(damping="absolute"),
+    "abbifc": lambda: Abbifc(variant="eq29"),
+    "abbifc-eq26": lambda: Abbifc(variant="eq26"),
+    "adaptive": lambda: AdaptiveVariableImpedance(),
+    "polishcell": lambda: PolishcellController(),
+}
