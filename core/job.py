@@ -1,0 +1,266 @@
+"""The phases of a polishing job, tick by tick, shared by the simulator and the worker.
+
+``approach → contact → ramp → polish → retract → done`` (or ``failed``):
+
+approach
+    Free-space move from where the tool is to a standoff point above the first planned pose,
+    along the planned tool axis, at ``approach_speed_m_per_s``.
+contact
+    Guarded move along the tool axis at ``contact_speed_m_per_s`` (≤ 10 mm/s) until the
+    measured force passes ``contact_threshold_n``; past ``max_search_m`` without contact the
+    job fails.
+ramp
+    The force controller takes over at the contact offset (bumpless) and the desired force
+    rises from the force at contact to the recipe's along a half-cosine in ``ramp_s`` (zero
+    rate at both ends, so no step for the controller to overshoot on).
+polish
+    The planned trajectory runs, one sample a tick, the controller holding the force.
+retract
+    The desired force falls to zero in ``ramp_down_s``, then the tool withdraws
+    ``retract_m`` along the axis at ``retract_speed_m_per_s``.
+
+:class:`JobSequencer` owns none of the devices: each tick it takes the measured force and the
+actual TCP position and returns the commanded TCP position (orientation is the planned one)
+with the phase and the desired force. SI units, base frame; the controller is any
+:class:`core.control.ForceController`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from core.control import AxisInput, ForceController
+
+FloatArray = npt.NDArray[np.float64]
+
+PHASE_APPROACH = "approach"
+PHASE_CONTACT = "contact"
+PHASE_RAMP = "ramp"
+PHASE_POLISH = "polish"
+PHASE_RETRACT = "retract"
+PHASE_DONE = "done"
+PHASE_FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class JobRecipe:
+    """How a job presses and moves, SI units.
+
+    Attributes
+    ----------
+    force_n : float
+        Desired contact force in the polish phase.
+    contact_threshold_n : float
+        Force that ends the guarded contact move.
+    """
+
+    force_n: float
+    contact_threshold_n: float = 1.5
+    approach_speed_m_per_s: float = 0.05
+    standoff_m: float = 0.005
+    contact_speed_m_per_s: float = 0.008
+    max_search_m: float = 0.03
+    ramp_s: float = 1.0
+    ramp_down_s: float = 0.5
+    retract_m: float = 0.02
+    retract_speed_m_per_s: float = 0.02
+
+    def validate(self) -> list[str]:
+        errors = []
+        for name in (
+            "force_n",
+            "contact_threshold_n",
+            "approach_speed_m_per_s",
+            "contact_speed_m_per_s",
+            "max_search_m",
+            "ramp_s",
+            "ramp_down_s",
+            "retract_speed_m_per_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                errors.append(f"{name}: must be positive and finite (got {value})")
+        for name in ("standoff_m", "retract_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                errors.append(f"{name}: must be ≥ 0 and finite (got {value})")
+        if self.contact_speed_m_per_s > 0.010:
+            errors.append(
+                f"contact_speed_m_per_s: at most 0.010 m/s for a guarded contact "
+                f"(got {self.contact_speed_m_per_s:g})"
+            )
+        if not errors and self.contact_threshold_n >= self.force_n:
+            errors.append(
+                f"contact_threshold_n: {self.contact_threshold_n:g} N must be below force_n "
+                f"{self.force_n:g} N"
+            )
+        return errors
+
+
+@dataclass
+class JobCommand:
+    """What the sequencer wants this tick (one instance, reused)."""
+
+    p_cmd_m: FloatArray
+    phase: str
+    force_desired_n: float
+    index: int
+    offset_m: float
+    fault: str = ""
+
+
+class JobSequencer:
+    """Runs one job over a planned trajectory sampled at the control rate.
+
+    Parameters
+    ----------
+    p_ref_m : array, shape (m, 3)
+        Planned TCP positions, one per control tick.
+    axis : array, shape (m, 3)
+        Planned tool axes (unit, into the surface).
+    sample_time_s : float
+    recipe : JobRecipe
+    controller : ForceController
+    p_start_m : array, shape (3,)
+        Where the tool is when the job starts.
+    """
+
+    def __init__(
+        self,
+        p_ref_m: FloatArray,
+        axis: FloatArray,
+        sample_time_s: float,
+        recipe: JobRecipe,
+        controller: ForceController,
+        p_start_m: FloatArray,
+    ) -> None:
+        errors = recipe.validate()
+        if errors:
+            raise ValueError("; ".join(errors))
+        p = np.asarray(p_ref_m, dtype=np.float64)
+        a = np.asarray(axis, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or a.shape != p.shape or p.shape[0] < 2:
+            raise ValueError(
+                f"p_ref_m and axis must have shape (m ≥ 2, 3), got {p.shape}, {a.shape}"
+            )
+        if not (np.isfinite(p).all() and np.isfinite(a).all()):
+            raise ValueError("p_ref_m and axis must be finite")
+        self.p_ref = p
+        self.axis = a / np.linalg.norm(a, axis=1, keepdims=True)
+        # The reference's own rate along its tool axis: what ABBIFC's corrector feeds forward.
+        dp = np.diff(p, axis=0, append=p[-1:])
+        self.ref_rate = np.einsum("ij,ij->i", dp, self.axis) / sample_time_s
+        self.dt = sample_time_s
+        self.recipe = recipe
+        self.ctrl = controller
+        self.inp = AxisInput()
+        self.phase = PHASE_APPROACH
+        self.k = 0
+        self.offset = -recipe.standoff_m
+        self.phase_time = 0.0
+        self.fd = 0.0
+        self.f_start = 0.0
+        self.retract_from = 0.0
+        self.start = np.asarray(p_start_m, dtype=np.float64).copy()
+        self.standoff = p[0] - recipe.standoff_m * self.axis[0]
+        self.cmd = JobCommand(self.start.copy(), self.phase, 0.0, 0, self.offset)
+
+    @property
+    def finished(self) -> bool:
+        return self.phase in (PHASE_DONE, PHASE_FAILED)
+
+    def _enter(self, phase: str) -> None:
+        self.phase = phase
+        self.phase_time = 0.0
+
+    def _fail(self, reason: str) -> JobCommand:
+        self._enter(PHASE_FAILED)
+        self.cmd.fault = reason
+        self.cmd.phase = PHASE_FAILED
+        return self.cmd
+
+    def step(self, force_measured_n: float, p_actual_m: FloatArray) -> JobCommand:
+        """One tick: measured force (N, compressive positive) and actual TCP position (m)."""
+        r = self.recipe
+        cmd = self.cmd
+        if self.finished:
+            return cmd
+        if not (math.isfinite(force_measured_n) and np.isfinite(p_actual_m).all()):
+            return self._fail("non-finite force or position")
+        self.phase_time += self.dt
+        axis = self.axis[self.k]
+        ref = self.p_ref[self.k]
+        if self.phase == PHASE_APPROACH:
+            to_go = self.standoff - cmd.p_cmd_m
+            dist = float(np.linalg.norm(to_go))
+            step = r.approach_speed_m_per_s * self.dt
+            if dist <= step:
+                cmd.p_cmd_m[:] = self.standoff
+                self._enter(PHASE_CONTACT)
+            else:
+                cmd.p_cmd_m += to_go * (step / dist)
+            if force_measured_n > r.contact_threshold_n:
+                return self._fail("contact during the free-space approach")
+        elif self.phase == PHASE_CONTACT:
+            if force_measured_n > r.contact_threshold_n:
+                actual_offset = float(np.dot(p_actual_m - ref, axis))
+                self.ctrl.reset(self.dt, actual_offset)
+                self.offset = actual_offset
+                self.f_start = force_measured_n
+                self._enter(PHASE_RAMP)
+            else:
+                self.offset += r.contact_speed_m_per_s * self.dt
+                if self.offset > r.max_search_m:
+                    return self._fail(f"no contact within {r.max_search_m * 1e3:.0f} mm")
+        if self.phase in (PHASE_RAMP, PHASE_POLISH) or (
+            self.phase == PHASE_RETRACT and self.phase_time <= r.ramp_down_s
+        ):
+            if self.phase == PHASE_RAMP:
+                x = min(self.phase_time / r.ramp_s, 1.0)
+                self.fd = self.f_start + (r.force_n - self.f_start) * 0.5 * (
+                    1 - math.cos(math.pi * x)
+                )
+            elif self.phase == PHASE_POLISH:
+                self.fd = r.force_n
+            else:
+                x = min(self.phase_time / r.ramp_down_s, 1.0)
+                self.fd = r.force_n * 0.5 * (1 + math.cos(math.pi * x))
+            inp = self.inp
+            inp.force_measured_n = force_measured_n
+            inp.force_desired_n = self.fd
+            inp.ref_velocity_m_per_s = (
+                float(self.ref_rate[self.k]) if self.phase == PHASE_POLISH else 0.0
+            )
+            inp.actual_offset_m = float(np.dot(p_actual_m - ref, axis))
+            self.offset = self.ctrl.step(inp)
+            if self.ctrl.faulted:
+                return self._fail(f"controller: {self.ctrl.fault_reason}")
+            if self.phase == PHASE_RAMP and self.phase_time >= r.ramp_s:
+                self._enter(PHASE_POLISH)
+            elif self.phase == PHASE_POLISH:
+                if self.k + 1 >= self.p_ref.shape[0]:
+                    self.retract_from = self.offset
+                    self._enter(PHASE_RETRACT)
+                else:
+                    self.k += 1
+        elif self.phase == PHASE_RETRACT:
+            self.fd = 0.0
+            self.offset -= r.retract_speed_m_per_s * self.dt
+            if self.offset <= self.retract_from - r.retract_m:
+                self._enter(PHASE_DONE)
+        if self.phase != PHASE_APPROACH:
+            # Entering contact this tick lands exactly on the standoff point, offset -standoff.
+            cmd.p_cmd_m[:] = self.p_ref[self.k] + self.offset * self.axis[self.k]
+        cmd.phase = self.phase
+        cmd.force_desired_n = (
+            self.fd if self.phase in (PHASE_RAMP, PHASE_POLISH, PHASE_RETRACT) else 0.0
+        )
+        cmd.index = self.k
+        cmd.offset_m = self.offset
+        if not np.isfinite(cmd.p_cmd_m).all():
+            return self._fail("non-finite command")
+        return cmd

@@ -1,0 +1,108 @@
+"""Job phases over a flat spring surface: order, bumpless hand-over, guarded contact, faults."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from core import control as ctl
+from core import job
+
+DT = 0.002
+KE = 5000.0
+
+
+def straight_path(n: int = 1500, length_m: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """Along +x on the plane z = 0, tool axis pointing down (-z) into the material below."""
+    x = np.linspace(0.0, length_m, n)
+    p = np.c_[x, np.zeros(n), np.zeros(n)]
+    axis = np.tile([0.0, 0.0, -1.0], (n, 1))
+    return p, axis
+
+
+def run(
+    recipe: job.JobRecipe,
+    surface_z: float = 0.0,
+    start: tuple[float, float, float] = (0.0, 0.0, 0.05),
+    max_ticks: int = 20000,
+    nan_at: int | None = None,
+) -> tuple[job.JobSequencer, list[str], np.ndarray, np.ndarray]:
+    p, axis = straight_path()
+    seq = job.JobSequencer(p, axis, DT, recipe, ctl.PolishcellController(), np.array(start))
+    p_act = np.array(start, dtype=float)
+    phases: list[str] = []
+    forces: list[float] = []
+    offsets: list[float] = []
+    for tick in range(max_ticks):
+        depth = surface_z - p_act[2]  # material is below surface_z
+        f = KE * depth if depth > 0 else 0.0
+        if nan_at is not None and tick == nan_at:
+            f = math.nan
+        cmd = seq.step(f, p_act)
+        phases.append(cmd.phase)
+        forces.append(f)
+        offsets.append(cmd.offset_m)
+        p_act = cmd.p_cmd_m.copy()  # ideal robot
+        if seq.finished:
+            break
+    return seq, phases, np.array(forces), np.array(offsets)
+
+
+def test_phases_run_in_order_and_finish() -> None:
+    seq, phases, forces, _ = run(job.JobRecipe(force_n=10.0))
+    assert seq.phase == job.PHASE_DONE, seq.cmd.fault
+    order = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
+    assert order == ["approach", "contact", "ramp", "polish", "retract", "done"]
+    polish = np.array([p == "polish" for p in phases])
+    assert abs(forces[polish][-500:] - 10.0).max() < 0.05
+    assert forces[-1] == 0.0  # retracted: out of contact
+
+
+def test_guarded_contact_is_slow_and_bumpless() -> None:
+    recipe = job.JobRecipe(force_n=10.0, contact_speed_m_per_s=0.008)
+    _, phases, forces, offsets = run(recipe)
+    contact = [i for i, p in enumerate(phases) if p == "contact"]
+    steps = np.diff(offsets[contact])
+    assert steps.max() <= 0.008 * DT + 1e-12
+    first_ramp = phases.index("ramp")
+    # The controller starts where the contact move stopped: no jump in the command.
+    assert abs(offsets[first_ramp] - offsets[first_ramp - 1]) < 0.008 * DT * 2
+    # The contact transient stays within 5 % of the force even at 8 mm/s into 5000 N/m.
+    assert forces[: phases.index("polish")].max() <= 10.5
+
+
+def test_no_contact_fails_with_a_reason() -> None:
+    seq, phases, _, _ = run(job.JobRecipe(force_n=10.0, max_search_m=0.01), surface_z=-0.05)
+    assert seq.phase == job.PHASE_FAILED
+    assert "no contact within 10 mm" in seq.cmd.fault
+    assert "polish" not in phases
+
+
+def test_a_non_finite_force_fails_the_job_and_stops() -> None:
+    seq, _, _, _ = run(job.JobRecipe(force_n=10.0), nan_at=3000)
+    assert seq.phase == job.PHASE_FAILED
+    assert "non-finite" in seq.cmd.fault
+    held = seq.cmd.p_cmd_m.copy()
+    seq.step(5.0, held)  # nothing resumes by itself
+    assert seq.phase == job.PHASE_FAILED
+    np.testing.assert_array_equal(seq.cmd.p_cmd_m, held)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"force_n": 0.0}, "force_n"),
+        ({"force_n": 10.0, "contact_speed_m_per_s": 0.05}, "contact_speed_m_per_s"),
+        ({"force_n": 10.0, "contact_threshold_n": 12.0}, "contact_threshold_n"),
+        ({"force_n": 10.0, "retract_m": -1.0}, "retract_m"),
+        ({"force_n": 10.0, "ramp_s": math.nan}, "ramp_s"),
+    ],
+)
+def test_bad_recipes_are_refused_by_name(kwargs: dict[str, float], match: str) -> None:
+    p, axis = straight_path()
+    with pytest.raises(ValueError, match=match):
+        job.JobSequencer(
+            p, axis, DT, job.JobRecipe(**kwargs), ctl.PolishcellController(), np.zeros(3)
+        )
