@@ -367,8 +367,9 @@ class PolishcellController:
     moving surface (``C·v`` for an impedance law) or a force ramp would leave.
 
     ``K̂`` starts at the top of the known range (``r ≤ 1``, stable but slow on soft parts) and
-    is identified from the contact itself by recursive least squares of ``F = K (e_a - s)`` over
-    firm-contact samples; the value used is the estimate times ``ke_margin``, within range.
+    is identified from the contact itself: least squares of ``F = K e_a + b`` over the ramp-up,
+    accepted once its standard error is below 10 %; the value used is the estimate times
+    ``ke_margin``, within range.
     Contact loss (``F_m ≤ 0``) makes ``e*`` lie ``F_d/K̂`` beyond the actual position, so the
     tool is pushed back onto the surface at the bounded rate.
     """
@@ -393,13 +394,12 @@ class PolishcellController:
         self._init_rls()
 
     def _init_rls(self) -> None:
-        # Least squares of F = K·e_a + b + c·t (e_a in mm, t in s since the first sample): the
-        # t term absorbs a surface drifting along the axis, which would otherwise read as a
-        # softer part (the offset moves while the force stays put).
+        # Least squares of F = K·e_a + b (e_a in mm) over the ramp-up: the sums of the normal
+        # equations, plain floats.
         self._n = 0
-        self._t = 0.0
-        self._sxx = self._sx1 = self._sxt = self._s11 = self._s1t = self._stt = 0.0
-        self._sxf = self._s1f = self._stf = self._sff = 0.0
+        self._n_ticks = 0  # the first tick has no desired-force rate yet
+        self._arrived = False
+        self._sxx = self._sx = self._s1 = self._sxf = self._sf = self._sff = 0.0
 
     def reset(self, sample_time_s: float, offset_m: float = 0.0) -> None:
         if not (math.isfinite(sample_time_s) and sample_time_s > 0):
@@ -420,53 +420,37 @@ class PolishcellController:
 
     def _update_stiffness(self, e_a: float, force_n: float, fd: float, fd_rate: float) -> None:
         g = self.gains
-        self._t += self.dt
-        # Only a changing desired force makes the depth move for a reason the model knows;
-        # light touches are mostly noise.
-        if fd_rate == 0.0 or force_n < 0.3 * max(fd, 1e-9):
+        self._n_ticks += 1
+        # Only the ramp-up, until the desired force stops rising and the force has reached 90 %
+        # of it, makes the depth move for a reason the model knows: later the offset drifts
+        # with the surface at a constant force and would read as a softer part. A surface
+        # drifting during the ramp-up biases the estimate by (drift)/(F_d/K_e); the loop
+        # tolerates K̂ down to about K_e/4 (see the class docstring), so that bias is survivable
+        # where a drift term in the fit is not (it is confounded with the stiffness whenever
+        # the depth grows steadily).
+        if self._n_ticks > 1 and fd_rate <= 0.0 and force_n >= 0.9 * fd:
+            self._arrived = True
+        if self._arrived or force_n < 0.1 * max(fd, 1e-9):
             return
-        x, t = e_a * 1e3, self._t
+        x = e_a * 1e3
         self._sxx += x * x
-        self._sx1 += x
-        self._sxt += x * t
-        self._s11 += 1.0
-        self._s1t += t
-        self._stt += t * t
+        self._sx += x
+        self._s1 += 1.0
         self._sxf += x * force_n
-        self._s1f += force_n
-        self._stf += t * force_n
+        self._sf += force_n
         self._sff += force_n * force_n
         self._n += 1
         if self._n < 50:
             return
-        # Cramer's rule on the 3x3 normal equations: the slope is K in N/mm.
-        a, b, c = self._sxx, self._sx1, self._sxt
-        d, e_, f = self._s11, self._s1t, self._stt
-        det = a * (d * f - e_ * e_) - b * (b * f - e_ * c) + c * (b * e_ - d * c)
-        if not (math.isfinite(det) and abs(det) > 1e-300):
+        det = self._sxx * self._s1 - self._sx * self._sx
+        if not (math.isfinite(det) and det > 0):
             return
-        num = (
-            self._sxf * (d * f - e_ * e_)
-            - b * (self._s1f * f - e_ * self._stf)
-            + c * (self._s1f * e_ - d * self._stf)
-        )
-        slope = num / det  # N/mm
+        slope = (self._sxf * self._s1 - self._sx * self._sf) / det  # N/mm
+        intercept = (self._sxx * self._sf - self._sx * self._sxf) / det
         # Trust the slope only once its standard error is below 10 %: early in the ramp the
-        # force is a few noise widths and the slope can come out anywhere, and an estimate
-        # below K_e / 2 would destabilise the loop.
-        theta1 = (
-            a * (self._s1f * f - e_ * self._stf)
-            - self._sxf * (b * f - e_ * c)
-            + c * (b * self._stf - self._s1f * c)
-        ) / det
-        theta2 = (
-            a * (d * self._stf - e_ * self._s1f)
-            - b * (b * self._stf - e_ * self._s1f)
-            + self._sxf * (b * e_ - d * c)
-        ) / det
-        sse = self._sff - slope * self._sxf - theta1 * self._s1f - theta2 * self._stf
-        var_f = max(sse, 0.0) / (self._n - 3)
-        var_slope = var_f * (d * f - e_ * e_) / det
+        # force is a few noise widths and the slope can come out anywhere.
+        sse = self._sff - slope * self._sxf - intercept * self._sf
+        var_slope = max(sse, 0.0) / (self._n - 2) * self._s1 / det
         if not (math.isfinite(slope) and slope > 0 and var_slope < (0.1 * slope) ** 2):
             return
         self.ke_hat = min(max(slope * 1e3 * g.ke_margin, g.ke_min_n_per_m), g.ke_max_n_per_m)
@@ -492,11 +476,17 @@ class PolishcellController:
         k = self.ke_hat
         s_new = e_a - max(f, 0.0) / k
         # A critically damped tracking observer (position, rate) on ŝ: a differentiated ŝ
-        # would carry the force noise divided by Ts straight into the feed-forward.
-        w = 2.0 * math.pi * g.surface_filter_hz
-        innov = s_new - self.s_obs
-        self.s_obs += (self.v_s + 2.0 * w * innov) * self.dt
-        self.v_s += w * w * innov * self.dt
+        # would carry the force noise divided by Ts straight into the feed-forward. Out of
+        # firm contact the surface is not observable (ŝ would follow the tool itself), so the
+        # observer restarts from ŝ and forgets its rate.
+        if f > 0.2 * fd and f > 0.0:
+            w = 2.0 * math.pi * g.surface_filter_hz
+            innov = s_new - self.s_obs
+            self.s_obs += (self.v_s + 2.0 * w * innov) * self.dt
+            self.v_s += w * w * innov * self.dt
+        else:
+            self.s_obs = s_new
+            self.v_s = 0.0
         self.s_hat = s_new
         target = s_new + self.v_s * g.delay_s + fd / k
         rate = g.bandwidth_rad_s * (target - self.e) + self.v_s + fd_rate / k

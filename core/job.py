@@ -12,7 +12,9 @@ contact
 ramp
     The force controller takes over at the contact offset (bumpless) and the desired force
     rises from the force at contact to the recipe's along a half-cosine in ``ramp_s`` (zero
-    rate at both ends, so no step for the controller to overshoot on).
+    rate at both ends, so no step for the controller to overshoot on). The tool does not move
+    on until the force is within ``ramp_tolerance`` of the desired (on a soft part the depth
+    takes longer than the ramp); past ``ramp_timeout_s`` the job fails.
 polish
     The planned trajectory runs, one sample a tick, the controller holding the force.
 retract
@@ -55,16 +57,21 @@ class JobRecipe:
     force_n : float
         Desired contact force in the polish phase.
     contact_threshold_n : float
-        Force that ends the guarded contact move.
+        Force that ends the guarded contact move, once it has held ``contact_confirm_s``: one
+        noisy reading over the threshold is not a contact (3σ of 0.5 N noise is crossed every
+        few hundred ticks, three ticks running about once in 10⁹).
     """
 
     force_n: float
     contact_threshold_n: float = 1.5
+    contact_confirm_s: float = 0.006
     approach_speed_m_per_s: float = 0.05
     standoff_m: float = 0.005
     contact_speed_m_per_s: float = 0.008
     max_search_m: float = 0.03
     ramp_s: float = 1.0
+    ramp_tolerance: float = 0.05
+    ramp_timeout_s: float = 10.0
     ramp_down_s: float = 0.5
     retract_m: float = 0.02
     retract_speed_m_per_s: float = 0.02
@@ -78,7 +85,10 @@ class JobRecipe:
             "contact_speed_m_per_s",
             "max_search_m",
             "ramp_s",
+            "ramp_tolerance",
+            "ramp_timeout_s",
             "ramp_down_s",
+            "contact_confirm_s",
             "retract_speed_m_per_s",
         ):
             value = getattr(self, name)
@@ -160,14 +170,45 @@ class JobSequencer:
         self.inp = AxisInput()
         self.phase = PHASE_APPROACH
         self.k = 0
+        self.j = 0  # the planned sample nearest the actual tool (it trails k by the servo lag)
         self.offset = -recipe.standoff_m
         self.phase_time = 0.0
         self.fd = 0.0
         self.f_start = 0.0
         self.retract_from = 0.0
+        self.above_s = 0.0
         self.start = np.asarray(p_start_m, dtype=np.float64).copy()
         self.standoff = p[0] - recipe.standoff_m * self.axis[0]
         self.cmd = JobCommand(self.start.copy(), self.phase, 0.0, 0, self.offset)
+
+    def track(self, p_actual_m: FloatArray) -> int:
+        """Advance and return ``j``: the planned sample whose tool line passes nearest the tool.
+
+        The robot trails the command by its servo delay: on a path whose tool axis is not
+        square to the motion, comparing the tool with sample ``k`` would read that lag as an
+        offset along the axis. The distance is measured square to each sample's axis (to the
+        line ``p_j + t·a_j``), because the tool sits deliberately off the path along the axis
+        and on an oblique axis the plain nearest point would be the wrong sample. ``j`` only
+        moves forward, a few samples a tick at most.
+        """
+        p = self.p_ref
+        a = self.axis
+        j = self.j
+        d = p_actual_m - p[j]
+        dist = float(np.dot(d, d) - np.dot(d, a[j]) ** 2)
+        while j < self.k:
+            d = p_actual_m - p[j + 1]
+            dist_next = float(np.dot(d, d) - np.dot(d, a[j + 1]) ** 2)
+            if dist_next > dist:
+                break
+            j, dist = j + 1, dist_next
+        self.j = j
+        return j
+
+    def actual_offset(self, p_actual_m: FloatArray) -> float:
+        """The actual tool's offset along the tool axis from the plan where it really is, m."""
+        j = self.track(p_actual_m)
+        return float(np.dot(p_actual_m - self.p_ref[j], self.axis[j]))
 
     @property
     def finished(self) -> bool:
@@ -192,8 +233,6 @@ class JobSequencer:
         if not (math.isfinite(force_measured_n) and np.isfinite(p_actual_m).all()):
             return self._fail("non-finite force or position")
         self.phase_time += self.dt
-        axis = self.axis[self.k]
-        ref = self.p_ref[self.k]
         if self.phase == PHASE_APPROACH:
             to_go = self.standoff - cmd.p_cmd_m
             dist = float(np.linalg.norm(to_go))
@@ -206,8 +245,11 @@ class JobSequencer:
             if force_measured_n > r.contact_threshold_n:
                 return self._fail("contact during the free-space approach")
         elif self.phase == PHASE_CONTACT:
-            if force_measured_n > r.contact_threshold_n:
-                actual_offset = float(np.dot(p_actual_m - ref, axis))
+            self.above_s = (
+                self.above_s + self.dt if force_measured_n > r.contact_threshold_n else 0.0
+            )
+            if self.above_s >= r.contact_confirm_s - 1e-12:
+                actual_offset = self.actual_offset(p_actual_m)
                 self.ctrl.reset(self.dt, actual_offset)
                 self.offset = actual_offset
                 self.f_start = force_measured_n
@@ -235,12 +277,19 @@ class JobSequencer:
             inp.ref_velocity_m_per_s = (
                 float(self.ref_rate[self.k]) if self.phase == PHASE_POLISH else 0.0
             )
-            inp.actual_offset_m = float(np.dot(p_actual_m - ref, axis))
+            inp.actual_offset_m = self.actual_offset(p_actual_m)
             self.offset = self.ctrl.step(inp)
             if self.ctrl.faulted:
                 return self._fail(f"controller: {self.ctrl.fault_reason}")
             if self.phase == PHASE_RAMP and self.phase_time >= r.ramp_s:
-                self._enter(PHASE_POLISH)
+                if abs(force_measured_n - r.force_n) <= r.ramp_tolerance * r.force_n:
+                    self._enter(PHASE_POLISH)
+                elif self.phase_time >= r.ramp_timeout_s:
+                    return self._fail(
+                        f"force {force_measured_n:.1f} N not within "
+                        f"{r.ramp_tolerance * 100:.0f} % of {r.force_n:g} N after "
+                        f"{r.ramp_timeout_s:g} s"
+                    )
             elif self.phase == PHASE_POLISH:
                 if self.k + 1 >= self.p_ref.shape[0]:
                     self.retract_from = self.offset
