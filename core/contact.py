@@ -908,12 +908,17 @@ class SurfaceAlongPath:
         axis_base: npt.ArrayLike,
         *,
         back_off_m: float = 0.1,
+        ray_spacing_m: float = 1e-3,
     ) -> SurfaceAlongPath:
         """From a triangle mesh of the workpiece, by trimesh's vectorised ray casting.
 
-        One ray per sample, from ``p_k - back_off_m·a_k`` along ``a_k``; the first face hit is
-        the surface. ``back_off_m`` must exceed the deepest any planned point lies inside the
-        material (a ray that starts inside a closed mesh first hits its far side), and the
+        Rays from ``p_k - back_off_m·a_k`` along ``a_k``; the first face hit is the surface.
+        One ray every ``ray_spacing_m`` of path (and at both ends), linear in between: a
+        500 Hz trajectory samples far more densely than any mesh is faceted. Only the faces
+        whose bounding boxes meet the rays' box are indexed: building trimesh's ray index
+        costs more than casting the rays (0.37 s of 0.46 s for 5,000 rays on 100,000 faces),
+        and a path touches a narrow strip of the part. ``back_off_m`` must exceed the deepest
+        any planned point lies inside the material (a ray that starts inside a closed mesh first hits its far side), and the
         mesh's faces need not be oriented. The depth is exact for the mesh, so it differs
         from the surface the mesh approximates by its discretisation error.
 
@@ -928,7 +933,10 @@ class SurfaceAlongPath:
         t_s, p_base_m, axis_base
             As for :meth:`from_surface`.
         back_off_m : float
-            How far behind each reference point the rays start, m.
+            How far behind each reference point the rays start, m; the rays are
+            ``2·back_off_m`` long.
+        ray_spacing_m : float
+            Largest path distance between two rays, m.
 
         Raises
         ------
@@ -951,26 +959,43 @@ class SurfaceAlongPath:
                 f"mesh_faces must index mesh_vertices (0 … {vertices.shape[0] - 1}), "
                 f"got {faces.min()} … {faces.max()}"
             )
+        message = positive_number_error("ray_spacing_m", ray_spacing_m)
+        if message is not None:
+            raise ValueError(message)
         t, p, a = _path_arrays(t_s, p_base_m, axis_base)
         trimesh = _import_trimesh()
-        # process=False: merging or dropping vertices would change nothing the rays see.
-        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-        origins = p - back_off_m * a
-        locations, index_ray, _ = mesh.ray.intersects_location(
-            ray_origins=origins, ray_directions=a, multiple_hits=False
-        )
-        locations = np.asarray(locations, dtype=np.float64).reshape(-1, 3)
-        index_ray = np.asarray(index_ray, dtype=np.int64)
-        depth = np.full(t.shape[0], np.nan)
-        along = np.einsum("ij,ij->i", locations - origins[index_ray], a[index_ray])
-        depth[index_ray] = along - back_off_m
-        missed = np.isnan(depth)
+        # Rays where the path has moved ray_spacing_m since the last one, and at both ends.
+        travelled = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+        cells = np.floor(travelled / ray_spacing_m)
+        keep = np.flatnonzero(np.diff(cells, prepend=-1.0) > 0)
+        keep = np.union1d(keep, [0, t.shape[0] - 1])
+        origins = p[keep] - back_off_m * a[keep]
+        ends = p[keep] + back_off_m * a[keep]
+        lo = np.minimum(origins, ends).min(axis=0)
+        hi = np.maximum(origins, ends).max(axis=0)
+        tri = vertices[faces]
+        near = np.all((tri.max(axis=1) >= lo) & (tri.min(axis=1) <= hi), axis=1)
+        depth_keep = np.full(keep.shape[0], np.nan)
+        if near.any():
+            # process=False: merging or dropping vertices would change nothing the rays see.
+            mesh = trimesh.Trimesh(vertices=vertices, faces=faces[near], process=False)
+            locations, index_ray, _ = mesh.ray.intersects_location(
+                ray_origins=origins, ray_directions=a[keep], multiple_hits=False
+            )
+            locations = np.asarray(locations, dtype=np.float64).reshape(-1, 3)
+            index_ray = np.asarray(index_ray, dtype=np.int64)
+            along = np.einsum("ij,ij->i", locations - origins[index_ray], a[keep][index_ray])
+            depth_keep[index_ray] = along - back_off_m
+            # A hit beyond the rays' far end lies outside the faces indexed: not a hit.
+            depth_keep[depth_keep > back_off_m] = np.nan
+        missed = np.isnan(depth_keep)
         if missed.any():
-            k = int(np.argmax(missed))
+            k = int(keep[int(np.argmax(missed))])
             raise ValueError(
                 f"p_base_m[{k}]: the ray along axis_base[{k}] misses the mesh "
-                f"({int(missed.sum())} of {t.shape[0]} samples miss)"
+                f"({int(missed.sum())} of {keep.shape[0]} rays miss)"
             )
+        depth = np.interp(np.arange(t.shape[0]), keep, depth_keep)
         return cls(t, depth)
 
     @overload

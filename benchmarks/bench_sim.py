@@ -1,0 +1,157 @@
+"""Simulation speed: controller step time, and a 10 s job at 500 Hz on a 100,000-triangle mesh.
+
+Prints a markdown table. Targets (issue 3): controller step ≤ 5 µs (median); the mesh job end
+to end ≤ 0.25 s, i.e. ≥ 40× real time. Medians of repeated runs, in one process; the machine
+is shared, so compare ratios within a run rather than numbers across runs.
+
+    .venv/bin/python benchmarks/bench_sim.py [--repeats N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from core import control as ctl
+from core.contact import SineSurface, SurfaceAlongPath
+from core.job import JobRecipe
+from core.planner import PlannerInput, PlannerOptions, plan_trajectory
+from core.poses import quat_from_two_vectors
+from drivers.sim.cell import CellConfig, run_job
+
+RATE_HZ = 500.0
+STEP_CALLS = 20_000
+GRID = 224  # 2·223² = 99,458 triangles
+
+
+def controller_step_us(name: str, repeats: int) -> float:
+    """Median time of one ``step`` call in µs, over ``repeats`` batches of STEP_CALLS."""
+    c = ctl.CONTROLLERS[name]()
+    c.reset(1.0 / RATE_HZ, 0.0)
+    rng = np.random.default_rng(0)
+    forces = (10.0 + rng.normal(0.0, 0.5, STEP_CALLS)).tolist()
+    inp = ctl.AxisInput(force_desired_n=10.0, actual_offset_m=0.002)
+    times = []
+    for _ in range(repeats):
+        c.reset(1.0 / RATE_HZ, 0.002)
+        t0 = time.perf_counter()
+        for f in forces:
+            inp.force_measured_n = f
+            c.step(inp)
+        times.append((time.perf_counter() - t0) / STEP_CALLS * 1e6)
+    return statistics.median(times)
+
+
+def sine_mesh(surface: SineSurface) -> tuple[np.ndarray, np.ndarray]:
+    """A height-field mesh of ``surface`` over 0.8 m × 0.4 m, GRID × GRID vertices."""
+    xs = np.linspace(-0.1, 0.7, GRID)
+    ys = np.linspace(-0.2, 0.2, GRID)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    z = surface.height(gx.ravel(), gy.ravel())
+    vertices = np.c_[gx.ravel(), gy.ravel(), z]
+    i, j = np.meshgrid(np.arange(GRID - 1), np.arange(GRID - 1), indexing="ij")
+    v00 = (i * GRID + j).ravel()
+    v10, v01, v11 = v00 + GRID, v00 + 1, v00 + GRID + 1
+    faces = np.concatenate([np.stack([v00, v10, v11], 1), np.stack([v00, v11, v01], 1)])
+    return vertices, faces
+
+
+def taught_points(surface: SineSurface, n: int = 31) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points along x on the surface, tool axis into it along the normal.
+
+    Dense enough (20 mm apart) that the planned curve stays within a few µm of the surface:
+    with 9 points over two wavelengths it would cut through it by ±4 mm.
+    """
+    x = np.linspace(0.0, 0.6, n)
+    y = np.zeros(n)
+    p = np.c_[x, y, surface.height(x, y)]
+    q = quat_from_two_vectors(np.tile([0.0, 0.0, 1.0], (n, 1)), -surface.normal(x, y))
+    return p, q
+
+
+def mesh_job(vertices: np.ndarray, faces: np.ndarray, surface: SineSurface) -> dict[str, float]:
+    """Plan, precompute the mesh along the path, run the job: seconds per stage."""
+    t0 = time.perf_counter()
+    p, q = taught_points(surface)
+    traj = plan_trajectory(
+        PlannerInput(
+            p,
+            q,
+            duration_s=10.0,
+            t_acc_s=1.0,
+            t_dec_s=1.0,
+            rate_hz=RATE_HZ,
+            options=PlannerOptions(fit="composite"),
+        )
+    )
+    t1 = time.perf_counter()
+    along = SurfaceAlongPath.from_mesh(
+        vertices, faces, traj.t_s, traj.p_base_m, traj.tool_axis_base
+    )
+    t2 = time.perf_counter()
+    result = run_job(
+        traj,
+        along.depth_m,
+        JobRecipe(force_n=10.0),
+        ctl.PolishcellController(),
+        CellConfig(ke_n_per_m=5000.0),
+        seed=1,
+    )
+    t3 = time.perf_counter()
+    assert result.outcome == "done", result.fault
+    return {
+        "plan": t1 - t0,
+        "mesh": t2 - t1,
+        "job": t3 - t2,
+        "total": t3 - t0,
+        "ticks": float(result.t_s.shape[0]),
+        "sim_s": float(result.t_s[-1]),
+        "rms": result.metrics["force_rms_error_n"],
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    args = parser.parse_args(argv)
+
+    print("# polishcell simulation benchmark\n")
+    print(f"- Python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}")
+    print(f"- medians of {args.repeats} runs\n")
+
+    print("## Controller step\n")
+    print("| controller | step µs (median) | target ≤ 5 µs |")
+    print("|---|---|---|")
+    for name in sorted(ctl.CONTROLLERS):
+        us = controller_step_us(name, args.repeats)
+        print(f"| {name} | {us:.2f} | {'PASS' if us <= 5.0 else 'FAIL'} |")
+
+    surface = SineSurface(z0_m=0.0, amplitude_m=0.03, wavelength_m=0.3)
+    vertices, faces = sine_mesh(surface)
+    mesh_job(vertices, faces, surface)  # warm-up: trimesh builds its ray index lazily
+    runs = [mesh_job(vertices, faces, surface) for _ in range(args.repeats)]
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    print(f"\n## 10 s job at 500 Hz on a {faces.shape[0]:,}-triangle mesh\n")
+    print("| stage | s (median) |")
+    print("|---|---|")
+    for stage in ("plan", "mesh", "job", "total"):
+        print(f"| {stage} | {med[stage]:.3f} |")
+    speed = med["sim_s"] / med["total"]
+    verdict = "PASS" if med["total"] <= 0.25 else "FAIL"
+    print(
+        f"\n{med['ticks']:.0f} ticks ({med['sim_s']:.1f} s simulated incl. approach and retract), "
+        f"{speed:.0f}× real time; target ≤ 0.25 s: **{verdict}**; "
+        f"force RMS error {med['rms']:.3f} N."
+    )
+
+
+if __name__ == "__main__":
+    main()
