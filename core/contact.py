@@ -918,8 +918,9 @@ class SurfaceAlongPath:
         whose bounding boxes meet the rays' box are indexed: building trimesh's ray index
         costs more than casting the rays (0.37 s of 0.46 s for 5,000 rays on 100,000 faces),
         and a path touches a narrow strip of the part. ``back_off_m`` must exceed the deepest
-        any planned point lies inside the material (a ray that starts inside a closed mesh first hits its far side), and the
-        mesh's faces need not be oriented. The depth is exact for the mesh, so it differs
+        any planned point lies inside the material (a ray that starts inside a closed mesh
+        first hits its far side), and the mesh's faces need not be oriented. The depth is exact
+        for the mesh, so it differs
         from the surface the mesh approximates by its discretisation error.
 
         Needs the optional packages ``trimesh`` and ``rtree`` (imported here only).
