@@ -240,9 +240,14 @@ class JobSequencer:
             if dist <= step:
                 cmd.p_cmd_m[:] = self.standoff
                 self._enter(PHASE_CONTACT)
+                self.above_s = 0.0
             else:
                 cmd.p_cmd_m += to_go * (step / dist)
-            if force_measured_n > r.contact_threshold_n:
+            # The same confirmation as the guarded contact: one noisy reading is not a contact.
+            self.above_s = (
+                self.above_s + self.dt if force_measured_n > r.contact_threshold_n else 0.0
+            )
+            if self.above_s >= r.contact_confirm_s - 1e-12:
                 return self._fail("contact during the free-space approach")
         elif self.phase == PHASE_CONTACT:
             self.above_s = (

@@ -445,7 +445,9 @@ def _geometry_warnings(
                 )
             )
     bend = np.linalg.norm(np.cross(d1, d2), axis=1)
-    radius = np.linalg.norm(d1, axis=1) ** 3 / np.where(bend > 0, bend, np.inf)
+    speed3 = np.linalg.norm(d1, axis=1) ** 3
+    # A straight stretch does not bend at all: its radius is infinite, not zero.
+    radius = np.where(bend > 1e-12 * speed3, speed3 / np.where(bend > 0, bend, 1.0), np.inf)
     k = int(np.argmin(radius))
     if radius[k] < opts.min_radius_warn_m:
         near = int(np.argmin(np.abs(fit.u_data - table.u[k])))

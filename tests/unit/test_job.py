@@ -106,3 +106,19 @@ def test_bad_recipes_are_refused_by_name(kwargs: dict[str, float], match: str) -
         job.JobSequencer(
             p, axis, DT, job.JobRecipe(**kwargs), ctl.PolishcellController(), np.zeros(3)
         )
+
+
+def test_one_noisy_reading_during_the_approach_is_not_a_contact() -> None:
+    """A single reading over the threshold in free space must not fail the job."""
+    p, axis = straight_path()
+    recipe = job.JobRecipe(force_n=10.0)
+    seq = job.JobSequencer(p, axis, DT, recipe, ctl.PolishcellController(), np.array([0, 0, 0.05]))
+    p_act = np.array([0.0, 0.0, 0.05])
+    cmd = seq.step(0.0, p_act)
+    cmd = seq.step(5.0, cmd.p_cmd_m.copy())  # a spike
+    cmd = seq.step(0.0, cmd.p_cmd_m.copy())
+    assert cmd.phase == job.PHASE_APPROACH
+    for _ in range(10):  # a real, lasting force in free space is a collision
+        cmd = seq.step(5.0, cmd.p_cmd_m.copy())
+    assert cmd.phase == job.PHASE_FAILED
+    assert "free-space approach" in seq.cmd.fault

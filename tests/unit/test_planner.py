@@ -651,3 +651,11 @@ def test_random_waypoints(seed: int, n: int, fit: str) -> None:
     np.testing.assert_allclose(at.p_base_m, p, rtol=0, atol=1e-9)
     assert (abs_dot(at.q_base_tcp, q) > 1 - 1e-12).all()
     assert "orientation_jump" not in codes(traj)  # neighbours are within 60°
+
+
+def test_straight_paths_do_not_warn_of_tight_curvature() -> None:
+    """A straight segment does not bend: its radius is infinite, not zero."""
+    p = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
+    traj = plan_trajectory(PlannerInput(p, q, v_max_m_per_s=0.05))
+    assert "tight_curvature" not in {w.code for w in traj.warnings}
