@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app import plan_command
+from app import compare_command, plan_command, simulate_command
 
 EXIT_USAGE = 2
 
@@ -30,6 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     plan_command.add_parser(sub)
+    simulate_command.add_parser(sub)
+    compare_command.add_parser(sub)
     return parser
 
 
@@ -39,7 +41,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except plan_command.UsageError as exc:
-        print(f"polishcell {args.command}: error: {exc}", file=sys.stderr)
+        # One line, whatever the message carries (a TOML or mesh reader's text may not be).
+        message = " ".join(str(exc).split())
+        print(f"polishcell {args.command}: error: {message}", file=sys.stderr)
         return EXIT_USAGE
 
 
