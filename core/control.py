@@ -311,7 +311,10 @@ class PolishcellGains:
     surface_filter_hz : float
         Corner frequency of the surface-velocity estimate (noise against lag).
     max_rate_m_per_s : float
-        Bound on the commanded offset rate.
+        Bound on the commanded offset rate: 50 mm/s, a fifth of a UR's jog limit, enough for
+        a soft part compressed by centimetres along a turning axis (20 mm/s was not, at
+        500 N/m and 50 N); on a stiff part the rate stays small because it scales with the
+        force error over K̂.
     """
 
     bandwidth_rad_s: float = 12.0
@@ -320,7 +323,7 @@ class PolishcellGains:
     ke_margin: float = 1.2
     delay_s: float = 0.034
     surface_filter_hz: float = 0.5
-    max_rate_m_per_s: float = 0.02
+    max_rate_m_per_s: float = 0.05
 
     def validate(self) -> list[str]:
         errors = []

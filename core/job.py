@@ -137,6 +137,12 @@ class JobSequencer:
     controller : ForceController
     p_start_m : array, shape (3,)
         Where the tool is when the job starts.
+    servo_lag_s : float
+        The robot's first-order servo lag, if known (the cell configuration's). A lag makes
+        the tool cut corners; on a path that turns about an axis square to the tool axis that
+        is a depth error the force loop would see only after the fact. The plan is run
+        through the lag once here and the command pre-compensated by what it predicts. A
+        pure transport delay only shifts the motion in time and needs nothing.
     """
 
     def __init__(
@@ -147,6 +153,7 @@ class JobSequencer:
         recipe: JobRecipe,
         controller: ForceController,
         p_start_m: FloatArray,
+        servo_lag_s: float = 0.0,
     ) -> None:
         errors = recipe.validate()
         if errors:
@@ -165,6 +172,9 @@ class JobSequencer:
         dp = np.diff(p, axis=0, append=p[-1:])
         self.ref_rate = np.einsum("ij,ij->i", dp, self.axis) / sample_time_s
         self.dt = sample_time_s
+        if not (math.isfinite(servo_lag_s) and servo_lag_s >= 0):
+            raise ValueError(f"servo_lag_s: must be ≥ 0 and finite (got {servo_lag_s})")
+        self.corner = _corner_cutting(p, self.axis, sample_time_s, servo_lag_s)
         self.recipe = recipe
         self.ctrl = controller
         self.inp = AxisInput()
@@ -181,34 +191,22 @@ class JobSequencer:
         self.standoff = p[0] - recipe.standoff_m * self.axis[0]
         self.cmd = JobCommand(self.start.copy(), self.phase, 0.0, 0, self.offset)
 
-    def track(self, p_actual_m: FloatArray) -> int:
-        """Advance and return ``j``: the planned sample whose tool line passes nearest the tool.
+    def track(self, p_actual_m: FloatArray) -> tuple[int, float]:
+        """Where the actual tool is along the plan: ``(j, f)``, ``j ≤ k`` (see
+        :func:`locate_on_plan`).
 
         The robot trails the command by its servo delay: on a path whose tool axis is not
         square to the motion, comparing the tool with sample ``k`` would read that lag as an
-        offset along the axis. The distance is measured square to each sample's axis (to the
-        line ``p_j + t·a_j``), because the tool sits deliberately off the path along the axis
-        and on an oblique axis the plain nearest point would be the wrong sample. ``j`` only
-        moves forward, a few samples a tick at most.
+        offset along the axis. ``j`` only moves forward.
         """
-        p = self.p_ref
-        a = self.axis
-        j = self.j
-        d = p_actual_m - p[j]
-        dist = float(np.dot(d, d) - np.dot(d, a[j]) ** 2)
-        while j < self.k:
-            d = p_actual_m - p[j + 1]
-            dist_next = float(np.dot(d, d) - np.dot(d, a[j + 1]) ** 2)
-            if dist_next > dist:
-                break
-            j, dist = j + 1, dist_next
+        j, f = locate_on_plan(self.p_ref, self.axis, p_actual_m, self.j, self.k)
         self.j = j
-        return j
+        return j, f
 
     def actual_offset(self, p_actual_m: FloatArray) -> float:
         """The actual tool's offset along the tool axis from the plan where it really is, m."""
-        j = self.track(p_actual_m)
-        return float(np.dot(p_actual_m - self.p_ref[j], self.axis[j]))
+        j, f = self.track(p_actual_m)
+        return offset_on_plan(self.p_ref, self.axis, p_actual_m, j, f)
 
     @property
     def finished(self) -> bool:
@@ -308,7 +306,9 @@ class JobSequencer:
                 self._enter(PHASE_DONE)
         if self.phase != PHASE_APPROACH:
             # Entering contact this tick lands exactly on the standoff point, offset -standoff.
-            cmd.p_cmd_m[:] = self.p_ref[self.k] + self.offset * self.axis[self.k]
+            # In polish the command is pre-compensated for the lag's corner cutting.
+            pre = self.corner[self.k] if self.phase == PHASE_POLISH else 0.0
+            cmd.p_cmd_m[:] = self.p_ref[self.k] + (self.offset - pre) * self.axis[self.k]
         cmd.phase = self.phase
         cmd.force_desired_n = (
             self.fd if self.phase in (PHASE_RAMP, PHASE_POLISH, PHASE_RETRACT) else 0.0
@@ -318,3 +318,72 @@ class JobSequencer:
         if not np.isfinite(cmd.p_cmd_m).all():
             return self._fail("non-finite command")
         return cmd
+
+
+def locate_on_plan(
+    p: FloatArray, axis: FloatArray, point: FloatArray, j: int, k_max: int
+) -> tuple[int, float]:
+    """Where ``point`` sits along the plan: sample ``j`` and fraction ``f`` towards ``j + 1``.
+
+    Finds the segment whose tool lines pass nearest the point, measured square to the axis,
+    moving forward from ``j`` up to ``k_max``; then the fraction along that segment, so that
+    offsets taken there are continuous (an integer sample would leave a sawtooth of half a
+    path step along an oblique axis: 70 µm at 70 mm/s and 500 Hz).
+    """
+    d = point - p[j]
+    dist = float(d @ d - (d @ axis[j]) ** 2)
+    while j < k_max:
+        d1 = point - p[j + 1]
+        dist1 = float(d1 @ d1 - (d1 @ axis[j + 1]) ** 2)
+        if dist1 > dist:
+            break
+        j, dist = j + 1, dist1
+    # The foot may lie on either side of sample j: take the segment it falls in.
+    if j > 0:
+        seg = p[j] - p[j - 1]
+        seg_perp = seg - (seg @ axis[j]) * axis[j]
+        d = point - p[j]
+        if float(d @ seg_perp) < 0.0:
+            j -= 1
+    if j >= p.shape[0] - 1:
+        return p.shape[0] - 1, 0.0
+    seg = p[j + 1] - p[j]
+    seg_perp = seg - (seg @ axis[j]) * axis[j]
+    den = float(seg_perp @ seg_perp)
+    if den <= 0.0:
+        return j, 0.0
+    d = point - p[j]
+    f = float(d @ seg_perp) / den
+    return j, min(max(f, 0.0), 1.0)
+
+
+def offset_on_plan(p: FloatArray, axis: FloatArray, point: FloatArray, j: int, f: float) -> float:
+    """Offset of ``point`` along the plan's tool axis at ``(j, f)``, m."""
+    if f == 0.0:
+        return float((point - p[j]) @ axis[j])
+    base = p[j] + f * (p[j + 1] - p[j])
+    a = axis[j] + f * (axis[j + 1] - axis[j])
+    return float((point - base) @ a / math.sqrt(float(a @ a)))
+
+
+def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) -> FloatArray:
+    """Depth error (m, (m,)) a first-order servo lag makes along the plan, per sample.
+
+    The plan run through the lag, ``q_k = α q_{k-1} + (1-α) p_k``, trails the plan and cuts
+    inside its turns; its offset along the plan's axis where it really is
+    (:func:`locate_on_plan`, as for the tool itself) is the error to pre-compensate.
+    """
+    n = p.shape[0]
+    if lag_s <= 0.0:
+        return np.zeros(n)
+    alpha = math.exp(-dt / lag_s)
+    q = np.empty_like(p)
+    q[0] = p[0]
+    for k in range(1, n):
+        q[k] = alpha * q[k - 1] + (1.0 - alpha) * p[k]
+    out = np.empty(n)
+    j = 0
+    for k in range(n):
+        j, f = locate_on_plan(p, axis, q[k], j, k)
+        out[k] = offset_on_plan(p, axis, q[k], j, f)
+    return out

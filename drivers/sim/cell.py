@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.control import ForceController
-from core.job import JobRecipe, JobSequencer
+from core.job import JobRecipe, JobSequencer, offset_on_plan
 from core.metrics import Telemetry, all_metrics
 from core.planner import Trajectory
 from core.poses import rotvec_from_quat
@@ -172,7 +172,15 @@ def run_job(
     p_ref = traj.p_base_m
     axis = traj.tool_axis_base
     p_start = p_ref[0] - (recipe.standoff_m + cell.approach_m) * axis[0]
-    seq = JobSequencer(p_ref, axis, dt, recipe, controller, p_start)
+    seq = JobSequencer(
+        p_ref,
+        axis,
+        dt,
+        recipe,
+        controller,
+        p_start,
+        servo_lag_s=0.0 if cell.ideal_robot else cell.lag_s,
+    )
     servo = ServoModel3D(dt, cell.delay_s, cell.lag_s, cell.ideal_robot)
     servo.reset(p_start)
     sensor = cell.sensor
@@ -203,8 +211,9 @@ def run_job(
         k = seq.k
         a_k = axis[k]
         # Physics where the tool really is: the planned sample nearest it, not the commanded one.
-        j = seq.track(p_act)
-        pen = float(np.dot(p_act - p_ref[j], axis[j])) - depth[j]
+        j, f = seq.track(p_act)
+        depth_here = depth[j] if f == 0.0 else depth[j] + f * (depth[j + 1] - depth[j])
+        pen = offset_on_plan(p_ref, axis, p_act, j, f) - depth_here
         if cell.surface_sine_amplitude_m:
             pen -= cell.surface_sine_amplitude_m * math.sin(2 * math.pi * cell.surface_sine_hz * t)
         f_true = 0.0

@@ -122,3 +122,27 @@ def test_one_noisy_reading_during_the_approach_is_not_a_contact() -> None:
         cmd = seq.step(5.0, cmd.p_cmd_m.copy())
     assert cmd.phase == job.PHASE_FAILED
     assert "free-space approach" in seq.cmd.fault
+
+
+def test_offset_on_an_oblique_axis_has_no_sawtooth() -> None:
+    """A point gliding along the plan at a fixed depth reads a constant offset between samples."""
+    n = 200
+    x = np.linspace(0.0, 0.05, n)
+    p = np.c_[x, np.zeros(n), -0.3 * x]  # descending path
+    tilt = np.array([0.3, 0.0, -1.0]) / np.linalg.norm([0.3, 0.0, -1.0])  # oblique to it
+    axis = np.tile(tilt, (n, 1))
+    offsets = []
+    j = 0
+    for s in np.linspace(0.001, 0.049, 997):  # many points between samples
+        point = np.array([s, 0.0, -0.3 * s]) + 0.002 * tilt
+        j, f = job.locate_on_plan(p, axis, point, j, n - 1)
+        offsets.append(job.offset_on_plan(p, axis, point, j, f))
+    assert np.ptp(offsets) < 1e-9
+    assert offsets[0] == pytest.approx(0.002, abs=1e-9)
+
+
+def test_no_lag_needs_no_corner_compensation() -> None:
+    p, axis = straight_path()
+    assert not job._corner_cutting(p, axis, DT, 0.0).any()
+    # A straight path is not cut either, whatever the lag.
+    assert abs(job._corner_cutting(p, axis, DT, 0.01)).max() < 1e-12
