@@ -30,6 +30,7 @@ with the phase and the desired force. SI units, base frame; the controller is an
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,6 +169,11 @@ class JobSequencer:
             raise ValueError("p_ref_m and axis must be finite")
         self.p_ref = p
         self.axis = a / np.linalg.norm(a, axis=1, keepdims=True)
+        # Plain-float copies for the per-tick geometry (see locate_on_plan).
+        self._p_list: list[list[float]] = p.tolist()
+        self._a_list: list[list[float]] = self.axis.tolist()
+        self._last_point: list[float] | None = None
+        self._last_f = 0.0
         # The reference's own rate along its tool axis: what ABBIFC's corrector feeds forward.
         dp = np.diff(p, axis=0, append=p[-1:])
         self.ref_rate = np.einsum("ij,ij->i", dp, self.axis) / sample_time_s
@@ -197,16 +203,19 @@ class JobSequencer:
 
         The robot trails the command by its servo delay: on a path whose tool axis is not
         square to the motion, comparing the tool with sample ``k`` would read that lag as an
-        offset along the axis. ``j`` only moves forward.
+        offset along the axis. ``j`` only moves forward. The simulator asks for the same
+        point the sequencer then steps with: the answer is kept for it.
         """
-        j, f = locate_on_plan(self.p_ref, self.axis, p_actual_m, self.j, self.k)
-        self.j = j
-        return j, f
+        point = p_actual_m.tolist()
+        if point != self._last_point:
+            self.j, self._last_f = locate_on_plan(self._p_list, self._a_list, point, self.j, self.k)
+            self._last_point = point
+        return self.j, self._last_f
 
     def actual_offset(self, p_actual_m: FloatArray) -> float:
         """The actual tool's offset along the tool axis from the plan where it really is, m."""
         j, f = self.track(p_actual_m)
-        return offset_on_plan(self.p_ref, self.axis, p_actual_m, j, f)
+        return offset_on_plan(self._p_list, self._a_list, p_actual_m.tolist(), j, f)
 
     @property
     def finished(self) -> bool:
@@ -321,49 +330,79 @@ class JobSequencer:
 
 
 def locate_on_plan(
-    p: FloatArray, axis: FloatArray, point: FloatArray, j: int, k_max: int
+    p: Sequence[Sequence[float]],
+    axis: Sequence[Sequence[float]],
+    point: Sequence[float],
+    j: int,
+    k_max: int,
 ) -> tuple[int, float]:
     """Where ``point`` sits along the plan: sample ``j`` and fraction ``f`` towards ``j + 1``.
 
     Finds the segment whose tool lines pass nearest the point, measured square to the axis,
     moving forward from ``j`` up to ``k_max``; then the fraction along that segment, so that
     offsets taken there are continuous (an integer sample would leave a sawtooth of half a
-    path step along an oblique axis: 70 µm at 70 mm/s and 500 Hz).
+    path step along an oblique axis: 70 µm at 70 mm/s and 500 Hz). Plain floats: it runs every
+    control tick, where numpy's per-call overhead on 3-vectors would dominate.
     """
-    d = point - p[j]
-    dist = float(d @ d - (d @ axis[j]) ** 2)
+    x, y, z = point[0], point[1], point[2]
+
+    def line_dist(i: int) -> float:
+        pi, ai = p[i], axis[i]
+        dx, dy, dz = x - pi[0], y - pi[1], z - pi[2]
+        along = dx * ai[0] + dy * ai[1] + dz * ai[2]
+        return dx * dx + dy * dy + dz * dz - along * along
+
+    dist = line_dist(j)
     while j < k_max:
-        d1 = point - p[j + 1]
-        dist1 = float(d1 @ d1 - (d1 @ axis[j + 1]) ** 2)
+        dist1 = line_dist(j + 1)
         if dist1 > dist:
             break
         j, dist = j + 1, dist1
+    n = len(p)
+
+    def fraction(i: int) -> float:
+        """Position of the point along segment i → i+1, square to axis i (unclipped)."""
+        pi, pn, ai = p[i], p[i + 1], axis[i]
+        sx, sy, sz = pn[0] - pi[0], pn[1] - pi[1], pn[2] - pi[2]
+        sa = sx * ai[0] + sy * ai[1] + sz * ai[2]
+        sx, sy, sz = sx - sa * ai[0], sy - sa * ai[1], sz - sa * ai[2]
+        den = sx * sx + sy * sy + sz * sz
+        if den <= 0.0:
+            return 0.0
+        return ((x - pi[0]) * sx + (y - pi[1]) * sy + (z - pi[2]) * sz) / den
+
     # The foot may lie on either side of sample j: take the segment it falls in.
-    if j > 0:
-        seg = p[j] - p[j - 1]
-        seg_perp = seg - (seg @ axis[j]) * axis[j]
-        d = point - p[j]
-        if float(d @ seg_perp) < 0.0:
-            j -= 1
-    if j >= p.shape[0] - 1:
-        return p.shape[0] - 1, 0.0
-    seg = p[j + 1] - p[j]
-    seg_perp = seg - (seg @ axis[j]) * axis[j]
-    den = float(seg_perp @ seg_perp)
-    if den <= 0.0:
-        return j, 0.0
-    d = point - p[j]
-    f = float(d @ seg_perp) / den
-    return j, min(max(f, 0.0), 1.0)
+    if j > 0 and fraction(j - 1) < 1.0 and (j >= n - 1 or fraction(j) < 0.0):
+        j -= 1
+    if j >= n - 1:
+        return n - 1, 0.0
+    return j, min(max(fraction(j), 0.0), 1.0)
 
 
-def offset_on_plan(p: FloatArray, axis: FloatArray, point: FloatArray, j: int, f: float) -> float:
+def offset_on_plan(
+    p: Sequence[Sequence[float]],
+    axis: Sequence[Sequence[float]],
+    point: Sequence[float],
+    j: int,
+    f: float,
+) -> float:
     """Offset of ``point`` along the plan's tool axis at ``(j, f)``, m."""
+    pj, aj = p[j], axis[j]
     if f == 0.0:
-        return float((point - p[j]) @ axis[j])
-    base = p[j] + f * (p[j + 1] - p[j])
-    a = axis[j] + f * (axis[j + 1] - axis[j])
-    return float((point - base) @ a / math.sqrt(float(a @ a)))
+        return (point[0] - pj[0]) * aj[0] + (point[1] - pj[1]) * aj[1] + (point[2] - pj[2]) * aj[2]
+    pn, an = p[j + 1], axis[j + 1]
+    bx, by, bz = (
+        pj[0] + f * (pn[0] - pj[0]),
+        pj[1] + f * (pn[1] - pj[1]),
+        pj[2] + f * (pn[2] - pj[2]),
+    )
+    ax, ay, az = (
+        aj[0] + f * (an[0] - aj[0]),
+        aj[1] + f * (an[1] - aj[1]),
+        aj[2] + f * (an[2] - aj[2]),
+    )
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    return ((point[0] - bx) * ax + (point[1] - by) * ay + (point[2] - bz) * az) / norm
 
 
 def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) -> FloatArray:
@@ -373,17 +412,18 @@ def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) ->
     inside its turns; its offset along the plan's axis where it really is
     (:func:`locate_on_plan`, as for the tool itself) is the error to pre-compensate.
     """
+    from scipy.signal import lfilter
+
     n = p.shape[0]
     if lag_s <= 0.0:
         return np.zeros(n)
     alpha = math.exp(-dt / lag_s)
-    q = np.empty_like(p)
-    q[0] = p[0]
-    for k in range(1, n):
-        q[k] = alpha * q[k - 1] + (1.0 - alpha) * p[k]
+    # q_k = α q_{k-1} + (1-α) p_k, started at rest on p_0.
+    q = lfilter([1.0 - alpha], [1.0, -alpha], p - p[0], axis=0) + p[0]
+    p_list, a_list, q_list = p.tolist(), axis.tolist(), q.tolist()
     out = np.empty(n)
     j = 0
     for k in range(n):
-        j, f = locate_on_plan(p, axis, q[k], j, k)
-        out[k] = offset_on_plan(p, axis, q[k], j, f)
+        j, f = locate_on_plan(p_list, a_list, q_list[k], j, k)
+        out[k] = offset_on_plan(p_list, a_list, q_list[k], j, f)
     return out

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.control import ForceController
-from core.job import JobRecipe, JobSequencer, offset_on_plan
+from core.job import JobRecipe, JobSequencer
 from core.metrics import Telemetry, all_metrics
 from core.planner import Trajectory
 from core.poses import rotvec_from_quat
@@ -213,7 +213,7 @@ def run_job(
         # Physics where the tool really is: the planned sample nearest it, not the commanded one.
         j, f = seq.track(p_act)
         depth_here = depth[j] if f == 0.0 else depth[j] + f * (depth[j + 1] - depth[j])
-        pen = offset_on_plan(p_ref, axis, p_act, j, f) - depth_here
+        pen = seq.actual_offset(p_act) - depth_here
         if cell.surface_sine_amplitude_m:
             pen -= cell.surface_sine_amplitude_m * math.sin(2 * math.pi * cell.surface_sine_hz * t)
         f_true = 0.0
