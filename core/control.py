@@ -82,6 +82,14 @@ def _finite(inp: AxisInput) -> bool:
     )
 
 
+def _check_reset(sample_time_s: float, offset_m: float) -> None:
+    """``reset`` runs before a job, not in the cycle: bad arguments raise."""
+    if not (math.isfinite(sample_time_s) and sample_time_s > 0):
+        raise ValueError(f"sample_time_s: must be positive and finite (got {sample_time_s})")
+    if not math.isfinite(offset_m):
+        raise ValueError(f"offset_m: must be finite (got {offset_m})")
+
+
 class _Admittance:
     """Shared state and integration: offset ``e``, its rate ``v``, fault latch."""
 
@@ -95,10 +103,7 @@ class _Admittance:
         self.v = 0.0
 
     def reset(self, sample_time_s: float, offset_m: float = 0.0) -> None:
-        if not (math.isfinite(sample_time_s) and sample_time_s > 0):
-            raise ValueError(f"sample_time_s: must be positive and finite (got {sample_time_s})")
-        if not math.isfinite(offset_m):
-            raise ValueError(f"offset_m: must be finite (got {offset_m})")
+        _check_reset(sample_time_s, offset_m)
         self.dt = sample_time_s
         self.e = offset_m
         self.v = 0.0
@@ -405,10 +410,7 @@ class PolishcellController:
         self._sxx = self._sx = self._s1 = self._sxf = self._sf = self._sff = 0.0
 
     def reset(self, sample_time_s: float, offset_m: float = 0.0) -> None:
-        if not (math.isfinite(sample_time_s) and sample_time_s > 0):
-            raise ValueError(f"sample_time_s: must be positive and finite (got {sample_time_s})")
-        if not math.isfinite(offset_m):
-            raise ValueError(f"offset_m: must be finite (got {offset_m})")
+        _check_reset(sample_time_s, offset_m)
         self.dt = sample_time_s
         self.e = offset_m
         self.ke_hat = self.gains.ke_max_n_per_m
