@@ -30,6 +30,8 @@ import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
+from core.profile import positive_number_error
+
 
 class AxisInput:
     """What a controller reads each tick; one instance is reused (no allocation per tick).
@@ -339,9 +341,9 @@ class PolishcellGains:
             "surface_filter_hz",
             "max_rate_m_per_s",
         ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                errors.append(f"{name}: must be positive and finite (got {value})")
+            message = positive_number_error(name, getattr(self, name))
+            if message is not None:
+                errors.append(message)
         if not (math.isfinite(self.delay_s) and self.delay_s >= 0):
             errors.append(f"delay_s: must be ≥ 0 (got {self.delay_s})")
         if not (math.isfinite(self.ke_margin) and self.ke_margin >= 1):

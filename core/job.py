@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.control import AxisInput, ForceController
+from core.profile import positive_number_error
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -92,9 +93,9 @@ class JobRecipe:
             "contact_confirm_s",
             "retract_speed_m_per_s",
         ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                errors.append(f"{name}: must be positive and finite (got {value})")
+            message = positive_number_error(name, getattr(self, name))
+            if message is not None:
+                errors.append(message)
         for name in ("standoff_m", "retract_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
