@@ -157,21 +157,10 @@ def _checked(config: ServoConfig) -> ServoConfig:
     return config
 
 
-class ServoModel:
-    """The servo along one coordinate (for example the depth along the tool axis), on floats.
+class _Servo:
+    """What both servo models share: the checked configuration and the delay-line indices."""
 
-    Parameters
-    ----------
-    sample_time_s, delay_s, lag_s, ideal
-        See :class:`ServoConfig`.
-
-    Raises
-    ------
-    ValueError
-        With the :meth:`ServoConfig.validate` messages joined by ``"; "``.
-    """
-
-    __slots__ = ("_alpha", "_buffer", "_config", "_gain", "_index", "_length", "_x")
+    __slots__ = ("_alpha", "_config", "_gain", "_index", "_length")
 
     def __init__(
         self,
@@ -184,14 +173,7 @@ class ServoModel:
         self._length = self._config.buffer_length
         self._alpha = self._config.alpha
         self._gain = 1.0 - self._alpha
-        # A Python list: one tick then touches no numpy scalar.
-        self._buffer = [0.0] * self._length
         self._index = 0
-        self._x = 0.0
-
-    @classmethod
-    def from_config(cls, config: ServoConfig) -> ServoModel:
-        return cls(config.sample_time_s, config.delay_s, config.lag_s, config.ideal)
 
     @property
     def config(self) -> ServoConfig:
@@ -208,6 +190,39 @@ class ServoModel:
     @property
     def effective_delay_s(self) -> float:
         return self._config.effective_delay_s
+
+
+class ServoModel(_Servo):
+    """The servo along one coordinate (for example the depth along the tool axis), on floats.
+
+    Parameters
+    ----------
+    sample_time_s, delay_s, lag_s, ideal
+        See :class:`ServoConfig`.
+
+    Raises
+    ------
+    ValueError
+        With the :meth:`ServoConfig.validate` messages joined by ``"; "``.
+    """
+
+    __slots__ = ("_buffer", "_x")
+
+    def __init__(
+        self,
+        sample_time_s: float,
+        delay_s: float = UR_SERVO_DELAY_S,
+        lag_s: float = UR_SERVO_LAG_S,
+        ideal: bool = False,
+    ) -> None:
+        super().__init__(sample_time_s, delay_s, lag_s, ideal)
+        # A Python list: one tick then touches no numpy scalar.
+        self._buffer = [0.0] * self._length
+        self._x = 0.0
+
+    @classmethod
+    def from_config(cls, config: ServoConfig) -> ServoModel:
+        return cls(config.sample_time_s, config.delay_s, config.lag_s, config.ideal)
 
     @property
     def x_actual(self) -> float:
@@ -239,14 +254,14 @@ class ServoModel:
         return x
 
 
-class ServoModel3D:
+class ServoModel3D(_Servo):
     """The same servo on positions, shape (3,), each coordinate independently.
 
     Parameters and behaviour as :class:`ServoModel`; ``reset`` and ``step`` take and return
     arrays of shape (3,) (``step`` returns a new array each tick).
     """
 
-    __slots__ = ("_alpha", "_buffer", "_config", "_gain", "_index", "_length", "_x")
+    __slots__ = ("_buffer", "_x")
 
     def __init__(
         self,
@@ -255,25 +270,9 @@ class ServoModel3D:
         lag_s: float = UR_SERVO_LAG_S,
         ideal: bool = False,
     ) -> None:
-        self._config = _checked(ServoConfig(sample_time_s, delay_s, lag_s, ideal))
-        self._length = self._config.buffer_length
-        self._alpha = self._config.alpha
-        self._gain = 1.0 - self._alpha
+        super().__init__(sample_time_s, delay_s, lag_s, ideal)
         self._buffer: FloatArray = np.zeros((self._length, 3))
-        self._index = 0
         self._x: FloatArray = np.zeros(3)
-
-    @property
-    def config(self) -> ServoConfig:
-        return self._config
-
-    @property
-    def delay_samples(self) -> int:
-        return self._config.delay_samples
-
-    @property
-    def effective_delay_s(self) -> float:
-        return self._config.effective_delay_s
 
     @property
     def x_actual(self) -> FloatArray:
