@@ -38,6 +38,10 @@ __all__ = ["FloatArray", "HexicProfile", "ProfileInput", "ProfileSample"]
 #: Peak acceleration of a hexic ramp is this factor times ``v_max / T_ramp`` (= 30/16).
 PEAK_ACCELERATION_FACTOR = 1.875
 
+#: Shortest acceleration or deceleration ramp accepted, s: far below any real one, far above
+#: where 30 v / t1⁵ overflows.
+MIN_RAMP_S = 1e-6
+
 # Relative slack for feasibility comparisons, so that a path that is exactly long enough (or a
 # ramp pair that exactly fills the duration) is not rejected because of one rounding error.
 _REL_TOL = 1e-12
@@ -173,6 +177,11 @@ class ProfileInput:
             messages.append(
                 "v_max_m_per_s, duration_s: give one of them (speed-based or time-based)"
             )
+        for name in ("t_acc_s", "t_dec_s"):
+            ramp = getattr(self, name)
+            if isinstance(ramp, float | int) and 0 < ramp < MIN_RAMP_S:
+                # The hexic's coefficient is 30 v / t1⁵: a ramp of 1e-300 s overflows it.
+                messages.append(f"{name}: must be at least {MIN_RAMP_S:g} s (got {ramp:g})")
         if self.t_acc_s is None:
             messages.append("t_acc_s: required (duration of the acceleration ramp in s)")
         if self.t_dec_s is None:

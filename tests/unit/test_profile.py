@@ -492,3 +492,11 @@ def test_constructor_rejects_inconsistent_fields() -> None:
         HexicProfile(length_m=0.6, v_max_m_per_s=0.1, t1_s=2.0, t2_s=1.0, t3_s=7.0)
     ok = HexicProfile(length_m=0.6, v_max_m_per_s=1.2 / 16.4, t1_s=1.8, t2_s=8.2, t3_s=10.0)
     assert ok == paper_profile()
+
+
+@pytest.mark.parametrize("field", ["t_acc_s", "t_dec_s"])
+def test_a_vanishing_ramp_is_refused_before_it_overflows(field: str) -> None:
+    kwargs = {"length_m": 0.6, "v_max_m_per_s": 0.05, "t_acc_s": 1.0, "t_dec_s": 1.0}
+    kwargs[field] = 5e-324
+    messages = ProfileInput(**kwargs).validate()
+    assert any(m.startswith(f"{field}: must be at least") for m in messages)
