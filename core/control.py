@@ -140,6 +140,13 @@ def _check_gains(**gains: float) -> None:
             raise ValueError(f"{name}: must be finite and ≥ 0 (got {value})")
 
 
+def _check_positive(**params: float) -> None:
+    for name, value in params.items():
+        message = positive_number_error(name, value)
+        if message is not None:
+            raise ValueError(message)
+
+
 class ConstantImpedance(_Admittance):
     """The paper's baseline, eq. 15, with fixed ``M_r, C_r, K_r``.
 
@@ -160,8 +167,7 @@ class ConstantImpedance(_Admittance):
     ) -> None:
         super().__init__()
         _check_gains(damping_n_s_per_m=damping_n_s_per_m, stiffness_n_per_m=stiffness_n_per_m)
-        if not (math.isfinite(mass_kg) and mass_kg > 0):
-            raise ValueError(f"mass_kg: must be positive (got {mass_kg})")
+        _check_positive(mass_kg=mass_kg)
         if damping not in ("relative", "absolute"):
             raise ValueError(f"damping: must be 'relative' or 'absolute' (got {damping!r})")
         self.m = mass_kg
@@ -211,9 +217,7 @@ class Abbifc(_Admittance):
             stiffness_max_n_per_m=stiffness_max_n_per_m,
             denominator_floor_n=denominator_floor_n,
         )
-        for name, value in (("mass_kg", mass_kg), ("ke_nominal_n_per_m", ke_nominal_n_per_m)):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be positive (got {value})")
+        _check_positive(mass_kg=mass_kg, ke_nominal_n_per_m=ke_nominal_n_per_m)
         if variant not in ("eq29", "eq26"):
             raise ValueError(f"variant: must be 'eq29' or 'eq26' (got {variant!r})")
         self.m = mass_kg
@@ -266,13 +270,9 @@ class AdaptiveVariableImpedance(_Admittance):
     ) -> None:
         super().__init__()
         _check_gains(sigma=sigma, min_damping_ratio=min_damping_ratio)
-        for name, value in (
-            ("mass_kg", mass_kg),
-            ("damping_n_s_per_m", damping_n_s_per_m),
-            ("epsilon_m_per_s", epsilon_m_per_s),
-        ):
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: must be positive (got {value})")
+        _check_positive(
+            mass_kg=mass_kg, damping_n_s_per_m=damping_n_s_per_m, epsilon_m_per_s=epsilon_m_per_s
+        )
         self.m = mass_kg
         self.c = damping_n_s_per_m
         self.sigma = sigma

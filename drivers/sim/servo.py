@@ -174,6 +174,11 @@ class _Servo:
         self._alpha = self._config.alpha
         self._gain = 1.0 - self._alpha
         self._index = 0
+        self._init_state()
+
+    def _init_state(self) -> None:
+        """The delay line and the actual position, in the subclass's representation."""
+        raise NotImplementedError
 
     @property
     def config(self) -> ServoConfig:
@@ -208,14 +213,7 @@ class ServoModel(_Servo):
 
     __slots__ = ("_buffer", "_x")
 
-    def __init__(
-        self,
-        sample_time_s: float,
-        delay_s: float = UR_SERVO_DELAY_S,
-        lag_s: float = UR_SERVO_LAG_S,
-        ideal: bool = False,
-    ) -> None:
-        super().__init__(sample_time_s, delay_s, lag_s, ideal)
+    def _init_state(self) -> None:
         # A Python list: one tick then touches no numpy scalar.
         self._buffer = [0.0] * self._length
         self._x = 0.0
@@ -263,14 +261,7 @@ class ServoModel3D(_Servo):
 
     __slots__ = ("_buffer", "_x")
 
-    def __init__(
-        self,
-        sample_time_s: float,
-        delay_s: float = UR_SERVO_DELAY_S,
-        lag_s: float = UR_SERVO_LAG_S,
-        ideal: bool = False,
-    ) -> None:
-        super().__init__(sample_time_s, delay_s, lag_s, ideal)
+    def _init_state(self) -> None:
         self._buffer: FloatArray = np.zeros((self._length, 3))
         self._x: FloatArray = np.zeros(3)
 
