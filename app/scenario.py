@@ -118,31 +118,21 @@ from __future__ import annotations
 
 import dataclasses
 import fnmatch
-import inspect
 import math
 import re
 import tomllib
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from app.pose_csv import parse_ur_poses_csv
 from core import contact
-from core.control import (
-    CONTROLLERS,
-    Abbifc,
-    AdaptiveVariableImpedance,
-    AxisInput,
-    ConstantImpedance,
-    ForceController,
-    PolishcellController,
-    PolishcellGains,
-)
+from core.control import CONTROLLERS, GAIN_NAMES, AxisInput, ForceController
 from core.job import JobRecipe
 from core.planner import (
     PlannerInput,
@@ -875,23 +865,9 @@ def _recipe(t: _Table) -> JobRecipe:
 
 
 #: Controller name → (class, fixed constructor arguments); gains are the other parameters.
-_CONTROLLER_CLASSES: dict[str, tuple[Callable[..., ForceController], dict[str, str]]] = {
-    "constant-relative": (ConstantImpedance, {"damping": "relative"}),
-    "constant-absolute": (ConstantImpedance, {"damping": "absolute"}),
-    "abbifc": (Abbifc, {"variant": "eq29"}),
-    "abbifc-eq26": (Abbifc, {"variant": "eq26"}),
-    "adaptive": (AdaptiveVariableImpedance, {}),
-}
-
-
 def gain_names(controller: str) -> tuple[str, ...]:
     """The gains a controller takes in a ``[controller.NAME]`` table."""
-    if controller == "polishcell":
-        return tuple(f.name for f in dataclasses.fields(PolishcellGains))
-    if controller not in _CONTROLLER_CLASSES:
-        return ()
-    cls, fixed = _CONTROLLER_CLASSES[controller]
-    return tuple(p for p in inspect.signature(cls).parameters if p not in fixed)
+    return GAIN_NAMES.get(controller, ())
 
 
 def _controller(t: _Table) -> ControllerSpec:
@@ -1053,14 +1029,8 @@ def make_controller(scenario: Scenario, name: str | None = None) -> ForceControl
             "--controller", f"unknown controller {name!r} (expected one of {expected})"
         )
     gains = _controller_gains(scenario, name)
-    if not gains:
-        factory = cast(Callable[[], ForceController], CONTROLLERS[name])
-        return factory()
     try:
-        if name == "polishcell":
-            return PolishcellController(PolishcellGains(**gains))
-        cls, fixed = _CONTROLLER_CLASSES[name]
-        return cls(**fixed, **gains)
+        return CONTROLLERS[name](**gains)
     except ValueError as exc:
         head, sep, reason = str(exc).partition(": ")
         if sep and head in gains:

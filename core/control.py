@@ -26,8 +26,11 @@ Laws in the depth frame, with ``δF = F_d - F_m`` and semi-implicit Euler at ``T
 
 from __future__ import annotations
 
+import inspect
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from functools import partial
 from typing import Literal, Protocol
 
 from core.profile import positive_number_error
@@ -507,11 +510,29 @@ class PolishcellController:
         return e
 
 
-CONTROLLERS = {
-    "constant-relative": lambda: ConstantImpedance(damping="relative"),
-    "constant-absolute": lambda: ConstantImpedance(damping="absolute"),
-    "abbifc": lambda: Abbifc(variant="eq29"),
-    "abbifc-eq26": lambda: Abbifc(variant="eq26"),
-    "adaptive": lambda: AdaptiveVariableImpedance(),
-    "polishcell": lambda: PolishcellController(),
+def _polishcell(**gains: float) -> PolishcellController:
+    return PolishcellController(PolishcellGains(**gains))
+
+
+#: Every controller by name: a factory taking that controller's gains as keywords (none for
+#: its defaults).
+CONTROLLERS: dict[str, Callable[..., ForceController]] = {
+    "constant-relative": partial(ConstantImpedance, damping="relative"),
+    "constant-absolute": partial(ConstantImpedance, damping="absolute"),
+    "abbifc": partial(Abbifc, variant="eq29"),
+    "abbifc-eq26": partial(Abbifc, variant="eq26"),
+    "adaptive": AdaptiveVariableImpedance,
+    "polishcell": _polishcell,
 }
+
+
+def _gain_names(factory: Callable[..., ForceController]) -> tuple[str, ...]:
+    if factory is _polishcell:
+        return tuple(f.name for f in fields(PolishcellGains))
+    fixed = factory.keywords if isinstance(factory, partial) else {}
+    target = factory.func if isinstance(factory, partial) else factory
+    return tuple(p for p in inspect.signature(target).parameters if p not in fixed)
+
+
+#: The gains each factory in :data:`CONTROLLERS` accepts.
+GAIN_NAMES: dict[str, tuple[str, ...]] = {n: _gain_names(f) for n, f in CONTROLLERS.items()}
