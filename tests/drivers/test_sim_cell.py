@@ -132,3 +132,40 @@ def test_bad_cell_configuration_is_refused_by_name(table2: Trajectory) -> None:
         )
     with pytest.raises(ValueError, match="surface_depth_m"):
         run_job(table2, np.zeros(3), JobRecipe(force_n=10.0), ctl.PolishcellController())
+
+
+@pytest.mark.parametrize(("factor", "stable"), [(0.7, True), (1.5, False)])
+def test_the_cell_confirms_the_stability_check(factor: float, stable: bool) -> None:
+    """The recipe check's K_e limit for the paper's gains, behind the cell's own servo."""
+    from core.stability import StabilityInput, check_stability
+
+    cell = CellConfig(sensor=SensorConfig(noise_n=0.0))
+    report = check_stability(
+        StabilityInput(
+            mass_kg=1.0,
+            damping_n_s_per_m=40.0,
+            stiffness_n_per_m=0.0,
+            ke_min_n_per_m=100.0,
+            ke_max_n_per_m=20000.0,
+            sample_time_s=0.002,
+            delay_s=cell.delay_s,
+            lag_s=cell.lag_s,
+        )
+    )
+    ke = factor * report.ke_limit_n_per_m
+    p = np.c_[np.linspace(0.0, 0.3, 6), np.zeros(6), np.zeros(6)]
+    q = np.tile([0.0, 1.0, 0.0, 0.0], (6, 1))  # tool z pointing down into the part
+    traj = plan_trajectory(PlannerInput(p, q, v_max_m_per_s=0.03, rate_hz=500))
+    r = run_job(
+        traj,
+        np.zeros(traj.n_samples),
+        JobRecipe(force_n=10.0),
+        ctl.CONTROLLERS["constant-relative"](),
+        CellConfig(ke_n_per_m=ke, sensor=cell.sensor),
+    )
+    if stable:
+        assert r.outcome == "done", r.fault
+        assert r.metrics["contact_lost_s"] == 0.0
+        assert r.metrics["force_rms_error_n"] < 0.2
+    else:
+        assert r.outcome != "done" or r.metrics["contact_lost_s"] > 0.5
