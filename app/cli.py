@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app import compare_command, plan_command, simulate_command
+from app import compare_command, db_command, plan_command, simulate_command
 
 EXIT_USAGE = 2
 
@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     plan_command.add_parser(sub)
     simulate_command.add_parser(sub)
     compare_command.add_parser(sub)
+    db_command.add_parser(sub)
     return parser
 
 
