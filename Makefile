@@ -14,11 +14,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-# The application on its embedded defaults. Until the service exists (issue 4) this plans the
-# paper's Table 1 path at 500 Hz and writes the trajectory under ./data.
+# The service on its embedded defaults: migrates ./data/polishcell.sqlite3, creates the first
+# admin (password printed once) and serves http://127.0.0.1:8000.
 run: $(STAMP)
-	mkdir -p data
-	$(BIN)/polishcell plan tests/fixtures/paper-table1.csv --vmax 110 --rate 500 -o data/paper-table1-trajectory.csv
+	$(BIN)/polishcell serve --host 127.0.0.1 --port 8000 --data-dir ./data
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -11,7 +11,14 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app import compare_command, db_command, plan_command, simulate_command
+from app import (
+    compare_command,
+    db_command,
+    plan_command,
+    serve_command,
+    simulate_command,
+    user_command,
+)
 
 EXIT_USAGE = 2
 
@@ -33,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate_command.add_parser(sub)
     compare_command.add_parser(sub)
     db_command.add_parser(sub)
+    serve_command.add_parser(sub)
+    user_command.add_parsers(sub)
     return parser
 
 

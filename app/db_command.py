@@ -14,6 +14,7 @@ from typing import Any
 from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from alembic.util.exc import CommandError
 from pydantic import ValidationError
 from sqlalchemy import Engine
@@ -35,6 +36,11 @@ def alembic_config(database_url: str | None = None) -> Config:
     # Through attributes, not set_main_option: a URL's %-escapes must not meet ConfigParser.
     cfg.attributes["database_url"] = database_url
     return cfg
+
+
+def migration_head() -> str | None:
+    """The newest revision the shipped migrations define."""
+    return ScriptDirectory.from_config(alembic_config()).get_current_head()
 
 
 def upgrade(engine: Engine, revision: str = "head") -> str | None:

@@ -1,0 +1,149 @@
+"""Dependencies: the database session, the current user and every route's permission marker.
+
+A request authenticates with a bearer API token (``Authorization: Bearer …``) or with the
+signed session cookie set at login. A mutating request authenticated by the cookie must carry
+the session's CSRF token in ``X-CSRF-Token`` (double submit); bearer requests are exempt, a
+browser never adds that header on its own.
+
+Every route declares its permission with :func:`public` or :func:`require_roles`; the app
+refuses to start with a route that has neither (:func:`unmarked_routes`).
+"""
+
+from __future__ import annotations
+
+import hmac
+from collections.abc import Callable, Iterable, Iterator
+from typing import Annotated, Any
+
+import fastapi.routing
+from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi.dependencies.models import Dependant
+from fastapi.routing import APIRoute
+from sqlalchemy.orm import Session
+
+from app.db import session_scope
+from app.models import ROLES, User
+from app.security import authenticate_token
+
+PERMISSION_ATTR = "__polishcell_permission__"
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+CSRF_HEADER = "X-CSRF-Token"
+SESSION_USER = "uid"
+SESSION_CSRF = "csrf"
+_BEARER = {"WWW-Authenticate": "Bearer"}
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A session on the app's engine: committed when the endpoint returns, else rolled back."""
+    with session_scope(request.app.state.engine) as session:
+        yield session
+
+
+# scope="function": the commit happens before the response is sent, not after.
+SessionDep = Annotated[Session, Depends(get_session, scope="function")]
+
+
+def _unauthorized(detail: str) -> HTTPException:
+    return HTTPException(401, detail, headers=_BEARER)
+
+
+def current_user(request: Request, session: SessionDep) -> User:
+    """The authenticated user (bearer token first, then the session cookie), else 401."""
+    header = request.headers.get("authorization")
+    if header is not None:
+        scheme, _, token = header.partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            raise _unauthorized("Authorization must be 'Bearer <token>'")
+        found = authenticate_token(session, token.strip())
+        if found is None:
+            raise _unauthorized("invalid, expired or revoked API token")
+        request.state.auth = "token"
+        return found[0]
+    uid = request.session.get(SESSION_USER)
+    if not isinstance(uid, int):
+        raise _unauthorized("not authenticated")
+    user = session.get(User, uid)
+    if user is None or not user.active:
+        request.session.clear()
+        raise _unauthorized("session no longer valid")
+    if request.method not in SAFE_METHODS:
+        expected = request.session.get(SESSION_CSRF)
+        sent = request.headers.get(CSRF_HEADER, "")
+        if not isinstance(expected, str) or not hmac.compare_digest(
+            expected.encode(), sent.encode()
+        ):
+            raise HTTPException(403, f"missing or wrong {CSRF_HEADER} header")
+    request.state.auth = "session"
+    return user
+
+
+CurrentUser = Annotated[User, Depends(current_user)]
+
+
+def _mark(fn: Callable[..., Any], permission: object) -> Callable[..., Any]:
+    setattr(fn, PERMISSION_ATTR, permission)
+    return fn
+
+
+def public() -> Any:
+    """The marker of a route anyone may call (health, login)."""
+
+    def _public() -> None:
+        return None
+
+    return Depends(_mark(_public, "public"))
+
+
+def require_roles(*roles: str) -> Any:
+    """A dependency that admits an authenticated user with one of ``roles`` (else 403)."""
+    unknown = [r for r in roles if r not in ROLES]
+    if not roles or unknown:
+        raise ValueError(f"require_roles: unknown or no roles {unknown or roles}")
+
+    def _require(user: CurrentUser) -> User:
+        if user.role not in roles:
+            raise HTTPException(403, f"role {user.role!r} may not do this")
+        return user
+
+    return Depends(_mark(_require, tuple(roles)))
+
+
+def authenticated() -> Any:
+    """Any signed-in user, whatever the role."""
+    return require_roles(*ROLES)
+
+
+def _permissions(dependant: Dependant) -> list[object]:
+    found = []
+    for dep in dependant.dependencies:
+        if dep.call is not None and hasattr(dep.call, PERMISSION_ATTR):
+            found.append(getattr(dep.call, PERMISSION_ATTR))
+        found.extend(_permissions(dep))
+    return found
+
+
+def api_routes(app: FastAPI) -> Iterator[tuple[str, set[str], Dependant]]:
+    """``(path, methods, dependant)`` of every API route as served, included routers resolved.
+
+    Newer FastAPI keeps included routers as nodes in ``app.routes``
+    (``fastapi.routing.iter_route_contexts`` resolves them, with the router-level
+    dependencies); older versions copy the routes flat into ``app.routes``.
+    """
+    iterate = getattr(fastapi.routing, "iter_route_contexts", None)
+    contexts: Iterable[Any] = iterate(app.routes) if iterate is not None else app.routes
+    for ctx in contexts:
+        if isinstance(getattr(ctx, "original_route", ctx), APIRoute):
+            yield str(ctx.path), set(ctx.methods or ()), ctx.dependant
+
+
+def route_permissions(app: FastAPI) -> dict[str, list[object]]:
+    """``METHOD path`` → the permission markers of that route (empty: none declared)."""
+    return {
+        f"{','.join(sorted(methods))} {path}": _permissions(dependant)
+        for path, methods, dependant in api_routes(app)
+    }
+
+
+def unmarked_routes(app: FastAPI) -> list[str]:
+    """``METHOD path`` of every API route that declares no permission."""
+    return [route for route, marks in route_permissions(app).items() if not marks]

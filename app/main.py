@@ -1,0 +1,64 @@
+"""The FastAPI application: :func:`create_app` builds it on one :class:`Settings`.
+
+Health probes sit at the root (``/healthz``, ``/readyz``); resources under ``/api/v1``, one
+router per resource in ``app/api/``. Every error is ``application/problem+json``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, FastAPI
+from starlette.middleware.sessions import SessionMiddleware
+
+from app import db_command
+from app.api import auth, health, problems, users
+from app.api.deps import unmarked_routes
+from app.api.limits import BodyLimitMiddleware
+from app.config import Settings, get_settings
+from app.db import make_engine
+
+API_PREFIX = "/api/v1"
+SESSION_COOKIE = "polishcell_session"
+SESSION_MAX_AGE_S = 12 * 3600  # one shift
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    engine = make_engine(settings.database_url)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = FastAPI(title="polishcell", version="0.1.0", lifespan=lifespan)
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.migration_head = db_command.migration_head()
+    problems.install(app)
+
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_upload_bytes)
+    # Signed (itsdangerous), HttpOnly, SameSite=Lax; Secure in production.
+    app.add_middleware(
+        SessionMiddleware,
+        secret_key=settings.secret_key.get_secret_value(),
+        session_cookie=SESSION_COOKIE,
+        max_age=SESSION_MAX_AGE_S,
+        same_site="lax",
+        https_only=settings.environment == "production",
+    )
+
+    app.include_router(health.router)
+    api = APIRouter(prefix=API_PREFIX)
+    api.include_router(auth.router)
+    api.include_router(users.router)
+    app.include_router(api)
+
+    missing = unmarked_routes(app)
+    if missing:
+        raise RuntimeError(f"routes without a permission marker: {', '.join(missing)}")
+    return app

@@ -1,0 +1,216 @@
+"""Passwords and API tokens, and the audited creation of users and tokens.
+
+Passwords are hashed with argon2id (argon2-cffi's defaults). An API token is
+``secrets.token_urlsafe(32)``: it is shown once and only its SHA-256 hex digest is stored, so a
+leaked database does not leak usable tokens. A token carries scopes, may expire and may be
+revoked.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import re
+import secrets
+from datetime import datetime, timedelta
+from functools import lru_cache
+from typing import Any
+
+from argon2 import PasswordHasher
+from argon2.exceptions import InvalidHashError, VerificationError
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.models import ROLES, ApiToken, AuditLog, User, utcnow
+
+USERNAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+MIN_PASSWORD_CHARS = 8
+MAX_PASSWORD_CHARS = 1024
+TOKEN_BYTES = 32
+MAX_TOKEN_DAYS = 3650
+
+_hasher = PasswordHasher()
+
+
+class SecurityError(ValueError):
+    """Bad input for a user or a token: the message is one line naming the field."""
+
+
+def hash_password(password: str) -> str:
+    return _hasher.hash(password)
+
+
+@lru_cache(maxsize=1)
+def _dummy_hash() -> str:
+    return _hasher.hash(secrets.token_urlsafe(16))
+
+
+def verify_password(password_hash: str | None, password: str) -> bool:
+    """Whether ``password`` matches; with no hash (unknown user) it spends the same time."""
+    try:
+        return _hasher.verify(password_hash or _dummy_hash(), password) and bool(password_hash)
+    except (VerificationError, InvalidHashError):
+        return False
+
+
+def password_needs_rehash(password_hash: str) -> bool:
+    return _hasher.check_needs_rehash(password_hash)
+
+
+def hash_token(token: str) -> str:
+    """The stored form of an API token: its SHA-256 hex digest."""
+    return hashlib.sha256(token.encode("utf-8")).hexdigest()
+
+
+def new_token() -> tuple[str, str]:
+    """A fresh token and its stored hash."""
+    token = secrets.token_urlsafe(TOKEN_BYTES)
+    return token, hash_token(token)
+
+
+def check_username(username: str) -> str:
+    if not USERNAME_RE.fullmatch(username):
+        raise SecurityError(
+            f"username: {username!r} must be 1–64 characters of letters, digits, '_', '.', '-'"
+        )
+    return username
+
+
+def check_password(password: str) -> str:
+    if not MIN_PASSWORD_CHARS <= len(password) <= MAX_PASSWORD_CHARS:
+        raise SecurityError(
+            f"password: must be {MIN_PASSWORD_CHARS}–{MAX_PASSWORD_CHARS} characters, "
+            f"got {len(password)}"
+        )
+    return password
+
+
+def check_role(role: str) -> str:
+    if role not in ROLES:
+        raise SecurityError(f"role: {role!r} is not one of {', '.join(ROLES)}")
+    return role
+
+
+def audit(
+    session: Session,
+    action: str,
+    object_type: str,
+    object_id: Any = None,
+    *,
+    actor_id: int | None = None,
+    after: dict[str, Any] | None = None,
+) -> None:
+    """Add an audit row to ``session``: it commits (or not) with the change it records."""
+    session.add(
+        AuditLog(
+            actor_id=actor_id,
+            action=action,
+            object_type=object_type,
+            object_id=None if object_id is None else str(object_id),
+            after=after,
+            at=utcnow(),
+        )
+    )
+
+
+def user_by_name(session: Session, username: str) -> User | None:
+    return session.scalars(select(User).where(User.username == username)).one_or_none()
+
+
+def count_users(session: Session) -> int:
+    return int(session.scalar(select(func.count()).select_from(User)) or 0)
+
+
+def create_user(
+    session: Session, username: str, role: str, password: str, *, actor_id: int | None = None
+) -> User:
+    """A new user with an argon2 password hash, audited in the same transaction."""
+    check_username(username)
+    check_role(role)
+    check_password(password)
+    if user_by_name(session, username) is not None:
+        raise SecurityError(f"username: {username!r} already exists")
+    user = User(username=username, role=role, password_hash=hash_password(password))
+    session.add(user)
+    session.flush()
+    audit(
+        session,
+        "user.create",
+        "user",
+        user.id,
+        actor_id=actor_id,
+        after={"username": username, "role": role},
+    )
+    return user
+
+
+def create_token(
+    session: Session,
+    user: User,
+    name: str,
+    *,
+    days: int | None = None,
+    scopes: tuple[str, ...] = (),
+    actor_id: int | None = None,
+    now: datetime | None = None,
+) -> tuple[ApiToken, str]:
+    """A new API token for ``user``; returns the row and the token (shown once, never stored)."""
+    name = name.strip()
+    if not name or len(name) > 128:
+        raise SecurityError("name: must be 1–128 characters")
+    if days is not None and not 1 <= days <= MAX_TOKEN_DAYS:
+        raise SecurityError(f"days: must be 1–{MAX_TOKEN_DAYS}, got {days}")
+    expires = None if days is None else (now or utcnow()) + timedelta(days=days)
+    token, digest = new_token()
+    row = ApiToken(
+        user_id=user.id,
+        name=name,
+        token_hash=digest,
+        scopes=" ".join(scopes),
+        expires_at=expires,
+    )
+    session.add(row)
+    session.flush()
+    audit(
+        session,
+        "token.create",
+        "api_token",
+        row.id,
+        actor_id=actor_id,
+        after={
+            "user": user.username,
+            "name": name,
+            "scopes": list(scopes),
+            "expires_at": None if expires is None else expires.isoformat(),
+        },
+    )
+    return row, token
+
+
+def revoke_token(
+    session: Session, row: ApiToken, *, actor_id: int | None = None, now: datetime | None = None
+) -> None:
+    row.revoked_at = now or utcnow()
+    audit(session, "token.revoke", "api_token", row.id, actor_id=actor_id)
+
+
+def authenticate_token(
+    session: Session, token: str, *, now: datetime | None = None
+) -> tuple[User, ApiToken] | None:
+    """The active user and token row for a presented bearer token, or None.
+
+    The lookup is by the token's SHA-256 digest (a timing difference there reveals nothing
+    about the token itself); the final comparison is constant-time anyway.
+    """
+    digest = hash_token(token)
+    row = session.scalars(select(ApiToken).where(ApiToken.token_hash == digest)).one_or_none()
+    if row is None or not hmac.compare_digest(row.token_hash, digest):
+        return None
+    at = now or utcnow()
+    if row.revoked_at is not None or (row.expires_at is not None and row.expires_at <= at):
+        return None
+    user = row.user
+    if not user.active:
+        return None
+    row.last_used_at = at
+    return user, row

@@ -1,0 +1,100 @@
+"""``polishcell serve``: migrate the database, create the first admin, run the HTTP service.
+
+On the first start (no users at all) it creates the user ``admin`` with a random password and
+prints that password once, to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import secrets
+import sys
+from pathlib import Path
+from typing import Any
+
+import uvicorn
+from pydantic import ValidationError
+from sqlalchemy import Engine
+from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
+
+from app import db_command
+from app.config import Settings
+from app.db import make_engine, session_scope
+from app.plan_command import UsageError
+from app.security import count_users, create_user
+
+ADMIN_USERNAME = "admin"
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "serve",
+        help="run the HTTP service",
+        description="Apply the database migrations, then serve the API "
+        "(defaults from POLISHCELL_HOST, POLISHCELL_PORT, POLISHCELL_DATA_DIR).",
+    )
+    p.add_argument("--host", metavar="H")
+    p.add_argument("--port", type=int, metavar="P")
+    p.add_argument("--data-dir", type=Path, metavar="D")
+    p.set_defaults(func=run)
+
+
+def settings_from(overrides: dict[str, Any]) -> Settings:
+    """Settings with command-line overrides; a bad value is a one-line UsageError."""
+    try:
+        return Settings(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        message = str(first["msg"]).removeprefix("Value error, ")
+        field = ".".join(str(x) for x in first["loc"])
+        option = f"--{field.replace('_', '-')}" if field in overrides else field
+        raise UsageError(f"{option}: {message}" if option else message) from None
+
+
+def open_engine(settings: Settings) -> Engine:
+    try:
+        return make_engine(settings.database_url)
+    except (ArgumentError, NoSuchModuleError, ValueError) as exc:
+        raise UsageError(f"database_url: cannot use it: {exc}") from None
+    except OSError as exc:
+        raise UsageError(f"--data-dir: {exc.strerror or exc}") from None
+
+
+def bootstrap_admin(engine: Engine) -> str | None:
+    """Create ``admin`` with a random password if there are no users; returns the password."""
+    with session_scope(engine) as session:
+        if count_users(session) > 0:
+            return None
+        password = secrets.token_urlsafe(18)
+        create_user(session, ADMIN_USERNAME, "admin", password)
+        return password
+
+
+def prepare(settings: Settings) -> Engine:
+    """Migrate and bootstrap; prints the first admin password (once) to stderr."""
+    engine = open_engine(settings)
+    try:
+        db_command.upgrade(engine)
+        password = bootstrap_admin(engine)
+    except DBAPIError as exc:
+        engine.dispose()
+        raise UsageError(f"database: {exc.orig}") from None
+    except BaseException:
+        engine.dispose()
+        raise
+    if password is not None:
+        print(
+            f"polishcell serve: created user {ADMIN_USERNAME!r} with password {password} "
+            "(shown only now)",
+            file=sys.stderr,
+        )
+    return engine
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.main import create_app
+
+    settings = settings_from({"host": args.host, "port": args.port, "data_dir": args.data_dir})
+    prepare(settings).dispose()
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port)
+    return 0
