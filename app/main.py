@@ -13,7 +13,7 @@ from fastapi import APIRouter, FastAPI
 from starlette.middleware.sessions import SessionMiddleware
 
 from app import db_command
-from app.api import auth, health, problems, users
+from app.api import auth, health, paths, planning, problems, users
 from app.api.deps import unmarked_routes
 from app.api.limits import BodyLimitMiddleware
 from app.config import Settings, get_settings
@@ -40,6 +40,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.engine = engine
     app.state.migration_head = db_command.migration_head()
     problems.install(app)
+    paths.install(app)
 
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_upload_bytes)
     # Signed (itsdangerous), HttpOnly, SameSite=Lax; Secure in production.
@@ -56,6 +57,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api = APIRouter(prefix=API_PREFIX)
     api.include_router(auth.router)
     api.include_router(users.router)
+    api.include_router(paths.router)
+    api.include_router(planning.router)
     app.include_router(api)
 
     missing = unmarked_routes(app)

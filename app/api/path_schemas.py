@@ -1,0 +1,140 @@
+"""Bodies of the paths, waypoints and planning routers (Create / Update / Public families).
+
+Poses are millimetres and a rotation vector in radians, robot base frame. Every number must be
+a finite JSON number: NaN, ±inf and numeric strings are refused with the field's path.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+#: More waypoints than this in one path is a mistake, not a taught path.
+MAX_WAYPOINTS = 10_000
+
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+WaypointSource = Literal["hand_guided", "clicked", "typed", "imported"]
+Name = Annotated[str, Field(min_length=1, max_length=255)]
+
+
+class WaypointCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    x: Finite
+    y: Finite
+    z: Finite
+    rx: Finite
+    ry: Finite
+    rz: Finite
+    source: WaypointSource = "typed"
+
+
+class WaypointUpdate(WaypointCreate):
+    """An edit replaces the whole pose (and its source)."""
+
+
+class WaypointPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    index: int
+    x: float
+    y: float
+    z: float
+    rx: float
+    ry: float
+    rz: float
+    source: str
+
+
+class PathCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: Name
+    workpiece_id: Annotated[int, Field(strict=True, ge=1)] | None = None
+    waypoints: Annotated[list[WaypointCreate], Field(max_length=MAX_WAYPOINTS)] = []
+
+
+class PathUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: Name
+    #: The version the change is based on (or send ``If-Match: <version>``).
+    version: Annotated[int, Field(strict=True, ge=1)] | None = None
+
+
+class PathSummary(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    workpiece_id: int | None
+    version: int
+    created_at: datetime
+    updated_at: datetime
+
+
+class PathPublic(PathSummary):
+    waypoints: list[WaypointPublic]
+
+
+class PathList(BaseModel):
+    items: list[PathSummary]
+    total: int
+    limit: int
+    offset: int
+
+
+class WaypointReorder(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    #: ``order[k]`` is the current index of the waypoint that moves to index k.
+    order: Annotated[list[Annotated[int, Field(strict=True)]], Field(max_length=MAX_WAYPOINTS)]
+
+
+PositiveLax = Annotated[float, Field(allow_inf_nan=False, gt=0)]
+
+
+class _PlanFields(BaseModel):
+    """Speed (``v_max_mm_per_s`` or ``duration_s``, default 50 mm/s) and ramps (default 1 s),
+    or a ``recipe_version_id`` whose speed, duration and ramps are used instead."""
+
+    recipe_version_id: Annotated[int, Field(ge=1)] | None = None
+    v_max_mm_per_s: PositiveLax | None = None
+    duration_s: PositiveLax | None = None
+    t_acc_s: PositiveLax | None = None
+    t_dec_s: PositiveLax | None = None
+    rate_hz: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10_000)] = 500.0
+    fit: Literal["interpolate", "approximate", "composite"] = "interpolate"
+    degree: Annotated[int, Field(ge=1)] | None = None
+    timing: Literal["accurate", "quintic"] = "accurate"
+    spin: Literal["fixed", "free"] = "fixed"
+
+
+class PlanParams(_PlanFields):
+    """How to plan a path (a JSON body)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+
+class PlanQuery(_PlanFields):
+    """The same parameters as query parameters (strings, converted)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class PlanWarningPublic(BaseModel):
+    code: str
+    message: str
+    value: float
+
+
+class PlanSummary(BaseModel):
+    points: int
+    length_mm: float
+    duration_s: float
+    samples: int
+    fit_max_deviation_mm: float
+    peak_angular_speed_rad_per_s: float
+    warnings: list[PlanWarningPublic]

@@ -1,0 +1,292 @@
+"""``/api/v1/paths``: taught paths and their waypoints (JSON and the ``polishcell plan`` CSV).
+
+Operators, engineers, admins and the MES read; operators and admins change. Every change is
+audited in its own transaction (:mod:`app.services.paths`). ``PATCH`` needs the version it is
+based on (``If-Match: <version>`` or a ``version`` field); the other changes check
+``If-Match`` when it is sent. A stale version is a 409 problem. Responses carrying a path send
+its version as ``ETag``.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Body, FastAPI, Header, HTTPException, Query, Request, Response
+from fastapi.responses import JSONResponse
+
+from app.api.deps import CurrentUser, SessionDep, require_roles
+from app.api.path_schemas import (
+    MAX_WAYPOINTS,
+    PathCreate,
+    PathList,
+    PathPublic,
+    PathSummary,
+    PathUpdate,
+    WaypointCreate,
+    WaypointPublic,
+    WaypointReorder,
+    WaypointUpdate,
+)
+from app.api.problems import problem
+from app.models import TaughtPath
+from app.services import paths as svc
+
+router = APIRouter(prefix="/paths", tags=["paths"])
+
+READ = require_roles(*svc.READ_ROLES)
+WRITE = require_roles(*svc.WRITE_ROLES)
+CSV_MEDIA_TYPE = "text/csv"
+
+IfMatch = Annotated[
+    str | None, Header(alias="If-Match", description="the path version the change is based on")
+]
+WaypointList = Annotated[list[WaypointCreate], Body(max_length=MAX_WAYPOINTS)]
+CsvBody = Annotated[bytes, Body(media_type=CSV_MEDIA_TYPE)]
+
+_STATUS = {
+    svc.PathNotFoundError: 404,
+    svc.PermissionDeniedError: 403,
+    svc.VersionConflictError: 409,
+}
+
+
+def _if_match(value: str | None) -> int | None:
+    """``3``, ``"3"`` or ``W/"3"`` → 3; absent → None; anything else is a 422."""
+    if value is None:
+        return None
+    text = value.strip().removeprefix("W/").strip('"')
+    if not text.isdigit():
+        raise HTTPException(422, f"If-Match: must be a path version, got {value!r}")
+    return int(text)
+
+
+def _etag(response: Response, path: TaughtPath) -> None:
+    response.headers["ETag"] = f'"{path.version}"'
+
+
+def _data(w: WaypointCreate) -> svc.WaypointData:
+    return svc.WaypointData(**w.model_dump())
+
+
+def _waypoints(path: TaughtPath) -> list[WaypointPublic]:
+    return [WaypointPublic.model_validate(w) for w in path.waypoints]
+
+
+async def _service_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, svc.ServiceError)
+    if isinstance(exc, svc.InvalidInputError):
+        where = "query" if request.method == "GET" else "body"
+        errors = [
+            {
+                "loc": list(loc) if loc[:1] in (("body",), ("query",)) else [where, *loc],
+                "msg": message,
+                "type": "value_error",
+            }
+            for loc, message in exc.errors
+        ]
+        return problem(request, 422, str(exc), errors=errors)
+    return problem(request, _STATUS.get(type(exc), 400), str(exc))
+
+
+def install(app: FastAPI) -> None:
+    """Service errors as problems: 404, 403, 409, 422 (with ``errors`` naming the fields)."""
+    app.add_exception_handler(svc.ServiceError, _service_error)
+
+
+# --- paths ------------------------------------------------------------------------------------
+
+
+@router.post("", status_code=201, dependencies=[WRITE])
+def create_path(
+    body: PathCreate, request: Request, user: CurrentUser, session: SessionDep, response: Response
+) -> PathPublic:
+    path = svc.create_path(
+        session,
+        user,
+        body.name,
+        workpiece_id=body.workpiece_id,
+        waypoints=[_data(w) for w in body.waypoints],
+    )
+    _etag(response, path)
+    response.headers["Location"] = f"{request.url.path}/{path.id}"
+    return PathPublic.model_validate(path)
+
+
+@router.get("", dependencies=[READ])
+def list_paths(
+    user: CurrentUser,
+    session: SessionDep,
+    limit: Annotated[int, Query(ge=1, le=200)] = 50,
+    offset: Annotated[int, Query(ge=0)] = 0,
+) -> PathList:
+    rows, total = svc.list_paths(session, user, limit=limit, offset=offset)
+    return PathList(
+        items=[PathSummary.model_validate(p) for p in rows],
+        total=total,
+        limit=limit,
+        offset=offset,
+    )
+
+
+@router.get("/{path_id}", dependencies=[READ])
+def get_path(
+    path_id: int, user: CurrentUser, session: SessionDep, response: Response
+) -> PathPublic:
+    path = svc.get_path(session, user, path_id)
+    _etag(response, path)
+    return PathPublic.model_validate(path)
+
+
+@router.patch("/{path_id}", dependencies=[WRITE])
+def update_path(
+    path_id: int,
+    body: PathUpdate,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    if_match: IfMatch = None,
+) -> PathPublic:
+    header = _if_match(if_match)
+    if body.version is not None and header is not None and body.version != header:
+        raise HTTPException(422, "version: differs from If-Match")
+    expected = body.version if body.version is not None else header
+    if expected is None:
+        raise HTTPException(428, "send the path version as If-Match or as the version field")
+    path = svc.rename_path(session, user, path_id, body.name, expected_version=expected)
+    _etag(response, path)
+    return PathPublic.model_validate(path)
+
+
+@router.delete("/{path_id}", status_code=204, dependencies=[WRITE])
+def delete_path(
+    path_id: int, user: CurrentUser, session: SessionDep, if_match: IfMatch = None
+) -> Response:
+    svc.delete_path(session, user, path_id, expected_version=_if_match(if_match))
+    return Response(status_code=204)
+
+
+# --- waypoints --------------------------------------------------------------------------------
+
+
+@router.get("/{path_id}/waypoints", dependencies=[READ])
+def get_waypoints(
+    path_id: int, user: CurrentUser, session: SessionDep, response: Response
+) -> list[WaypointPublic]:
+    path = svc.get_path(session, user, path_id)
+    _etag(response, path)
+    return _waypoints(path)
+
+
+@router.put("/{path_id}/waypoints", dependencies=[WRITE])
+def replace_waypoints(
+    path_id: int,
+    body: WaypointList,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    if_match: IfMatch = None,
+) -> list[WaypointPublic]:
+    path = svc.replace_waypoints(
+        session, user, path_id, [_data(w) for w in body], expected_version=_if_match(if_match)
+    )
+    _etag(response, path)
+    return _waypoints(path)
+
+
+@router.post("/{path_id}/waypoints", status_code=201, dependencies=[WRITE])
+def append_waypoint(
+    path_id: int,
+    body: WaypointCreate,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    if_match: IfMatch = None,
+) -> WaypointPublic:
+    row = svc.append_waypoint(
+        session, user, path_id, _data(body), expected_version=_if_match(if_match)
+    )
+    _etag(response, row.path)
+    return WaypointPublic.model_validate(row)
+
+
+@router.post("/{path_id}/waypoints/reorder", dependencies=[WRITE])
+def reorder_waypoints(
+    path_id: int,
+    body: WaypointReorder,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    if_match: IfMatch = None,
+) -> list[WaypointPublic]:
+    path = svc.reorder_waypoints(
+        session, user, path_id, body.order, expected_version=_if_match(if_match)
+    )
+    _etag(response, path)
+    return _waypoints(path)
+
+
+@router.put("/{path_id}/waypoints/{index}", dependencies=[WRITE])
+def update_waypoint(
+    path_id: int,
+    index: int,
+    body: WaypointUpdate,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    if_match: IfMatch = None,
+) -> WaypointPublic:
+    row = svc.update_waypoint(
+        session, user, path_id, index, _data(body), expected_version=_if_match(if_match)
+    )
+    _etag(response, row.path)
+    return WaypointPublic.model_validate(row)
+
+
+@router.delete("/{path_id}/waypoints/{index}", dependencies=[WRITE])
+def delete_waypoint(
+    path_id: int,
+    index: int,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    if_match: IfMatch = None,
+) -> list[WaypointPublic]:
+    """Delete one waypoint; the rest are renumbered 0…n-2. Returns the remaining waypoints."""
+    path = svc.delete_waypoint(session, user, path_id, index, expected_version=_if_match(if_match))
+    _etag(response, path)
+    return _waypoints(path)
+
+
+# --- CSV ----------------------------------------------------------------------------------------
+
+
+@router.get(
+    "/{path_id}/waypoints.csv",
+    dependencies=[READ],
+    response_class=Response,
+    responses={200: {"content": {CSV_MEDIA_TYPE: {}}}},
+)
+def export_waypoints_csv(path_id: int, user: CurrentUser, session: SessionDep) -> Response:
+    text = svc.waypoints_csv(session, user, path_id)
+    return Response(text, media_type=CSV_MEDIA_TYPE)
+
+
+@router.put("/{path_id}/waypoints.csv", dependencies=[WRITE])
+def import_waypoints_csv(
+    path_id: int,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    body: CsvBody = b"",
+    if_match: IfMatch = None,
+) -> list[WaypointPublic]:
+    """Replace the waypoints by a CSV in the ``polishcell plan`` format (source ``imported``)."""
+    try:
+        text = body.decode("utf-8")
+    except UnicodeDecodeError:
+        raise HTTPException(422, "body: not UTF-8 text") from None
+    path = svc.import_waypoints_csv(
+        session, user, path_id, text, expected_version=_if_match(if_match)
+    )
+    _etag(response, path)
+    return _waypoints(path)

@@ -1,0 +1,60 @@
+"""``/api/v1/paths/{id}/plan`` and ``…/trajectory.csv``: plan a taught path.
+
+Reading roles may plan (nothing is stored, nothing audited). The endpoints are synchronous:
+FastAPI runs them in its threadpool, so the CPU work does not block the event loop. A path the
+planner refuses is a 422 problem naming the field (``v_max_mm_per_s``, ``waypoints``, …).
+"""
+
+from __future__ import annotations
+
+import io
+from typing import Annotated
+
+import numpy as np
+from fastapi import APIRouter, Query, Response
+
+from app.api.deps import CurrentUser, SessionDep, require_roles
+from app.api.path_schemas import PlanParams, PlanQuery, PlanSummary, PlanWarningPublic
+from app.pose_csv import TRAJECTORY_COLUMNS, trajectory_table_mm
+from app.services import paths as svc
+from core.poses import MM_PER_M
+
+router = APIRouter(prefix="/paths", tags=["planning"])
+
+READ = require_roles(*svc.READ_ROLES)
+CSV_MEDIA_TYPE = "text/csv"
+# As `polishcell plan` writes it (app.pose_csv.write_trajectory_csv).
+_FMT = ["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2
+
+
+@router.post("/{path_id}/plan", dependencies=[READ])
+def plan(path_id: int, body: PlanParams, user: CurrentUser, session: SessionDep) -> PlanSummary:
+    traj = svc.plan(session, user, path_id, **body.model_dump())
+    return PlanSummary(
+        points=traj.path.knots_s_m.shape[0],
+        length_mm=traj.length_m * MM_PER_M,
+        duration_s=traj.duration_s,
+        samples=traj.n_samples,
+        fit_max_deviation_mm=traj.fit_max_deviation_m * MM_PER_M,
+        peak_angular_speed_rad_per_s=traj.peak_angular_speed_rad_per_s,
+        warnings=[
+            PlanWarningPublic(code=w.code, message=w.message, value=w.value) for w in traj.warnings
+        ],
+    )
+
+
+@router.get(
+    "/{path_id}/trajectory.csv",
+    dependencies=[READ],
+    response_class=Response,
+    responses={200: {"content": {CSV_MEDIA_TYPE: {}}}},
+)
+def trajectory_csv(
+    path_id: int, params: Annotated[PlanQuery, Query()], user: CurrentUser, session: SessionDep
+) -> Response:
+    """The sampled trajectory, columns ``t,x,y,z,rx,ry,rz,qw,qx,qy,qz,s,v`` (s, mm, rad)."""
+    traj = svc.plan(session, user, path_id, **params.model_dump())
+    out = io.StringIO()
+    out.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+    np.savetxt(out, trajectory_table_mm(traj), delimiter=",", fmt=_FMT)
+    return Response(out.getvalue(), media_type=CSV_MEDIA_TYPE)

@@ -1,0 +1,568 @@
+"""Taught paths and their waypoints: the operations the API and the 3D scene share.
+
+Every function takes the acting user, checks the role and the input, and writes an
+:class:`~app.models.AuditLog` row (actor, action, object, before, after) into the same session
+as the change: both commit together or not at all. A refused call changes nothing and audits
+nothing. Poses are millimetres and a rotation vector in radians, robot base frame.
+
+Optimistic concurrency: ``TaughtPath.version`` goes up by one on every change (the path's
+own fields or its waypoints); a change based on another version raises
+:class:`VersionConflictError`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+from sqlalchemy.orm.exc import StaleDataError
+
+from app.models import (
+    WAYPOINT_SOURCES,
+    AuditLog,
+    RecipeVersion,
+    TaughtPath,
+    User,
+    Waypoint,
+    Workpiece,
+    utcnow,
+)
+from app.pose_csv import POSE_COLUMNS, CsvFormatError, parse_ur_poses_csv
+from core.planner import PlannerInput, PlannerOptions, PlanningError, Trajectory, plan_trajectory
+from core.poses import MM_PER_M, pq_from_ur_pose_mm
+
+READ_ROLES = ("operator", "engineer", "admin", "mes")
+WRITE_ROLES = ("operator", "admin")
+MAX_WAYPOINTS = 10_000
+MAX_NAME_CHARS = 255
+DEFAULT_VMAX_MM_PER_S = 50.0
+DEFAULT_RAMP_S = 1.0
+OBJECT_TYPE = "path"
+
+# Core speaks SI field names; the API speaks millimetres and waypoints.
+_API_FIELD = {
+    "v_max_m_per_s": "v_max_mm_per_s",
+    "v_limit_m_per_s": "v_max_mm_per_s",
+    "p_base_m": "waypoints",
+    "q_base_tcp": "waypoints",
+    "length_m": "waypoints",
+}
+
+
+class ServiceError(Exception):
+    """A refused operation; ``str(exc)`` is the one line a user sees."""
+
+
+class PathNotFoundError(ServiceError):
+    pass
+
+
+class PermissionDeniedError(ServiceError):
+    pass
+
+
+class VersionConflictError(ServiceError):
+    pass
+
+
+class InvalidInputError(ServiceError):
+    """Input that names a field: ``errors`` is ``[(loc, message)]``, loc a tuple of names."""
+
+    def __init__(self, errors: Sequence[tuple[tuple[str | int, ...], str]]) -> None:
+        super().__init__("; ".join(dict.fromkeys(message for _loc, message in errors)))
+        self.errors = list(errors)
+
+
+@dataclass(frozen=True)
+class WaypointData:
+    """One pose to store: x, y, z in mm, rx, ry, rz (rotation vector) in rad."""
+
+    x: float
+    y: float
+    z: float
+    rx: float
+    ry: float
+    rz: float
+    source: str = "typed"
+
+
+# --- helpers ----------------------------------------------------------------------------------
+
+
+def _require(actor: User, roles: tuple[str, ...]) -> None:
+    if not actor.active or actor.role not in roles:
+        raise PermissionDeniedError(f"role {actor.role!r} may not do this")
+
+
+def _audit(
+    session: Session,
+    actor: User,
+    action: str,
+    object_id: int,
+    before: dict[str, Any] | None,
+    after: dict[str, Any] | None,
+) -> None:
+    session.add(
+        AuditLog(
+            actor_id=actor.id,
+            action=action,
+            object_type=OBJECT_TYPE,
+            object_id=str(object_id),
+            before=before,
+            after=after,
+            at=utcnow(),
+        )
+    )
+
+
+def _state(path: TaughtPath) -> dict[str, Any]:
+    return {
+        "name": path.name,
+        "workpiece_id": path.workpiece_id,
+        "version": path.version,
+        "waypoints": len(path.waypoints),
+    }
+
+
+def _pose(w: Waypoint) -> dict[str, Any]:
+    return {
+        "index": w.index,
+        "x": w.x,
+        "y": w.y,
+        "z": w.z,
+        "rx": w.rx,
+        "ry": w.ry,
+        "rz": w.rz,
+        "source": w.source,
+    }
+
+
+def _data(w: Waypoint) -> WaypointData:
+    return WaypointData(w.x, w.y, w.z, w.rx, w.ry, w.rz, w.source)
+
+
+def _check_waypoints(
+    waypoints: Iterable[WaypointData], loc: tuple[str | int, ...] = ("waypoints",)
+) -> list[WaypointData]:
+    rows = list(waypoints)
+    if len(rows) > MAX_WAYPOINTS:
+        raise InvalidInputError(
+            [(loc, f"{loc[-1]}: {len(rows)} waypoints, more than the limit of {MAX_WAYPOINTS}")]
+        )
+    errors: list[tuple[tuple[str | int, ...], str]] = []
+    for i, w in enumerate(rows):
+        where = (*loc, i) if len(rows) > 1 or loc == ("waypoints",) else loc
+        for name in POSE_COLUMNS:
+            value = getattr(w, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                errors.append(((*where, name), f"{name}: must be a number, got {value!r}"))
+            elif not math.isfinite(value):
+                errors.append(((*where, name), f"{name}: must be finite, got {value}"))
+        if w.source not in WAYPOINT_SOURCES:
+            errors.append(
+                (
+                    (*where, "source"),
+                    f"source: must be one of {', '.join(WAYPOINT_SOURCES)}, got {w.source!r}",
+                )
+            )
+    if errors:
+        raise InvalidInputError(errors)
+    return rows
+
+
+def _check_name(name: str) -> str:
+    if not isinstance(name, str) or not name.strip() or len(name) > MAX_NAME_CHARS:
+        raise InvalidInputError([(("name",), f"name: 1 to {MAX_NAME_CHARS} characters, not blank")])
+    return name
+
+
+def _check_version(path: TaughtPath, expected: int | None) -> None:
+    if expected is not None and expected != path.version:
+        raise VersionConflictError(
+            f"path {path.id} is at version {path.version}, not {expected}: reload and retry"
+        )
+
+
+def _flush(session: Session, path: TaughtPath) -> None:
+    try:
+        session.flush()
+    except StaleDataError:
+        raise VersionConflictError(
+            f"path {path.id} was changed by someone else meanwhile: reload and retry"
+        ) from None
+
+
+def _touch(session: Session, path: TaughtPath) -> None:
+    """Record a change of the path's waypoints on the path itself: its version goes up."""
+    path.updated_at = utcnow()
+    _flush(session, path)
+
+
+def _waypoint_row(path: TaughtPath, index: int, w: WaypointData) -> Waypoint:
+    return Waypoint(path_id=path.id, index=index, **asdict(w))
+
+
+def _set_waypoints(session: Session, path: TaughtPath, rows: Sequence[WaypointData]) -> None:
+    """Replace the waypoints (indices 0…n-1): old rows go first, the unique index stays unique."""
+    path.waypoints.clear()
+    _flush(session, path)
+    path.waypoints.extend(_waypoint_row(path, i, w) for i, w in enumerate(rows))
+    _touch(session, path)
+
+
+def _at(path: TaughtPath, index: int) -> Waypoint:
+    if 0 <= index < len(path.waypoints):
+        w = path.waypoints[index]
+        if w.index == index:
+            return w
+    raise PathNotFoundError(f"path {path.id} has no waypoint {index}")
+
+
+# --- reading ----------------------------------------------------------------------------------
+
+
+def get_path(session: Session, actor: User, path_id: int) -> TaughtPath:
+    _require(actor, READ_ROLES)
+    path = session.get(TaughtPath, path_id)
+    if path is None:
+        raise PathNotFoundError(f"no path {path_id}")
+    return path
+
+
+def list_paths(
+    session: Session, actor: User, *, limit: int = 50, offset: int = 0
+) -> tuple[list[TaughtPath], int]:
+    """One page of paths (oldest first) and the total count."""
+    _require(actor, READ_ROLES)
+    if not 1 <= limit <= 200:
+        raise InvalidInputError([(("limit",), "limit: must be 1 to 200")])
+    if offset < 0:
+        raise InvalidInputError([(("offset",), "offset: must be 0 or more")])
+    total = int(session.scalar(select(func.count()).select_from(TaughtPath)) or 0)
+    rows = session.scalars(select(TaughtPath).order_by(TaughtPath.id).limit(limit).offset(offset))
+    return list(rows), total
+
+
+def waypoints_csv(session: Session, actor: User, path_id: int) -> str:
+    """The waypoints in the ``polishcell plan`` format (header x,y,z,rx,ry,rz; exact floats)."""
+    path = get_path(session, actor, path_id)
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(POSE_COLUMNS)
+    for w in path.waypoints:
+        writer.writerow([repr(float(getattr(w, c))) for c in POSE_COLUMNS])
+    return out.getvalue()
+
+
+# --- changing the path ------------------------------------------------------------------------
+
+
+def create_path(
+    session: Session,
+    actor: User,
+    name: str,
+    *,
+    workpiece_id: int | None = None,
+    waypoints: Iterable[WaypointData] = (),
+) -> TaughtPath:
+    _require(actor, WRITE_ROLES)
+    _check_name(name)
+    rows = _check_waypoints(waypoints)
+    if workpiece_id is not None and session.get(Workpiece, workpiece_id) is None:
+        raise InvalidInputError([(("workpiece_id",), f"workpiece_id: no workpiece {workpiece_id}")])
+    now = utcnow()
+    path = TaughtPath(name=name, workpiece_id=workpiece_id, created_at=now, updated_at=now)
+    session.add(path)
+    path.waypoints.extend(_waypoint_row(path, i, w) for i, w in enumerate(rows))
+    session.flush()
+    _audit(session, actor, "path.create", path.id, None, _state(path))
+    return path
+
+
+def rename_path(
+    session: Session, actor: User, path_id: int, name: str, *, expected_version: int
+) -> TaughtPath:
+    _require(actor, WRITE_ROLES)
+    path = get_path(session, actor, path_id)
+    _check_name(name)
+    _check_version(path, expected_version)
+    before = _state(path)
+    path.name = name
+    path.updated_at = utcnow()
+    _flush(session, path)
+    _audit(session, actor, "path.update", path.id, before, _state(path))
+    return path
+
+
+def delete_path(
+    session: Session, actor: User, path_id: int, *, expected_version: int | None = None
+) -> None:
+    _require(actor, WRITE_ROLES)
+    path = get_path(session, actor, path_id)
+    _check_version(path, expected_version)
+    before = _state(path)
+    session.delete(path)
+    _flush(session, path)
+    _audit(session, actor, "path.delete", path_id, before, None)
+
+
+# --- changing the waypoints -------------------------------------------------------------------
+
+
+def append_waypoint(
+    session: Session,
+    actor: User,
+    path_id: int,
+    waypoint: WaypointData,
+    *,
+    expected_version: int | None = None,
+) -> Waypoint:
+    _require(actor, WRITE_ROLES)
+    path = get_path(session, actor, path_id)
+    (w,) = _check_waypoints([waypoint], ())
+    _check_version(path, expected_version)
+    n = len(path.waypoints)
+    if n >= MAX_WAYPOINTS:
+        raise InvalidInputError([((), f"path {path.id} already has {MAX_WAYPOINTS} waypoints")])
+    row = _waypoint_row(path, n, w)
+    path.waypoints.append(row)
+    _touch(session, path)
+    _audit(
+        session,
+        actor,
+        "path.waypoint.append",
+        path.id,
+        None,
+        {**_pose(row), "version": path.version},
+    )
+    return row
+
+
+def update_waypoint(
+    session: Session,
+    actor: User,
+    path_id: int,
+    index: int,
+    waypoint: WaypointData,
+    *,
+    expected_version: int | None = None,
+) -> Waypoint:
+    _require(actor, WRITE_ROLES)
+    path = get_path(session, actor, path_id)
+    row = _at(path, index)
+    (w,) = _check_waypoints([waypoint], ())
+    _check_version(path, expected_version)
+    before = {**_pose(row), "version": path.version}
+    for key, value in asdict(w).items():
+        setattr(row, key, value)
+    _touch(session, path)
+    _audit(
+        session,
+        actor,
+        "path.waypoint.update",
+        path.id,
+        before,
+        {**_pose(row), "version": path.version},
+    )
+    return row
+
+
+def delete_waypoint(
+    session: Session,
+    actor: User,
+    path_id: int,
+    index: int,
+    *,
+    expected_version: int | None = None,
+) -> TaughtPath:
+    """Delete one waypoint; the ones after it move up by one index."""
+    _require(actor, WRITE_ROLES)
+    path = get_path(session, actor, path_id)
+    row = _at(path, index)
+    _check_version(path, expected_version)
+    before = {**_pose(row), "version": path.version}
+    _set_waypoints(session, path, [_data(w) for w in path.waypoints if w is not row])
+    _audit(session, actor, "path.waypoint.delete", path.id, before, {"version": path.version})
+    return path
+
+
+def reorder_waypoints(
+    session: Session,
+    actor: User,
+    path_id: int,
+    order: Sequence[int],
+    *,
+    expected_version: int | None = None,
+) -> TaughtPath:
+    """``order[k]`` is the current index of the waypoint that moves to index k."""
+    _require(actor, WRITE_ROLES)
+    path = get_path(session, actor, path_id)
+    n = len(path.waypoints)
+    if sorted(order) != list(range(n)):
+        raise InvalidInputError(
+            [(("order",), f"order: must be a permutation of 0…{n - 1} (each index once)")]
+        )
+    _check_version(path, expected_version)
+    before = {"order": list(range(n)), "version": path.version}
+    current = [_data(w) for w in path.waypoints]
+    _set_waypoints(session, path, [current[i] for i in order])
+    _audit(
+        session,
+        actor,
+        "path.waypoints.reorder",
+        path.id,
+        before,
+        {"order": list(order), "version": path.version},
+    )
+    return path
+
+
+def replace_waypoints(
+    session: Session,
+    actor: User,
+    path_id: int,
+    waypoints: Iterable[WaypointData],
+    *,
+    expected_version: int | None = None,
+    action: str = "path.waypoints.replace",
+) -> TaughtPath:
+    _require(actor, WRITE_ROLES)
+    path = get_path(session, actor, path_id)
+    rows = _check_waypoints(waypoints, ("body",))
+    _check_version(path, expected_version)
+    before = _state(path)
+    _set_waypoints(session, path, rows)
+    _audit(session, actor, action, path.id, before, _state(path))
+    return path
+
+
+def import_waypoints_csv(
+    session: Session,
+    actor: User,
+    path_id: int,
+    text: str,
+    *,
+    expected_version: int | None = None,
+) -> TaughtPath:
+    """Replace the waypoints by a ``polishcell plan`` CSV (source ``imported``)."""
+    _require(actor, WRITE_ROLES)
+    get_path(session, actor, path_id)
+    try:
+        poses = parse_ur_poses_csv(text)
+    except CsvFormatError as exc:
+        raise InvalidInputError([(("body",), str(exc))]) from None
+    if poses.shape[0] > MAX_WAYPOINTS:
+        raise InvalidInputError(
+            [(("body",), f"{poses.shape[0]} rows, more than the limit of {MAX_WAYPOINTS}")]
+        )
+    rows = [
+        WaypointData(**dict(zip(POSE_COLUMNS, map(float, pose), strict=True)), source="imported")
+        for pose in poses
+    ]
+    return replace_waypoints(
+        session,
+        actor,
+        path_id,
+        rows,
+        expected_version=expected_version,
+        action="path.waypoints.import",
+    )
+
+
+# --- planning ---------------------------------------------------------------------------------
+
+
+def _api_errors(errors: list[str]) -> InvalidInputError:
+    out: list[tuple[tuple[str | int, ...], str]] = []
+    for err in errors:
+        head, sep, rest = err.partition(": ")
+        fields = [f.strip() for f in head.split(",")] if sep else []
+        names = list(dict.fromkeys(_API_FIELD.get(f, f) for f in fields)) or ["waypoints"]
+        message = f"{', '.join(names)}: {rest}" if sep else err
+        out.extend(((name,), message) for name in names)
+    return InvalidInputError(out)
+
+
+def plan(
+    session: Session,
+    actor: User,
+    path_id: int,
+    *,
+    recipe_version_id: int | None = None,
+    v_max_mm_per_s: float | None = None,
+    duration_s: float | None = None,
+    t_acc_s: float | None = None,
+    t_dec_s: float | None = None,
+    rate_hz: float = 500.0,
+    fit: str = "interpolate",
+    degree: int | None = None,
+    timing: str = "accurate",
+    spin: str = "fixed",
+) -> Trajectory:
+    """Plan the path's waypoints as ``polishcell plan`` does; raises :class:`InvalidInputError`.
+
+    With neither ``v_max_mm_per_s`` nor ``duration_s`` the speed is 50 mm/s, the ramps default
+    to 1 s; a ``recipe_version_id`` supplies all four instead. Read-only: no audit row.
+    CPU-bound (tens of ms for a handful of points): call it off the event loop.
+    """
+    path = get_path(session, actor, path_id)
+    poses = np.array(
+        [[getattr(w, c) for c in POSE_COLUMNS] for w in path.waypoints], dtype=np.float64
+    ).reshape(-1, 6)
+    if poses.shape[0] < 2:
+        raise InvalidInputError(
+            [(("waypoints",), f"waypoints: a path needs at least 2, it has {poses.shape[0]}")]
+        )
+    if recipe_version_id is not None:
+        given = {
+            "v_max_mm_per_s": v_max_mm_per_s,
+            "duration_s": duration_s,
+            "t_acc_s": t_acc_s,
+            "t_dec_s": t_dec_s,
+        }
+        clash = [name for name, value in given.items() if value is not None]
+        if clash:
+            message = f"{', '.join(clash)}: come from the recipe version; do not send them too"
+            raise InvalidInputError([((name,), message) for name in clash])
+        recipe = session.get(RecipeVersion, recipe_version_id)
+        if recipe is None:
+            raise InvalidInputError(
+                [
+                    (
+                        ("recipe_version_id",),
+                        f"recipe_version_id: no recipe version {recipe_version_id}",
+                    )
+                ]
+            )
+        v_max_mm_per_s, duration_s = recipe.v_max_mm_per_s, recipe.duration_s
+        t_acc_s, t_dec_s = recipe.t_acc_s, recipe.t_dec_s
+    if v_max_mm_per_s is None and duration_s is None:
+        v_max_mm_per_s = DEFAULT_VMAX_MM_PER_S
+    p_m, q = pq_from_ur_pose_mm(poses)
+    options = PlannerOptions(
+        fit=fit,  # type: ignore[arg-type]
+        degree=degree,
+        timing=timing,  # type: ignore[arg-type]
+        spin=spin,  # type: ignore[arg-type]
+    )
+    inp = PlannerInput(
+        p_base_m=p_m,
+        q_base_tcp=q,
+        v_max_m_per_s=None if v_max_mm_per_s is None else v_max_mm_per_s / MM_PER_M,
+        duration_s=duration_s,
+        t_acc_s=DEFAULT_RAMP_S if t_acc_s is None else t_acc_s,
+        t_dec_s=DEFAULT_RAMP_S if t_dec_s is None else t_dec_s,
+        rate_hz=rate_hz,
+        options=options,
+    )
+    try:
+        return plan_trajectory(inp)
+    except PlanningError as exc:
+        raise _api_errors(exc.errors) from None
