@@ -319,7 +319,8 @@ class PolishcellGains:
     delay_s : float
         The robot's command-to-motion delay the target is predicted over.
     surface_filter_hz : float
-        Corner frequency of the surface-velocity estimate (noise against lag).
+        Bandwidth of the critically damped observer that estimates the surface's position and
+        rate along the axis (noise against lag).
     max_rate_m_per_s : float
         Bound on the commanded offset rate: 50 mm/s, a fifth of a UR's jog limit, enough for
         a soft part compressed by centimetres along a turning axis (20 mm/s was not, at
