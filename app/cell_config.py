@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import math
 import os
+import time
 import tomllib
-from collections.abc import Sequence
-from dataclasses import dataclass, field, fields
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal, cast
@@ -29,13 +30,13 @@ import numpy as np
 import numpy.typing as npt
 
 from app.worker.limits import SafetyLimits
-from core.gravity import Payload, R_base_sensor_from_pose_base_tcp, wrench_sensor_from_payload
+from core.gravity import Payload, R_base_sensor_from_pose_base_tcp
 from core.poses import MM_PER_M
 from drivers.base import ForceSensor, Robot
 from drivers.netft import RDT_PORT, NetFtConfig, NetFtSensor
 from drivers.sim.cell import CellConfig, SensorConfig
+from drivers.sim.devices import SimCell, SimCellConfig, WristSensorConfig
 from drivers.sim.robot import SimRobot, SimRobotConfig
-from drivers.sim.sensor import SimForceSensor
 from drivers.sim.servo import UR_SERVO_DELAY_S, UR_SERVO_LAG_S
 from drivers.ur import GAIN_RANGE, LOOKAHEAD_RANGE_S, UrConfig, UrRobot, UrTcpForceSensor
 
@@ -51,7 +52,6 @@ __all__ = [
     "RobotSpec",
     "SensorKind",
     "SensorSpec",
-    "SimSensorFeed",
     "SimSensorSpec",
     "SimSpec",
     "build_devices",
@@ -135,11 +135,16 @@ class SimSensorSpec:
     noise_n, torque_noise_nm : float
         Standard deviation of white noise on each force (N) and torque (N·m) axis.
     bias_n : float
-        Offset on the sensor's z force left after gravity compensation, N.
+        Offset on the sensor's z force left after gravity compensation, N: the sensor's true
+        bias is ``payload.force_bias_n + [0, 0, bias_n]``.
     quantisation_n : float
         Force resolution, N (0: none); torques are not quantised.
     rate_hz : float or None
         Output rate; None: one sample per control cycle.
+    true_mass_kg : float or None
+        The mass the simulated sensor really carries; None: ``payload.mass_kg``. Another
+        value is a mis-calibrated payload: compensation then leaves ``(true − payload) · g``
+        along gravity (the offline model's ``tool_mass_kg`` against ``compensation_mass_kg``).
     """
 
     noise_n: float = 0.5
@@ -147,6 +152,7 @@ class SimSensorSpec:
     bias_n: float = 0.0
     quantisation_n: float = 0.0
     rate_hz: float | None = None
+    true_mass_kg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -249,9 +255,49 @@ class CellSpec:
             )
         return out
 
+    def sim_true_payload(self) -> Payload:
+        """What the simulated sensor really carries: :attr:`payload` with the sim sensor's
+        ``true_mass_kg`` and its ``bias_n`` added to the force bias's z."""
+        sensor = self.sensor.sim or SimSensorSpec()
+        p = self.payload
+        mass = p.mass_kg if sensor.true_mass_kg is None else sensor.true_mass_kg
+        return Payload(
+            mass_kg=mass,
+            com_sensor_m=p.com_sensor_m,
+            force_bias_n=p.force_bias_n + np.array([0.0, 0.0, sensor.bias_n]),
+            torque_bias_nm=p.torque_bias_nm,
+        )
+
+    def sim_device_config(self, *, realtime: bool = True, seed: int = 0) -> SimCellConfig:
+        """The simulated cell as devices (:class:`drivers.sim.devices.SimCellConfig`): the
+        arm from ``[robot]`` and ``[sim]`` (``realtime``: its ``wait_cycle`` paces the loop),
+        the surface, and a wrist sensor on ``sensor_to_tool`` carrying
+        :meth:`sim_true_payload`, with the sim sensor's noise, quantisation and rate."""
+        sim = self.sim or SimSpec()
+        sensor = self.sensor.sim or SimSensorSpec()
+        robot = self.robot.config
+        if not isinstance(robot, SimRobotConfig):
+            raise ValueError(f"sim_device_config: robot.kind is {self.robot.kind!r}, not 'sim'")
+        return SimCellConfig(
+            robot=replace(robot, realtime=realtime),
+            ke_n_per_m=sim.ke_n_per_m,
+            de_n_s_per_m=sim.de_n_s_per_m,
+            sensor=WristSensorConfig(
+                payload=self.sim_true_payload(),
+                sensor_to_tool=self.sensor_to_tool,
+                noise_n=sensor.noise_n,
+                torque_noise_nm=sensor.torque_noise_nm,
+                quantisation_n=sensor.quantisation_n,
+                rate_hz=sensor.rate_hz,
+            ),
+            initial_pose=sim.initial_pose,
+            seed=seed,
+        )
+
     def sim_cell_config(self) -> CellConfig:
-        """The simulation's :class:`drivers.sim.cell.CellConfig` (the surface, the servo and a
-        tool-axis sensor model whose gravity compensation matches the payload)."""
+        """The offline simulation's :class:`drivers.sim.cell.CellConfig` (the surface, the
+        servo and a tool-axis sensor model: the tool weighs the sim sensor's true mass, the
+        compensation assumes the payload's)."""
         sim = self.sim or SimSpec()
         sensor = self.sensor.sim or SimSensorSpec()
         return CellConfig(
@@ -265,7 +311,8 @@ class CellSpec:
                 bias_n=sensor.bias_n,
                 quantisation_n=sensor.quantisation_n,
                 rate_hz=sensor.rate_hz,
-                tool_mass_kg=self.payload.mass_kg,
+                tool_mass_kg=self.sim_true_payload().mass_kg,
+                compensation_mass_kg=self.payload.mass_kg,
             ),
         )
 
@@ -613,6 +660,7 @@ def _sensor(t: _Table, robot: RobotSpec | None) -> SensorSpec | None:
             bias_n=t.real("bias_n", d.bias_n),
             quantisation_n=t.real("quantisation_n", d.quantisation_n, lo=0.0),
             rate_hz=t.number("rate_hz", None, lo=0.0, lo_open=True, hi=MAX_SIM_RATE_HZ),
+            true_mass_kg=t.number("true_mass_kg", None, lo=0.0, hi=MAX_PAYLOAD_KG),
         )
         t.done(" for kind = 'sim'")
         if robot is not None and robot.kind != "sim":
@@ -786,12 +834,22 @@ def _parse(data: dict[str, Any], source: str, default_name: str) -> CellSpec:
     else:
         sensor = _sensor(sensor_table, robot)
     payload = _payload(payload_table)
-    if sensor is not None and sensor.kind == "ur-tcp" and payload.mass_kg > 0:
+    if sensor is not None and sensor.kind == "ur-tcp":
         # UR's TCP wrench has the controller's payload setting taken off already.
-        errors.append(
-            "payload.mass_kg: must be 0 with sensor.kind = 'ur-tcp': the controller "
-            "compensates the payload set on the pendant, and would be compensated twice"
-        )
+        if payload.mass_kg > 0:
+            errors.append(
+                "payload.mass_kg: must be 0 with sensor.kind = 'ur-tcp': the controller "
+                "compensates the payload set on the pendant, and would be compensated twice"
+            )
+        for key, bias in (
+            ("force_bias_n", payload.force_bias_n),
+            ("torque_bias_nm", payload.torque_bias_nm),
+        ):
+            if np.any(bias):
+                errors.append(
+                    f"payload.{key}: must be 0 with sensor.kind = 'ur-tcp': its wrench is in the "
+                    "base frame, and the worker takes nothing off it (ZeroSensor tares it)"
+                )
     limits = _limits(limits_table)
     errors += sim_errors
     if robot is not None and robot.kind == "sim":
@@ -860,79 +918,43 @@ def load_cell_config(
 # --------------------------------------------------------------------------------------------
 
 
-def build_devices(spec: CellSpec) -> tuple[Robot, ForceSensor]:
+def build_devices(
+    spec: CellSpec,
+    *,
+    realtime: bool = True,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+    seed: int = 0,
+) -> tuple[Robot, ForceSensor]:
     """The cell's arm and sensor as driver objects, not connected.
 
-    A ``sim`` sensor is a :class:`drivers.sim.sensor.SimForceSensor`, which produces nothing
-    by itself: whoever runs the loop feeds it (:class:`SimSensorFeed`).
+    A ``sim`` arm with a ``sim`` sensor is one :class:`drivers.sim.devices.SimCell` (the
+    robot) and its ``sensor``, configured by :meth:`CellSpec.sim_device_config`: the sensor
+    reads the full wrench in its frame (contact, the true payload's weight and bias at the
+    arm's orientation, noise), which the worker's hook compensates
+    (:func:`app.worker.contact.contact_force_for`). A ``sim`` arm with a real sensor is a bare
+    :class:`~drivers.sim.robot.SimRobot`.
+
+    ``realtime`` (simulated arm only): its ``wait_cycle`` sleeps to the end of the period, so
+    it paces the loop (``paces_itself``); False for virtual time. ``clock`` and ``sleep`` are
+    the simulated cell's time (a :class:`app.worker.loop.VirtualClock`'s in tests); ``seed``
+    seeds its noise. A UR ignores all four.
     """
     robot: Robot
     config = spec.robot.config
     if isinstance(config, UrConfig):
         robot = UrRobot(config)
+    elif spec.sensor.kind == "sim":
+        cell = SimCell(spec.sim_device_config(realtime=realtime, seed=seed), clock, sleep)
+        return cell, cell.sensor
     else:
         initial = (spec.sim or SimSpec()).initial_pose
-        robot = SimRobot(config, initial_pose=initial)
+        robot = SimRobot(replace(config, realtime=realtime), initial, clock, sleep)
     sensor: ForceSensor
     if spec.sensor.kind == "netft":
         assert spec.sensor.netft is not None
         sensor = NetFtSensor(spec.sensor.netft)
-    elif spec.sensor.kind == "ur-tcp":
-        assert isinstance(robot, UrRobot)
-        sensor = UrTcpForceSensor(robot)
     else:
-        sensor = SimForceSensor()
+        assert isinstance(robot, UrRobot) and spec.sensor.kind == "ur-tcp"
+        sensor = UrTcpForceSensor(robot)
     return robot, sensor
-
-
-class SimSensorFeed:
-    """Feeds a :class:`SimForceSensor` what the cell's sensor would read: the payload's weight
-    and bias at the arm's orientation, a contact wrench if any, noise and quantisation.
-
-    Seeded: the same seed and poses give the same readings.
-    """
-
-    def __init__(
-        self,
-        spec: CellSpec,
-        sensor: SimForceSensor,
-        seed: int = 0,
-    ) -> None:
-        self.spec = spec
-        self.sensor = sensor
-        self._sim = spec.sensor.sim or SimSensorSpec()
-        self._rng = np.random.default_rng(seed)
-        self._sigma = np.array([self._sim.noise_n] * 3 + [self._sim.torque_noise_nm] * 3)
-        self._period_s = None if self._sim.rate_hz is None else 1.0 / self._sim.rate_hz
-        self._next_t: float | None = None
-
-    def tick(
-        self,
-        pose_base_tcp: npt.ArrayLike,
-        t_s: float,
-        contact_wrench_sensor: npt.ArrayLike | None = None,
-    ) -> bool:
-        """Push a reading for the arm at ``pose_base_tcp`` (m, rad) at time ``t_s`` if the
-        sensor's rate has one due; True if it pushed.
-
-        ``contact_wrench_sensor`` (6,): N and N·m, sensor frame, about the sensor origin.
-        """
-        if self._period_s is not None and self._next_t is not None and t_s < self._next_t:
-            return False
-        self._next_t = t_s if self._next_t is None else self._next_t
-        if self._period_s is not None:
-            # On the sensor's own schedule: it does not wait for the loop.
-            while self._next_t <= t_s:
-                self._next_t += self._period_s
-        wrench = wrench_sensor_from_payload(
-            self.spec.payload, self.spec.R_base_sensor(pose_base_tcp)
-        )
-        if contact_wrench_sensor is not None:
-            wrench = wrench + np.asarray(contact_wrench_sensor, dtype=np.float64)
-        wrench = wrench + self._rng.normal(0.0, 1.0, 6) * self._sigma
-        wrench[2] += self._sim.bias_n
-        q = self._sim.quantisation_n
-        if q > 0:
-            wrench[:3] = np.round(wrench[:3] / q) * q
-        self.sensor.push(wrench, t_s)
-        return True

@@ -45,7 +45,6 @@ import numpy as np
 from app.cell_config import (
     CellConfigError,
     CellSpec,
-    SimSensorFeed,
     build_devices,
     load_cell_config,
     resolve_cell_config,
@@ -55,7 +54,6 @@ from core.gravity import compensate
 from core.poses import MM_PER_M
 from drivers.base import DriverError, FloatArray, ForceSensor, Robot, RobotState, SensorHealth
 from drivers.netft import NetFtSensor
-from drivers.sim.sensor import SimForceSensor
 
 DEFAULT_SECONDS = 2.0
 MAX_SECONDS = 3600.0
@@ -147,12 +145,14 @@ def run_check(
     """Watch the cell for ``seconds`` and return the report (without ``config``).
 
     ``devices`` replaces :func:`build_devices` (tests pass fakes). Stops early once neither
-    device can tell anything more: the robot not connected and the sensor dead.
+    device can tell anything more: the robot not connected and the sensor dead. A simulated
+    cell (:class:`drivers.sim.devices.SimCell`) produces its reading in ``wait_cycle``: the
+    payload's weight at the arm's pose, which ``compensated_mean`` takes off again.
     """
-    robot, sensor = devices if devices is not None else build_devices(spec)
+    # The loop keeps its own absolute-deadline schedule: a simulated arm must not sleep too.
+    robot, sensor = devices if devices is not None else build_devices(spec, realtime=False)
     robot_faults: list[str] = []
     sensor_faults: list[str] = []
-    feed = SimSensorFeed(spec, sensor) if isinstance(sensor, SimForceSensor) else None
     watch = _Watch()
     elapsed = 0.0
     health = SensorHealth()
@@ -167,7 +167,7 @@ def run_check(
                 sensor_faults, "sensor", sensor.start
             )
         elapsed, robot_open = _loop(
-            spec, seconds, robot, sensor, feed, robot_open, sensor_open, watch, robot_faults
+            spec, seconds, robot, sensor, robot_open, sensor_open, watch, robot_faults
         )
         if sensor_open:
             if isinstance(sensor, NetFtSensor):
@@ -185,7 +185,6 @@ def _loop(
     seconds: float,
     robot: Robot,
     sensor: ForceSensor,
-    feed: SimSensorFeed | None,
     robot_open: bool,
     sensor_open: bool,
     watch: _Watch,
@@ -211,8 +210,6 @@ def _loop(
                 _judge_state(watch.state, robot_faults)
         pose = None if watch.state is None else watch.state.pose_base_tcp
         pose_ok = pose is not None and bool(np.all(np.isfinite(pose)))
-        if feed is not None and pose is not None and pose_ok:
-            feed.tick(pose, now)
         if sensor_open:
             if isinstance(sensor, NetFtSensor):
                 sensor.check(now)

@@ -66,9 +66,10 @@ MAX_COMMANDS_PER_TICK = 16
 SNAPSHOT_WINDOW = 1024
 
 
-def axial_force_n(sample: ForceSample) -> float:
+def axial_force_n(sample: ForceSample, state: RobotState | None = None) -> float:
     """Contact force along the tool axis, compressive positive: ``-Fz`` of a sensor aligned
-    with the tool (a part pushes the tool back towards the flange)."""
+    with the tool (a part pushes the tool back towards the flange), with nothing to compensate
+    (``state`` is ignored). A cell file's hook: :func:`app.worker.contact.contact_force_for`."""
     return -float(sample.wrench_n[2])
 
 
@@ -96,7 +97,11 @@ class Worker(ModeControl):
     realtime_priority : int or None
         Try SCHED_FIFO at this priority in :meth:`open` (:attr:`realtime` says if it worked).
     contact_force : callable
-        ``ForceSample -> N`` along the tool axis (where gravity compensation plugs in).
+        ``(ForceSample, RobotState) -> N`` along the tool axis, compressive positive, called
+        once a tick with the tick's sample and robot state: where the payload is compensated
+        (:func:`app.worker.contact.contact_force_for`). An exception from it is a sensor
+        fault; a non-finite result is a fault while moving. If it has a ``sensor_biased``
+        method, ``ZeroSensor`` calls it with the state after ``sensor.bias()``.
     snapshot_hz : float
         Snapshot rate, Hz (≤ 30).
     switch_interval_s : float or None
@@ -124,7 +129,7 @@ class Worker(ModeControl):
         sleep: Callable[[float], None] = time.sleep,
         spin_s: float = DEFAULT_SPIN_S,
         realtime_priority: int | None = None,
-        contact_force: Callable[[ForceSample], float] = axial_force_n,
+        contact_force: Callable[[ForceSample, RobotState], float] = axial_force_n,
         snapshot_hz: float = 30.0,
         switch_interval_s: float | None = 0.0005,
         prepare_in_thread: bool = True,
@@ -300,7 +305,7 @@ class Worker(ModeControl):
         force = math.nan
         if sample is not None:
             try:
-                force = float(self._contact_force(sample))
+                force = float(self._contact_force(sample, state))
             except Exception as e:
                 sensor_fault = f"force conversion failed: {type(e).__name__}: {e}"
         pose = self._step(now, state, force)

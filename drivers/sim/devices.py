@@ -1,13 +1,13 @@
 """The simulated cell as devices: a :class:`~drivers.base.Robot` whose every cycle also feeds
-a :class:`~drivers.sim.sensor.SimForceSensor` the force a spring surface pushes back with.
+a :class:`~drivers.sim.sensor.SimForceSensor` what a wrist sensor would read there.
 
 :class:`SimCell` is what the worker runs against in simulation (the default cell). It is the
 coupling of :func:`drivers.sim.cell.run_job` taken apart into devices: the arm is a
 :class:`~drivers.sim.robot.SimRobot` (servo delay and lag); after each of its ticks the cell
 finds the actual tool on the surface, computes the spring's force along the tool axis and
-pushes a reading through the sensor model of :class:`drivers.sim.cell.SensorConfig` (noise,
-bias, quantisation, its own rate, the tool's weight minus its compensation). The worker reads
-it back through the ordinary :class:`~drivers.base.ForceSensor` interface.
+pushes the reading of a six-axis wrist sensor (:class:`WristSensorConfig`). The worker reads
+it back through the ordinary :class:`~drivers.base.ForceSensor` interface and removes the
+payload itself (:mod:`app.worker.contact`), as it must on a real cell.
 
 The surface is either
 
@@ -16,9 +16,20 @@ The surface is either
   (:func:`core.job.locate_on_plan`), exactly as the offline simulator does; or
 - a flat plane ``z = plane_z_m`` (material below it) when no job surface is loaded.
 
-Sensor frame: aligned with the tool, so the contact force along the tool axis is ``-Fz``: a
-tool pressed onto a part is pushed back towards the flange, which a wrist sensor such as an
-ATI Net F/T reads as negative ``Fz``. Torques and the lateral forces are zero.
+The reading is the full wrench in the **sensor** frame, as a real wrist sensor gives it
+(``[Fx, Fy, Fz, Tx, Ty, Tz]``, N and N·m, about the sensor origin):
+
+- the contact: the spring pushes the tool back along its own axis at the TCP, towards the
+  flange (``core.gravity.wrench_sensor_from_wrench_tool`` of ``[0, 0, -f, 0, 0, 0]``: with the
+  sensor aligned with the tool, ``Fz = -f``, which an ATI Net F/T reads for a pressed tool);
+- the payload the sensor truly carries, at the arm's current orientation: its weight and its
+  bias (``core.gravity.wrench_sensor_from_payload``; the sensor's orientation is
+  ``R_base_tcp · R_sensor_toolᵀ``, gravity ``[0, 0, -g]`` in the base frame);
+- white noise on every axis and the force axes quantised.
+
+With the default :class:`WristSensorConfig` (a massless payload, the sensor aligned with the
+tool and at the TCP) the reading is ``-f`` on ``Fz`` plus noise, so the worker's default
+:func:`app.worker.runner.axial_force_n` reads the contact force.
 
 Seeded: the same configuration, seed and commands give the same readings. Sample times are the
 cell's clock, which should be the worker's (a :class:`app.worker.loop.VirtualClock` in tests).
@@ -35,16 +46,66 @@ import numpy as np
 import numpy.typing as npt
 
 from core.contact import spring_force
+from core.gravity import (
+    GRAVITY_BASE_M_PER_S2,
+    Payload,
+    R_base_sensor_from_pose_base_tcp,
+    gravity_wrench_sensor,
+    wrench_sensor_from_wrench_tool,
+)
 from core.job import locate_on_plan, offset_on_plan
 from drivers.base import Device, FloatArray, RobotState
-from drivers.sim.cell import GRAVITY_M_PER_S2, SensorConfig
 from drivers.sim.robot import SimRobot, SimRobotConfig
 from drivers.sim.sensor import SimForceSensor
 
-__all__ = ["SimCell", "SimCellConfig"]
+__all__ = ["SimCell", "SimCellConfig", "WristSensorConfig"]
 
 _NOISE_BLOCK = 4096
-DEFAULT_POSE = (0.4, -0.1, 0.3, 0.0, math.pi, 0.0)
+Pose6 = tuple[float, float, float, float, float, float]
+DEFAULT_POSE: Pose6 = (0.4, -0.1, 0.3, 0.0, math.pi, 0.0)
+_ZERO_POSE: Pose6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class WristSensorConfig:
+    """The simulated six-axis wrist sensor: where it sits, what it carries, how it reads.
+
+    Attributes
+    ----------
+    payload : Payload
+        What the sensor *truly* carries (sensor frame): its weight and bias are in every
+        reading. Compensating with another payload than this one is a mis-calibration.
+        Default: nothing (a massless tool, no bias).
+    sensor_to_tool : six floats
+        The tool frame (the TCP) in the sensor frame, m and rad (the cell file's
+        ``sensor_to_tool_mm_rad``). The contact force acts at the TCP along the tool's z.
+    noise_n, torque_noise_nm : float
+        White noise (1σ) on each force axis (N) and each torque axis (N·m).
+    quantisation_n : float
+        Force resolution, N (0: none); torques are not quantised.
+    rate_hz : float or None
+        Output rate; the reading is held between samples. None: every cycle.
+    """
+
+    payload: Payload = field(default_factory=Payload)
+    sensor_to_tool: Pose6 = _ZERO_POSE
+    noise_n: float = 0.5
+    torque_noise_nm: float = 0.0
+    quantisation_n: float = 0.0
+    rate_hz: float | None = None
+
+    def validate(self) -> list[str]:
+        errors = []
+        for name in ("noise_n", "torque_noise_nm", "quantisation_n"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                errors.append(f"sensor.{name}: must be ≥ 0 and finite (got {value})")
+        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            errors.append(f"sensor.rate_hz: must be positive (got {self.rate_hz})")
+        pose = self.sensor_to_tool
+        if len(pose) != 6 or not all(math.isfinite(x) for x in pose):
+            errors.append(f"sensor.sensor_to_tool: must be six finite numbers (got {pose})")
+        return errors
 
 
 @dataclass(frozen=True)
@@ -59,8 +120,8 @@ class SimCellConfig:
         Surface stiffness and damping along the tool axis.
     plane_z_m : float
         Height of the flat plane used when no job surface is loaded, m.
-    sensor : SensorConfig
-        The force sensor model.
+    sensor : WristSensorConfig
+        The force sensor: its mounting, its true payload, its noise.
     initial_pose : six floats
         Where the arm rests at the start, m and rad.
     seed : int
@@ -71,8 +132,8 @@ class SimCellConfig:
     ke_n_per_m: float = 5000.0
     de_n_s_per_m: float = 0.0
     plane_z_m: float = 0.0
-    sensor: SensorConfig = field(default_factory=SensorConfig)
-    initial_pose: tuple[float, float, float, float, float, float] = DEFAULT_POSE
+    sensor: WristSensorConfig = field(default_factory=WristSensorConfig)
+    initial_pose: Pose6 = DEFAULT_POSE
     seed: int = 0
 
     def validate(self) -> list[str]:
@@ -86,6 +147,34 @@ class SimCellConfig:
         return errors + self.sensor.validate()
 
 
+def _reading_rows(sensor: WristSensorConfig) -> list[tuple[float, float, float, float, float]]:
+    """Per wrench axis ``(bias, ∂/∂g_x, ∂/∂g_y, ∂/∂g_z, ∂/∂f)``: the reading is linear in the
+    gravity vector in the tool frame ``g_tool = R_base_tcpᵀ g`` and in the contact force ``f``.
+
+    Worked out once with :mod:`core.gravity`, so that a cycle costs a few float operations
+    instead of the ~100 µs the vectorised functions take per call.
+    """
+    s2t = np.asarray(sensor.sensor_to_tool, dtype=np.float64)
+    # With the base frame put on the tool, R_base_sensor = R_sensor_toolᵀ and gravity e_j
+    # gives column j of the map g_tool -> the payload's weight wrench in the sensor frame.
+    R_tool_sensor = R_base_sensor_from_pose_base_tcp(np.zeros(6), s2t)
+    weight = np.stack(
+        [gravity_wrench_sensor(sensor.payload, R_tool_sensor, e) for e in np.eye(3)], axis=1
+    )
+    contact = wrench_sensor_from_wrench_tool(np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), s2t)
+    bias = sensor.payload.bias_n
+    return [
+        (
+            float(bias[i]),
+            float(weight[i, 0]),
+            float(weight[i, 1]),
+            float(weight[i, 2]),
+            float(contact[i]),
+        )
+        for i in range(6)
+    ]
+
+
 def _tool_axis(rx: float, ry: float, rz: float) -> tuple[float, float, float]:
     """The tool z axis in the base frame for a UR rotation vector (plain floats, per tick)."""
     theta = math.sqrt(rx * rx + ry * ry + rz * rz)
@@ -95,6 +184,22 @@ def _tool_axis(rx: float, ry: float, rz: float) -> tuple[float, float, float]:
     s, c = math.sin(theta), math.cos(theta)
     v = 1.0 - c
     return kx * kz * v + ky * s, ky * kz * v - kx * s, c + kz * kz * v
+
+
+def _gravity_in_tool(rx: float, ry: float, rz: float) -> tuple[float, float, float]:
+    """Gravity in the tool frame, ``R_base_tcpᵀ g`` for an upright robot, m/s² (plain floats).
+
+    ``g = [0, 0, -g]`` in the base frame, so this is ``-g`` times the bottom row of
+    ``R_base_tcp`` (Rodrigues' formula, one row of it).
+    """
+    g_z = float(GRAVITY_BASE_M_PER_S2[2])
+    theta = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if theta < 1e-12:
+        return 0.0, 0.0, g_z
+    kx, ky, kz = rx / theta, ry / theta, rz / theta
+    s, c = math.sin(theta), math.cos(theta)
+    v = 1.0 - c
+    return g_z * (kz * kx * v - ky * s), g_z * (kz * ky * v + kx * s), g_z * (c + kz * kz * v)
 
 
 class _PathSurface:
@@ -143,7 +248,8 @@ class SimCell(Device):
         The simulated arm: its knobs (``safety``, ``connected``, ``program_running``,
         ``move_to``) are the tests' way to a protective stop or a lost link.
     sensor : SimForceSensor
-        Hand it to the worker as the force sensor.
+        Hand it to the worker as the force sensor. It reads the full wrench in the sensor
+        frame: contact, the true payload at the current orientation, noise (module docstring).
     surface_shift_m : float
         Knob: the surface moves this far towards the tool along its axis (a bump, a badly
         clamped part): the penetration grows by it.
@@ -156,8 +262,8 @@ class SimCell(Device):
     force_true_n, penetration_m : float
         The spring's true force along the tool axis and the penetration, last cycle.
     paces_itself : bool
-        ``robot.realtime``: :meth:`wait_cycle` sleeps to the end of the period, so the worker
-        leaves the pacing to it.
+        ``robot.realtime``: :meth:`wait_cycle` sleeps to the cycle's deadline (a fixed grid,
+        :class:`~drivers.sim.robot.SimRobotConfig`), so the worker leaves the pacing to it.
     """
 
     def __init__(
@@ -177,16 +283,12 @@ class SimCell(Device):
         self.paces_itself: bool = bool(self.config.robot.realtime)
         self._dt = 1.0 / self.rate_hz
         sensor = self.config.sensor
-        comp = (
-            sensor.tool_mass_kg
-            if sensor.compensation_mass_kg is None
-            else (sensor.compensation_mass_kg)
-        )
-        self._gravity_residual_n = (sensor.tool_mass_kg - comp) * GRAVITY_M_PER_S2
+        self._rows = _reading_rows(sensor)
+        self._sigma = (sensor.noise_n,) * 3 + (sensor.torque_noise_nm,) * 3
         rate = sensor.rate_hz
         self._hold = 1 if rate is None else max(round(self.rate_hz / rate), 1)
         self._rng = np.random.default_rng(self.config.seed)
-        self._noise: list[float] = []
+        self._noise: list[list[float]] = []
         self._surface: _PathSurface | None = None
         self._prev_pen = 0.0
         self._cycle = 0
@@ -218,10 +320,12 @@ class SimCell(Device):
             return -math.inf  # the tool does not point down into the plane
         return (point[2] - self.config.plane_z_m) / az
 
-    def _next_noise(self) -> float:
+    def _next_noise(self) -> list[float]:
         if not self._noise:
-            sigma = self.config.sensor.noise_n
-            block = self._rng.normal(0.0, sigma, _NOISE_BLOCK) if sigma > 0 else np.zeros(1)
+            if any(self._sigma):
+                block = self._rng.normal(0.0, 1.0, (_NOISE_BLOCK, 6)) * np.array(self._sigma)
+            else:
+                block = np.zeros((1, 6))
             self._noise = block.tolist()[::-1]
         return self._noise.pop()
 
@@ -233,21 +337,23 @@ class SimCell(Device):
         rate = (pen - self._prev_pen) / self._dt if math.isfinite(self._prev_pen) else 0.0
         self._prev_pen = pen
         self.penetration_m = pen
-        self.force_true_n = (
-            spring_force(pen, rate, cfg.ke_n_per_m, cfg.de_n_s_per_m) if math.isfinite(pen) else 0.0
-        )
+        f = spring_force(pen, rate, cfg.ke_n_per_m, cfg.de_n_s_per_m) if math.isfinite(pen) else 0.0
+        self.force_true_n = f
         self._cycle += 1
         if self.silent or (self._cycle - 1) % self._hold:
             return
-        s = cfg.sensor
-        _, _, az = _tool_axis(float(pose[3]), float(pose[4]), float(pose[5]))
-        weight = self._gravity_residual_n * -az  # the axis's component along base "down"
-        reading = self.force_true_n + weight + s.bias_n + self._next_noise()
-        if s.quantisation_n > 0:
-            reading = round(reading / s.quantisation_n) * s.quantisation_n
+        gx, gy, gz = _gravity_in_tool(float(pose[3]), float(pose[4]), float(pose[5]))
+        wrench = [
+            b + wx * gx + wy * gy + wz * gz + wf * f + e
+            for (b, wx, wy, wz, wf), e in zip(self._rows, self._next_noise(), strict=True)
+        ]
+        q = cfg.sensor.quantisation_n
+        if q > 0:
+            for i in range(3):
+                wrench[i] = round(wrench[i] / q) * q
         if self.inject_nan:
-            reading = math.nan
-        self.sensor.push((0.0, 0.0, -reading, 0.0, 0.0, 0.0), self._clock(), self.status_word)
+            wrench = [math.nan] * 6
+        self.sensor.push(wrench, self._clock(), self.status_word)
 
     # -- Robot -------------------------------------------------------------------------------
 

@@ -11,7 +11,9 @@ from the geodesic by second order in the (sub-milliradian) step per tick. Report
 vectors are canonical (θ ≤ π), as a UR reports them.
 
 Time is the worker's: one :meth:`SimRobot.wait_cycle` is one servo tick, and it returns at
-once unless ``realtime`` is set (then it sleeps to the end of the period). Between
+once unless ``realtime`` is set (then it sleeps to the cycle's deadline, on a fixed grid of
+periods from the first :meth:`~SimRobot.start_cycle`, so the servo tick's own ~100 µs and the
+sleep's late wake-ups do not stretch every period). Between
 :meth:`~SimRobot.servo` calls the last command is held, as a UR holds its servo target.
 
 Knobs for tests: :attr:`SimRobot.safety`, :attr:`SimRobot.connected`,
@@ -54,8 +56,9 @@ class SimRobotConfig:
         The servo model (:class:`drivers.sim.servo.ServoConfig`); ``ideal``: actual =
         commanded, the paper's ``B_a = B_t``.
     realtime : bool
-        :meth:`SimRobot.wait_cycle` sleeps to the end of the period begun by
-        :meth:`SimRobot.start_cycle`; False (default) returns at once.
+        :meth:`SimRobot.wait_cycle` runs the tick, then sleeps to the end of the cycle: the
+        deadlines ``t0 + k / rate_hz`` from the first :meth:`SimRobot.start_cycle` (a cycle
+        more than a period late restarts the grid); False (default) returns at once.
     """
 
     rate_hz: float = 500.0
@@ -163,6 +166,7 @@ class SimRobot(Device):
         self._open = False
         self._freedrive = False
         self._t_cycle_start: float | None = None
+        self._deadline: float | None = None
         self.cycles = 0
         self.keepalives = 0
         self.rejected_commands = 0
@@ -203,6 +207,7 @@ class SimRobot(Device):
         if not self.connected:
             raise DriverError("simulated robot: link is down")
         self._open = True
+        self._deadline = None
         self.cycles = 0
         self.keepalives = 0
         self.rejected_commands = 0
@@ -235,14 +240,20 @@ class SimRobot(Device):
         self._t_cycle_start = self._clock()
 
     def wait_cycle(self) -> None:
-        """Run one servo tick; with ``realtime``, sleep to the end of the period first."""
+        """Run one servo tick; with ``realtime``, then sleep to the cycle's deadline."""
         self._check_open()
-        if self.config.realtime and self._t_cycle_start is not None:
-            remaining = self._t_cycle_start + self._period_s - self._clock()
-            if remaining > 0.0:
-                self._sleep(remaining)
-        self._t_cycle_start = None
         self._tick()
+        start, self._t_cycle_start = self._t_cycle_start, None
+        if not self.config.realtime or start is None:
+            return
+        period = self._period_s
+        deadline = start + period if self._deadline is None else self._deadline + period
+        now = self._clock()
+        if now - deadline > period:
+            deadline = now  # far behind (a stall): a new grid, not a burst of short cycles
+        self._deadline = deadline
+        if deadline > now:
+            self._sleep(deadline - now)
 
     def keepalive(self) -> None:
         self._check_open()

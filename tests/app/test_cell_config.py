@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from pathlib import Path
 
@@ -16,7 +15,6 @@ from app.cell_config import (
     CELLS_DIR,
     LIMIT_KEYS,
     CellConfigError,
-    SimSensorFeed,
     build_devices,
     builtin_cells,
     default_cell_config_path,
@@ -26,8 +24,8 @@ from app.cell_config import (
 from app.worker.limits import SafetyLimits
 from core.gravity import compensate
 from drivers.netft import NetFtSensor
+from drivers.sim.devices import SimCell
 from drivers.sim.robot import SimRobot
-from drivers.sim.sensor import SimForceSensor
 from drivers.ur import UrConfig, UrRobot, UrTcpForceSensor
 
 REPO = Path(__file__).resolve().parents[2]
@@ -385,12 +383,55 @@ def test_a_cell_config_error_is_a_value_error() -> None:
 # -- devices ----------------------------------------------------------------------------------
 
 
-def test_build_devices_sim() -> None:
-    robot, sensor = build_devices(load_cell_config("sim"))
-    assert isinstance(robot, SimRobot)
-    assert isinstance(sensor, SimForceSensor)
-    assert robot.rate_hz == 500.0
-    assert robot.config.delay_s == 0.024
+def test_build_devices_sim_is_one_simulated_cell() -> None:
+    spec = load_cell_config(
+        text="sensor_to_tool_mm_rad = [0, 0, 140, 0, 0, 0.5]\n"
+        + SIM
+        + "[sim]\nke_n_per_m = 2000\nde_n_s_per_m = 3\nlag_s = 0.02\n"
+        + "initial_pose_mm_rad = [300, 0, 250, 0, 3.0, 0]\n"
+    )
+    robot, sensor = build_devices(spec)
+    assert isinstance(robot, SimCell)
+    assert sensor is robot.sensor
+    assert robot.rate_hz == 500.0 and robot.paces_itself is True
+    config = robot.config
+    assert (config.ke_n_per_m, config.de_n_s_per_m) == (2000.0, 3.0)
+    assert (config.robot.delay_s, config.robot.lag_s, config.robot.realtime) == (0.024, 0.02, True)
+    assert config.initial_pose == pytest.approx((0.3, 0.0, 0.25, 0.0, 3.0, 0.0))
+    assert config.sensor.payload.mass_kg == 0.0
+    assert config.sensor.sensor_to_tool == pytest.approx((0.0, 0.0, 0.14, 0.0, 0.0, 0.5))
+    assert (config.sensor.noise_n, config.sensor.torque_noise_nm) == (0.5, 0.005)
+    robot.connect()
+    assert robot.state().pose_base_tcp[:3] == pytest.approx([0.3, 0.0, 0.25])
+    robot.close()
+
+
+def test_build_devices_sim_carries_the_mounting_the_payload_and_virtual_time() -> None:
+    spec = load_cell_config("sim")
+    clock = [5.0]
+    robot, sensor = build_devices(spec, realtime=False, clock=lambda: clock[0], seed=3)
+    assert isinstance(robot, SimCell)
+    assert robot.paces_itself is False and robot.config.seed == 3
+    assert robot.config.sensor.sensor_to_tool == spec.sensor_to_tool
+    true = robot.config.sensor.payload
+    assert true.mass_kg == 0.6
+    assert_allclose(true.com_sensor_m, spec.payload.com_sensor_m)
+    with robot, sensor:
+        sensor.start()
+        robot.start_cycle()
+        robot.wait_cycle()
+        sample = sensor.latest()
+    assert sample is not None and sample.t_s == 5.0
+
+
+def test_a_simulated_arm_with_a_real_sensor_is_a_bare_sim_robot() -> None:
+    spec = load_cell_config(text=UR.replace('kind = "ur"\nhost = "192.0.2.10"', 'kind = "sim"'))
+    robot, sensor = build_devices(spec, realtime=False)
+    assert type(robot) is SimRobot
+    assert isinstance(sensor, NetFtSensor)
+    assert robot.config.realtime is False
+    robot, _ = build_devices(spec)
+    assert isinstance(robot, SimRobot) and robot.config.realtime is True
 
 
 def test_build_devices_ur_with_netft_does_not_connect() -> None:
@@ -430,42 +471,73 @@ def test_sim_cell_config_carries_the_surface_servo_and_tool() -> None:
     cell = spec.sim_cell_config()
     assert cell.validate() == []
     assert (cell.ke_n_per_m, cell.lag_s, cell.sensor.tool_mass_kg) == (2000.0, 0.02, 0.9)
+    assert cell.sensor.compensation_mass_kg == 0.9
 
 
-def test_sim_sensor_feed_reads_the_payload_and_is_seeded() -> None:
+def test_true_mass_is_the_mis_calibration_knob() -> None:
+    spec = load_cell_config(
+        text=SIM
+        + "true_mass_kg = 0.7\nbias_n = 0.2\n[payload]\nmass_kg = 0.6\nforce_bias_n = [1, 2, 3]\n"
+    )
+    assert spec.sensor.sim is not None and spec.sensor.sim.true_mass_kg == 0.7
+    assert spec.payload.mass_kg == 0.6
+    true = spec.sim_true_payload()
+    assert true.mass_kg == 0.7
+    assert_allclose(true.force_bias_n, [1.0, 2.0, 3.2])
+    offline = spec.sim_cell_config().sensor
+    assert (offline.tool_mass_kg, offline.compensation_mass_kg) == (0.7, 0.6)
+    assert load_cell_config(text=SIM).sim_true_payload().mass_kg == 0.0
+    bad = SIM + "true_mass_kg = -1\n"
+    assert any(e.startswith("sensor.true_mass_kg: must be 0–50 kg") for e in errors_of(bad))
+
+
+def test_ur_tcp_refuses_a_payload_bias_it_would_never_take_off() -> None:
+    text = load_text("ur10e") + "\n[payload]\nforce_bias_n = [0, 0, 1]\n"
+    assert any(
+        e.startswith("payload.force_bias_n: must be 0 with sensor.kind = 'ur-tcp'")
+        for e in errors_of(text)
+    )
+
+
+def sim_cell(spec_text: str | None = None, seed: int = 0) -> SimCell:
+    spec = load_cell_config("sim") if spec_text is None else load_cell_config(text=spec_text)
+    cell, _ = build_devices(spec, realtime=False, clock=lambda: 0.0, seed=seed)
+    assert isinstance(cell, SimCell)
+    cell.connect()
+    cell.sensor.connect()
+    cell.sensor.start()
+    return cell
+
+
+def test_the_sim_cell_reads_the_payload_and_is_seeded() -> None:
     spec = load_cell_config("sim")
-    pose = np.array([0.4, -0.1, 0.3, 0.0, math.pi, 0.0])
 
     def run(seed: int) -> np.ndarray:
-        sensor = SimForceSensor()
-        sensor.connect()
-        sensor.start()
-        feed = SimSensorFeed(spec, sensor, seed=seed)
+        cell = sim_cell(seed=seed)
         out = []
-        for k in range(400):
-            assert feed.tick(pose, k * 0.002)
-            sample = sensor.latest()
+        for _ in range(400):
+            cell.start_cycle()
+            cell.wait_cycle()
+            sample = cell.sensor.latest()
             assert sample is not None
             out.append(sample.wrench_n)
         return np.array(out)
 
     readings = run(1)
     assert_allclose(run(1), readings)
+    assert not np.allclose(run(2), readings)
+    pose = np.array(spec.sim.initial_pose)  # type: ignore[union-attr]
     # Tool pointing down: its 0.6 kg weighs +z in the sensor frame.
     assert readings[:, 2].mean() == pytest.approx(0.6 * 9.80665, abs=0.1)
     compensated = compensate(readings, spec.R_base_sensor(pose), spec.payload)
     assert_allclose(compensated.mean(axis=0), 0.0, atol=0.1)
     assert readings[:, 0].std() == pytest.approx(0.5, rel=0.2)
+    assert readings[:, 3].std() == pytest.approx(0.005, rel=0.2)
 
 
-def test_sim_sensor_feed_keeps_its_own_rate() -> None:
-    spec = load_cell_config(
-        text=SIM.replace('[sensor]\nkind = "sim"', '[sensor]\nkind = "sim"\nrate_hz = 100')
-    )
-    sensor = SimForceSensor()
-    sensor.connect()
-    sensor.start()
-    feed = SimSensorFeed(spec, sensor)
-    pushed = sum(feed.tick(np.array([0.4, 0, 0.3, 0, 0, 0]), k * 0.002) for k in range(500))
-    assert pushed == 100
-    assert sensor.health().samples == 100
+def test_the_sim_cell_keeps_the_sensors_own_rate() -> None:
+    cell = sim_cell(SIM.replace('[sensor]\nkind = "sim"', '[sensor]\nkind = "sim"\nrate_hz = 100'))
+    for _ in range(500):
+        cell.start_cycle()
+        cell.wait_cycle()
+    assert cell.sensor.health().samples == 100

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import socket
 import sys
 from pathlib import Path
@@ -12,11 +13,10 @@ from typing import Any
 import pytest
 
 from app import check_cell_command
-from app.cell_config import CELL_CONFIG_ENV, load_cell_config
+from app.cell_config import CELL_CONFIG_ENV, CELLS_DIR, build_devices, load_cell_config
 from app.plan_command import UsageError
 from drivers.netft import NetFtConfig, NetFtSensor
-from drivers.sim.robot import SimRobot
-from drivers.sim.sensor import SimForceSensor
+from drivers.sim.devices import SimCell
 from drivers.ur import UrRobot
 from tests.fakes.rdt_emulator import RdtEmulator
 from tests.fakes.ur_rtde import FakeUr
@@ -72,15 +72,28 @@ def test_the_sim_cell_reports_ok(
 
 
 def test_check_cell_never_moves_the_arm() -> None:
-    spec = load_cell_config("sim")
-    robot = SimRobot(initial_pose=(0.4, -0.1, 0.3, 0.0, 3.0, 0.0))
-    sensor = SimForceSensor()
-    report = check_cell_command.run_check(spec, 0.1, devices=(robot, sensor))
+    spec = load_cell_config(
+        text=load_text("sim").replace(
+            "initial_pose_mm_rad = [400.0, -100.0, 300.0, 0.0, 3.141592653589793, 0.0]",
+            "initial_pose_mm_rad = [400.0, -100.0, 300.0, 0.0, 3.0, 0.0]",
+        )
+    )
+    cell, sensor = build_devices(spec, realtime=False)
+    assert isinstance(cell, SimCell)
+    report = check_cell_command.run_check(spec, 0.1, devices=(cell, sensor))
     assert report["ok"] is True
-    assert robot.cycles > 0
-    assert robot.keepalives == robot.cycles
-    assert not robot.servoing
+    assert cell.arm.cycles > 0
+    assert cell.arm.keepalives == cell.arm.cycles
+    assert not cell.arm.servoing
     assert report["robot"]["pose_mm_rad"] == pytest.approx([400.0, -100.0, 300.0, 0.0, 3.0, 0.0])
+    # Tilted 0.14 rad off vertical, the payload's weight is read and compensated.
+    mean = report["sensor"]["wrench_mean"]
+    assert mean[2] == pytest.approx(0.6 * 9.80665 * math.cos(math.pi - 3.0), abs=0.3)
+    assert report["sensor"]["compensated_mean"][:3] == pytest.approx([0.0, 0.0, 0.0], abs=0.3)
+
+
+def load_text(name: str) -> str:
+    return (CELLS_DIR / f"{name}.toml").read_text()
 
 
 def ur_text(robot_port_host: str, netft_port: int) -> str:
@@ -123,7 +136,7 @@ def lenient_netft(emu: RdtEmulator) -> NetFtConfig:
 
 
 def fake_ur_devices(fake: FakeUr, netft: NetFtConfig) -> Any:
-    def build(spec: Any) -> tuple[UrRobot, NetFtSensor]:
+    def build(spec: Any, **_: Any) -> tuple[UrRobot, NetFtSensor]:
         config = spec.robot.config
         robot = UrRobot(config, fake.control_factory, fake.receive_factory)
         return robot, NetFtSensor(netft)

@@ -275,6 +275,32 @@ def test_realtime_sleeps_to_the_end_of_the_period() -> None:
     assert t.sleeps == [pytest.approx(0.0015)]
 
 
+def test_realtime_keeps_to_a_grid_of_deadlines() -> None:
+    t = FakeTime()
+    robot = SimRobot(SimRobotConfig(rate_hz=500, realtime=True), clock=t.clock, sleep=t.sleep)
+
+    def cycle(work_s: float, late_wake_s: float = 0.0) -> None:
+        robot.start_cycle()
+        t.now += work_s
+        robot.wait_cycle()
+        t.now += late_wake_s
+
+    with robot:
+        cycle(0.0005, late_wake_s=0.0001)  # woke 0.1 ms late: the next cycle is shorter
+        cycle(0.0005)
+        cycle(0.0025)  # 0.5 ms over: no sleep, and the next cycle makes it up
+        cycle(0.0005)
+        cycle(0.0045)  # more than a period behind: a new grid from here
+        cycle(0.0005)
+    assert t.sleeps == [
+        pytest.approx(0.0015),
+        pytest.approx(0.0014),
+        pytest.approx(0.0010),
+        pytest.approx(0.0015),
+    ]
+    assert t.now == pytest.approx(50.0 + 0.0145)
+
+
 def test_without_realtime_it_never_sleeps() -> None:
     t = FakeTime()
     with SimRobot(clock=t.clock, sleep=t.sleep) as robot:

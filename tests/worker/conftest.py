@@ -25,8 +25,7 @@ from core.job import JobRecipe
 from core.planner import PlannerInput, Trajectory, plan_trajectory
 from core.poses import quat_from_rotvec
 from drivers.base import FloatArray
-from drivers.sim.cell import SensorConfig
-from drivers.sim.devices import SimCell, SimCellConfig
+from drivers.sim.devices import SimCell, SimCellConfig, WristSensorConfig
 
 RATE_HZ = 500.0
 DOWN_ROTVEC = (0.0, math.pi, 0.0)
@@ -171,7 +170,7 @@ def make_rig(
     cell = SimCell(
         SimCellConfig(
             initial_pose=rest_pose,  # type: ignore[arg-type]
-            sensor=SensorConfig(noise_n=noise_n),
+            sensor=WristSensorConfig(noise_n=noise_n),
             seed=seed,
         ),
         clock=vt.clock,

@@ -1,5 +1,6 @@
 """The simulated cell as devices: contact force from the actual pose, the sensor model, the
-path surface as the offline simulator sees it, seeding and the knobs."""
+path surface as the offline simulator sees it, seeding and the knobs. The full wrench with a
+payload and a rotated sensor: tests/worker/test_gravity_hook.py."""
 
 from __future__ import annotations
 
@@ -8,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from core.gravity import GRAVITY_M_PER_S2, Payload
 from drivers.base import ForceSensor, Robot
-from drivers.sim.cell import SensorConfig
-from drivers.sim.devices import SimCell, SimCellConfig
+from drivers.sim.devices import SimCell, SimCellConfig, WristSensorConfig
 from drivers.sim.robot import SimRobotConfig
 
 DOWN = (0.0, math.pi, 0.0)
@@ -19,7 +20,7 @@ DOWN = (0.0, math.pi, 0.0)
 def cell(**kw: object) -> SimCell:
     config = SimCellConfig(
         robot=SimRobotConfig(ideal=True),
-        sensor=kw.pop("sensor", SensorConfig(noise_n=0.0)),  # type: ignore[arg-type]
+        sensor=kw.pop("sensor", WristSensorConfig(noise_n=0.0)),  # type: ignore[arg-type]
         initial_pose=(0.4, -0.1, 0.01, *DOWN),
         **kw,  # type: ignore[arg-type]
     )
@@ -75,18 +76,22 @@ def test_the_path_surface_gives_the_depth_along_the_plan() -> None:
     assert cycle(c, (0.45, -0.1, -0.0015, *DOWN)) == pytest.approx(7.5)
 
 
-def test_the_sensor_model_adds_bias_weight_and_quantisation() -> None:
-    sensor = SensorConfig(
-        noise_n=0.0, bias_n=0.3, quantisation_n=0.25, tool_mass_kg=0.6, compensation_mass_kg=0.5
-    )
-    c = cell(sensor=sensor)
-    reading = cycle(c)
-    expected = 0.3 + 0.1 * 9.80665  # the 0.1 kg the compensation misses, tool pointing down
-    assert reading == pytest.approx(round(expected / 0.25) * 0.25)
+def test_the_sensor_reads_the_payload_its_bias_and_quantises() -> None:
+    payload = Payload(mass_kg=0.6, force_bias_n=np.array([0.0, 0.0, 0.3]))
+    c = cell(sensor=WristSensorConfig(payload=payload, noise_n=0.0, quantisation_n=0.25))
+    c.start_cycle()
+    c.wait_cycle()
+    sample = c.sensor.latest()
+    assert sample is not None
+    # Tool pointing down, 10 mm above the plane: the tool's weight pulls the sensor along +z.
+    expected = 0.6 * GRAVITY_M_PER_S2 + 0.3
+    assert sample.wrench_n[2] == pytest.approx(round(expected / 0.25) * 0.25)
+    assert sample.wrench_n[2] != pytest.approx(expected)  # quantised
+    np.testing.assert_allclose(sample.wrench_n[[0, 1, 3, 4, 5]], 0.0, atol=1e-12)
 
 
 def test_a_slower_sensor_holds_its_reading_between_samples() -> None:
-    c = cell(sensor=SensorConfig(noise_n=0.5, rate_hz=100.0))
+    c = cell(sensor=WristSensorConfig(noise_n=0.5, rate_hz=100.0))
     seqs = []
     for _ in range(20):
         cycle(c)
@@ -98,7 +103,7 @@ def test_a_slower_sensor_holds_its_reading_between_samples() -> None:
 
 def test_same_seed_same_noise_and_another_seed_other_noise() -> None:
     def readings(seed: int) -> list[float]:
-        c = cell(sensor=SensorConfig(noise_n=0.5), seed=seed)
+        c = cell(sensor=WristSensorConfig(noise_n=0.5), seed=seed)
         return [cycle(c) for _ in range(50)]
 
     assert readings(4) == readings(4)
@@ -134,3 +139,7 @@ def test_bad_configuration_is_refused_by_name() -> None:
         SimCell(SimCellConfig(ke_n_per_m=0.0))
     with pytest.raises(ValueError, match=r"robot\.rate_hz"):
         SimCell(SimCellConfig(robot=SimRobotConfig(rate_hz=-1.0)))
+    with pytest.raises(ValueError, match=r"sensor\.torque_noise_nm"):
+        SimCell(SimCellConfig(sensor=WristSensorConfig(torque_noise_nm=-1.0)))
+    with pytest.raises(ValueError, match=r"sensor\.sensor_to_tool"):
+        SimCell(SimCellConfig(sensor=WristSensorConfig(sensor_to_tool=(0, 0, math.nan, 0, 0, 0))))

@@ -33,7 +33,7 @@ from app.worker.limits import SafetyLimits
 from app.worker.telemetry import db_telemetry_sink, job_metrics, phase_names, read_telemetry
 from core.metrics import METRIC_NAMES
 from core.planner import Trajectory
-from tests.worker.conftest import RATE_HZ, RECIPE, Rig, make_rig, start_job
+from tests.worker.conftest import RATE_HZ, RECIPE, REST_POSE, Rig, make_rig, start_job
 
 PERIOD = 1.0 / RATE_HZ
 
@@ -237,6 +237,9 @@ def test_a_new_job_runs_after_a_fault_but_only_when_started(
     servoed = len(rig.robot.servoed)
     rig.tick(100)
     assert len(rig.robot.servoed) == servoed
+    # The arm stopped mid-ramp, pressing about the contact threshold: a job started there
+    # faults in its free-space approach or not, by the noise. Lift it off first (by hand).
+    rig.cell.arm.move_to(REST_POSE)
     rig.send(start_job(trajectory, job_id=2))
     rig.tick_until(lambda: rig.phase() == "contact")
     assert len(rig.robot.servoed) > servoed
