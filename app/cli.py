@@ -21,6 +21,7 @@ from app import (
     serve_command,
     simulate_command,
     user_command,
+    worker_command,
 )
 
 EXIT_USAGE = 2
@@ -48,6 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     check_sensor_command.add_parser(sub)
     check_cell_command.add_parser(sub)
     calibrate_command.add_parser(sub)
+    worker_command.add_parser(sub)
     return parser
 
 

@@ -39,6 +39,13 @@ class Settings(BaseSettings):
     database_url: str = ""
     secret_key: SecretStr = SecretStr(DEV_SECRET_KEY)
     max_upload_bytes: int = Field(default=50 * MIB, gt=0)
+    # The cell this service runs: a built-in cell's name or a TOML file; empty: the default
+    # (app.cell_config.default_cell_config_path, the simulated cell).
+    cell_config: str = ""
+    # Start the cell's worker process (False: the API only; GET /cell says "off").
+    worker: bool = True
+    # SCHED_FIFO priority the worker asks for (granted only with CAP_SYS_NICE); None: never.
+    realtime_priority: int | None = Field(default=50, ge=1, le=99)
 
     @model_validator(mode="after")
     def _derive_and_check(self) -> Settings:

@@ -7,7 +7,7 @@ router per resource in ``app/api/``. Every error is ``application/problem+json``
 from __future__ import annotations
 
 import gc
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
 
@@ -17,6 +17,7 @@ from starlette.middleware.sessions import SessionMiddleware
 from app import db_command
 from app.api import (
     auth,
+    cell,
     cell_limits,
     health,
     jobs,
@@ -33,18 +34,49 @@ from app.api.concurrency import MAX_IN_FLIGHT, ConcurrencyLimitMiddleware
 from app.api.deps import unmarked_routes
 from app.config import Settings, get_settings
 from app.db import make_engine
+from app.services.cell import CellRuntime
+from app.worker.process import WorkerSpec
 
 API_PREFIX = "/api/v1"
 SESSION_COOKIE = "polishcell_session"
 SESSION_MAX_AGE_S = 12 * 3600  # one shift
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def build_cell_runtime(
+    settings: Settings, engine: Any, supervisor_factory: Callable[..., Any] | None = None
+) -> CellRuntime:
+    """The served cell from ``settings.cell_config`` (read now: a bad file stops start-up).
+
+    ``supervisor_factory`` replaces the worker process (tests pass an in-process fake); with
+    it the cell counts as having a worker whatever ``settings.worker`` says.
+    """
+    from app.cell_config import load_cell_config, resolve_cell_config
+
+    path = resolve_cell_config(settings.cell_config or None)
+    spec = load_cell_config(path)
+    worker_spec = WorkerSpec(
+        cell_config=str(path),
+        database_url=settings.database_url,
+        realtime_priority=settings.realtime_priority,
+    )
+    if supervisor_factory is None:
+        return CellRuntime(engine, spec, worker_spec, settings.data_dir, run_worker=settings.worker)
+    return CellRuntime(
+        engine, spec, worker_spec, settings.data_dir, supervisor_factory=supervisor_factory
+    )
+
+
+def create_app(
+    settings: Settings | None = None, *, supervisor_factory: Callable[..., Any] | None = None
+) -> FastAPI:
     settings = settings or get_settings()
     engine = make_engine(settings.database_url)
+    runtime = build_cell_runtime(settings, engine, supervisor_factory)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        # Before the worker exists: a job left running by a previous service is interrupted.
+        runtime.start()
         # Everything imported and built so far lives as long as the process: out of the
         # collector's sight it no longer makes each full collection a 100+ ms pause.
         gc.collect()
@@ -52,11 +84,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            runtime.close()
             engine.dispose()
 
     app = FastAPI(title="polishcell", version="0.1.0", lifespan=lifespan)
     app.state.settings = settings
     app.state.engine = engine
+    app.state.cell = runtime
     app.state.migration_head = db_command.migration_head()
     problems.install(app)
     service_errors.install(app)
@@ -87,6 +121,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.include_router(recipes.router)
     api.include_router(cell_limits.router)
     api.include_router(jobs.router)
+    api.include_router(cell.router)
     app.include_router(api)
 
     default_openapi = app.openapi

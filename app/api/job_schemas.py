@@ -231,3 +231,29 @@ def problem_response(description: str, example: dict[str, Any]) -> dict[str, Any
             }
         },
     }
+
+
+class JobMetrics(BaseModel):
+    """A job's metrics (names of :data:`core.metrics.METRIC_NAMES`; null: not defined for this
+    run, e.g. no polish phase) and its telemetry counts."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "job_id": 12,
+                    "state": "done",
+                    "final": True,
+                    "metrics": {"force_rms_error_n": 0.21, "force_overshoot_pct": 1.4},
+                    "telemetry": {"rows": 9120, "chunks": 46, "dropped": 0, "errors": []},
+                }
+            ]
+        }
+    )
+
+    job_id: int
+    state: JobState
+    #: False while the job runs: computed from the telemetry committed so far.
+    final: bool
+    metrics: dict[str, float | None]
+    telemetry: dict[str, Any]

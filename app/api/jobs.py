@@ -1,7 +1,7 @@
 """``/api/v1/jobs``: create jobs (idempotently for the MES), list, read, release and cancel them.
 
 Operators, engineers, admins and the MES read; operators, admins and the MES create, release
-and cancel. Running a job is not here yet. Every change is audited in its own transaction
+and cancel, start, stop and abort. Every change is audited in its own transaction
 (:mod:`app.services.jobs`).
 
 ``POST /jobs`` with an ``Idempotency-Key`` header may be retried: the same key with the same
@@ -14,8 +14,10 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Header, Query, Request, Response
+from fastapi.responses import StreamingResponse
 from pydantic import AwareDatetime
 
+from app.api.cell import Runtime
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.job_schemas import (
     IDEMPOTENCY_KEY_MAX,
@@ -24,6 +26,7 @@ from app.api.job_schemas import (
     JobCancel,
     JobCreate,
     JobDetail,
+    JobMetrics,
     JobPlanOptionsOut,
     JobPlanSummary,
     JobPublic,
@@ -34,6 +37,7 @@ from app.api.job_schemas import (
 )
 from app.api.pagination import Limit, Offset, Page
 from app.models import Job
+from app.services import job_results as results
 from app.services import jobs as svc
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -255,3 +259,101 @@ def cancel_job(
     """``draft`` or ``ready`` → ``cancelled``, with an optional reason."""
     reason = None if body is None else body.reason
     return _detail(session, svc.cancel_job(session, user, job_id, reason))
+
+
+# --- running ----------------------------------------------------------------------------------
+
+_409_RUN = problem_response(
+    "the job is not ready (or not running), is for another cell, or the cell is busy",
+    {
+        "title": "Conflict",
+        "status": 409,
+        "detail": "cell 'sim' is running job 11: one job at a time",
+    },
+)
+_503 = problem_response(
+    "the cell's worker is not running (it restarts by itself)",
+    {
+        "title": "Service Unavailable",
+        "status": 503,
+        "detail": "cannot start a job: the cell's worker is restarting",
+    },
+)
+
+
+@router.post(
+    "/{job_id}/start", dependencies=[WRITE], responses={404: _404, 409: _409_RUN, 503: _503}
+)
+def start_job(job_id: int, runtime: Runtime, user: CurrentUser, session: SessionDep) -> JobDetail:
+    """``ready`` → ``running``: plan the job's snapshot at the cell's rate and run it.
+
+    One running job per cell (409 otherwise). Follow it on ``GET /jobs/{id}`` or the
+    ``/cell/live`` websocket; it ends ``done``, ``stopped`` or ``failed`` with a reason.
+    """
+    return _detail(session, runtime.start_job(session, user, job_id))
+
+
+@router.post(
+    "/{job_id}/stop",
+    status_code=202,
+    dependencies=[WRITE],
+    responses={404: _404, 409: _409_RUN, 503: _503},
+)
+def stop_job(job_id: int, runtime: Runtime, user: CurrentUser, session: SessionDep) -> JobDetail:
+    """Ask a running job to stop gently: the force ramps down, the tool retracts, the job
+    ends ``stopped``. 202: the job is still running when this answers."""
+    return _detail(session, runtime.stop_job(session, user, job_id))
+
+
+@router.post(
+    "/{job_id}/abort",
+    status_code=202,
+    dependencies=[WRITE],
+    responses={404: _404, 409: _409_RUN, 503: _503},
+)
+def abort_job(job_id: int, runtime: Runtime, user: CurrentUser, session: SessionDep) -> JobDetail:
+    """Stop the robot now (no ramp-down, no retract); the job ends ``stopped`` ("aborted")."""
+    return _detail(session, runtime.stop_job(session, user, job_id, abort=True))
+
+
+_409_NOT_RUN = problem_response(
+    "the job has not run",
+    {"title": "Conflict", "status": 409, "detail": "job 12 is draft: it has not run"},
+)
+
+
+@router.get(
+    "/{job_id}/telemetry",
+    dependencies=[READ],
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "description": "one row per control tick (mm, rad, N, N·m, s); see docs/api.md",
+            "content": {"text/csv": {"schema": {"type": "string"}}},
+        },
+        404: _404,
+        409: _409_NOT_RUN,
+    },
+)
+def job_telemetry(
+    job_id: int, request: Request, user: CurrentUser, session: SessionDep
+) -> StreamingResponse:
+    """The job's telemetry as CSV, as far as it was committed (a crash loses ≤ 0.2 s)."""
+    job, pieces = results.telemetry_csv(session, request.app.state.engine, user, job_id)
+    return StreamingResponse(
+        pieces,
+        media_type="text/csv",
+        headers={"Content-Disposition": f'attachment; filename="job-{job.id}-telemetry.csv"'},
+    )
+
+
+@router.get("/{job_id}/metrics", dependencies=[READ], responses={404: _404, 409: _409_NOT_RUN})
+def job_metrics(
+    job_id: int, request: Request, runtime: Runtime, user: CurrentUser, session: SessionDep
+) -> JobMetrics:
+    """The job's metrics (notes §8: force RMS error, overshoot, path deviation, contact loss,
+    loop statistics…); ``final`` is false while it runs (computed from what is committed)."""
+    view = results.job_metrics_view(
+        session, request.app.state.engine, user, job_id, 1.0 / runtime.cell.robot.rate_hz
+    )
+    return JobMetrics.model_validate(view)

@@ -1,8 +1,8 @@
 """Service refusals (:mod:`app.services.common`) as problem details.
 
 404 not found, 403 permission, 409 conflict (stale version, used recipe, replayed key), 413 too
-large, 428 a versioned change without its version, 422 invalid input with ``errors`` naming
-each field (``["body", "force_n"]``).
+large, 428 a versioned change without its version, 503 the cell's worker is not running, 422
+invalid input with ``errors`` naming each field (``["body", "force_n"]``).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ STATUS: dict[type[common.ServiceError], int] = {
     common.PreconditionRequiredError: 428,
     common.TooLargeError: 413,
     common.InvalidInputError: 422,
+    common.UnavailableError: 503,
 }
 
 

@@ -51,6 +51,10 @@ class TooLargeError(ServiceError):
     """413: the content is over a size limit."""
 
 
+class UnavailableError(ServiceError):
+    """503: something the request needs is not running now (the cell's worker restarting)."""
+
+
 class InvalidInputError(ServiceError):
     """422: input that names a field; ``errors`` is ``[(loc, message)]``, loc a tuple."""
 

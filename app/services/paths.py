@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.exc import StaleDataError
@@ -548,6 +549,39 @@ def plan(
             )
         v_max_mm_per_s, duration_s = recipe.v_max_mm_per_s, recipe.duration_s
         t_acc_s, t_dec_s = recipe.t_acc_s, recipe.t_dec_s
+    return plan_poses(
+        poses,
+        v_max_mm_per_s=v_max_mm_per_s,
+        duration_s=duration_s,
+        t_acc_s=t_acc_s,
+        t_dec_s=t_dec_s,
+        rate_hz=rate_hz,
+        fit=fit,
+        degree=degree,
+        timing=timing,
+        spin=spin,
+    )
+
+
+def plan_poses(
+    poses_mm_rad: npt.ArrayLike,
+    *,
+    v_max_mm_per_s: float | None = None,
+    duration_s: float | None = None,
+    t_acc_s: float | None = None,
+    t_dec_s: float | None = None,
+    rate_hz: float = 500.0,
+    fit: str = "interpolate",
+    degree: int | None = None,
+    timing: str = "accurate",
+    spin: str = "fixed",
+) -> Trajectory:
+    """Plan waypoints given as an ``(n, 6)`` array of UR poses (mm, rad), base frame.
+
+    What :func:`plan` does once it has read a path; a job's start plans its snapshot with it.
+    Raises :class:`InvalidInputError` for what the planner refuses.
+    """
+    poses = np.asarray(poses_mm_rad, dtype=np.float64).reshape(-1, 6)
     if v_max_mm_per_s is None and duration_s is None:
         v_max_mm_per_s = DEFAULT_VMAX_MM_PER_S
     p_m, q = pq_from_ur_pose_mm(poses)

@@ -21,6 +21,7 @@ FloatArray = npt.NDArray[np.float64]
 
 __all__ = [
     "Abort",
+    "Acknowledged",
     "Command",
     "CommandRefused",
     "Event",
@@ -170,6 +171,7 @@ class Jog:
     linear_m_per_s: Vector3 = (0.0, 0.0, 0.0)
     angular_rad_per_s: Vector3 = (0.0, 0.0, 0.0)
     frame: JogFrame = "base"
+    request_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -184,9 +186,10 @@ class JogStop:
 
 @dataclass(frozen=True)
 class Freedrive:
-    """Hand-guiding on or off."""
+    """Hand-guiding on or off (answered with :class:`Acknowledged` when ``request_id``)."""
 
     on: bool
+    request_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -194,11 +197,15 @@ class RecordPose:
     """Report the actual TCP pose (answered with :class:`PoseRecorded`)."""
 
     path_id: int | None = None
+    request_id: int = 0
 
 
 @dataclass(frozen=True)
 class ZeroSensor:
-    """Bias the force sensor at its current load (refused during a job)."""
+    """Bias the force sensor at its current load (refused during a job; answered with
+    :class:`Acknowledged` when ``request_id``)."""
+
+    request_id: int = 0
 
 
 @dataclass(frozen=True)
@@ -261,12 +268,26 @@ class PoseRecorded:
     pose_base_tcp: tuple[float, float, float, float, float, float]
     t: float
     path_id: int | None = None
+    request_id: int = 0
 
 
 @dataclass(frozen=True)
 class CommandRefused:
+    """A command changed nothing; ``request_id`` is the command's (0: it had none)."""
+
     command: str
     reason: str
+    t: float
+    request_id: int = 0
+
+
+@dataclass(frozen=True)
+class Acknowledged:
+    """A command with a ``request_id`` was carried out (the main process waits for this or a
+    :class:`CommandRefused` with the same id to answer its HTTP request)."""
+
+    command: str
+    request_id: int
     t: float
 
 
@@ -324,6 +345,7 @@ Event = (
     | Fault
     | PoseRecorded
     | CommandRefused
+    | Acknowledged
     | ModeChanged
     | TelemetryFlushed
     | WorkerExited

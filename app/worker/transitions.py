@@ -20,6 +20,7 @@ import numpy as np
 
 from app.worker.commands import (
     Abort,
+    Acknowledged,
     Command,
     CommandRefused,
     Event,
@@ -44,7 +45,7 @@ from app.worker.limits import SafetyLimits
 from app.worker.modes import JobPreparation, JobRun, JogRun
 from app.worker.safety import SafetyMonitor
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
-from drivers.base import DriverError, FloatArray, ForceSensor, Robot, RobotState
+from drivers.base import DriverError, FloatArray, ForceSample, ForceSensor, Robot, RobotState
 
 __all__ = ["ModeControl", "Outbox", "RobotCallError"]
 
@@ -111,6 +112,8 @@ class ModeControl:
     _last_command: FloatArray | None
     _fault_latched: str | None
     _faulted_this_tick: bool
+    _contact_force: Callable[[ForceSample, RobotState], float]
+    _refused: bool = False
 
     def _robot_call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         try:
@@ -121,16 +124,24 @@ class ModeControl:
     # -- commands ----------------------------------------------------------------------------
 
     def _handle(self, command: Command, state: RobotState, now: float) -> None:
+        self._refused = False
+        request_id = getattr(command, "request_id", 0)
         try:
             self._dispatch(command, state, now)
-        except RobotCallError:
+        except RobotCallError as e:
+            self._refuse(command, str(e), now)
             raise
         except Exception as e:
             log.exception("command %s failed", type(command).__name__)
             self._refuse(command, f"{type(e).__name__}: {e}", now)
+        # RecordPose answers with its PoseRecorded; the others that carry an id get this.
+        if request_id and not self._refused and not isinstance(command, RecordPose):
+            self._emit(Acknowledged(type(command).__name__, request_id, now))
 
     def _refuse(self, command: object, reason: str, now: float) -> None:
-        self._emit(CommandRefused(type(command).__name__, reason, now))
+        self._refused = True
+        request_id = getattr(command, "request_id", 0)
+        self._emit(CommandRefused(type(command).__name__, reason, now, request_id))
 
     def _dispatch(self, command: object, state: RobotState, now: float) -> None:
         # object, not Command: what arrives from another process is whatever was sent.
@@ -174,12 +185,16 @@ class ModeControl:
                 self._refuse(command, "the robot's actual pose is not finite", now)
                 return
             values = cast("tuple[float, float, float, float, float, float]", tuple(pose.tolist()))
-            self._emit(PoseRecorded(values, now, command.path_id))
+            self._emit(PoseRecorded(values, now, command.path_id, command.request_id))
         elif isinstance(command, ZeroSensor):
             if self.job is not None:
                 self._refuse(command, "not during a job", now)
                 return
             self.sensor.bias()
+            # A wrist sensor tared with the tool on lost the payload's weight here too.
+            biased = getattr(self._contact_force, "sensor_biased", None)
+            if callable(biased):
+                biased(state)
         elif isinstance(command, Shutdown):
             self._stop_robot()
             self._cancel_preparation("stopped", command.reason, now)

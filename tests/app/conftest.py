@@ -127,15 +127,25 @@ def backend(request: pytest.FixtureRequest) -> str:
 def settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, backend: str) -> Settings:
     """Settings on an empty database: an SQLite file not yet created, or an empty PostgreSQL
     database of its own (``<test database>_test``)."""
-    for name in ("ENVIRONMENT", "HOST", "PORT", "DATA_DIR", "DATABASE_URL", "SECRET_KEY"):
+    for name in (
+        "ENVIRONMENT",
+        "HOST",
+        "PORT",
+        "DATA_DIR",
+        "DATABASE_URL",
+        "SECRET_KEY",
+        "CELL_CONFIG",
+        "WORKER",
+        "REALTIME_PRIORITY",
+    ):
         monkeypatch.delenv(f"POLISHCELL_{name}", raising=False)
     if backend == "postgres":
         url = postgres_url()
         name = f"{make_url(url).database}_test"
         _recreate_database(url, name)
         target = make_url(url).set(database=name).render_as_string(hide_password=False)
-        return Settings(data_dir=tmp_path / "data", database_url=target)
-    return Settings(data_dir=tmp_path / "data")
+        return Settings(data_dir=tmp_path / "data", database_url=target, worker=False)
+    return Settings(data_dir=tmp_path / "data", worker=False)
 
 
 @pytest.fixture
@@ -170,5 +180,8 @@ def h(db: Engine) -> dict[str, dict[str, str]]:
 
 @pytest.fixture
 def client(settings: Settings, db: Engine) -> Iterator[TestClient]:
-    with TestClient(create_app(settings)) as c:
+    """The app on ``db``, its cell's worker an in-process idle fake (tests/fakes/worker.py)."""
+    from tests.fakes.worker import FakeSupervisor
+
+    with TestClient(create_app(settings, supervisor_factory=FakeSupervisor)) as c:
         yield c

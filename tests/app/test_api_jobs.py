@@ -739,6 +739,11 @@ def test_every_job_route_is_marked(client: TestClient) -> None:
         f"GET {JOBS}/{{job_id}}",
         f"POST {JOBS}/{{job_id}}/release",
         f"POST {JOBS}/{{job_id}}/cancel",
+        f"POST {JOBS}/{{job_id}}/start",
+        f"POST {JOBS}/{{job_id}}/stop",
+        f"POST {JOBS}/{{job_id}}/abort",
+        f"GET {JOBS}/{{job_id}}/telemetry",
+        f"GET {JOBS}/{{job_id}}/metrics",
     }
     for route, marks in perms.items():
         expected = READERS if route.startswith("GET") else WRITERS

@@ -312,7 +312,10 @@ def test_an_upload_over_the_limit_is_a_413_and_stores_nothing(
     settings: Settings, db: Engine, h: dict[str, dict[str, str]]
 ) -> None:
     small = Settings(
-        data_dir=settings.data_dir, database_url=settings.database_url, max_upload_bytes=2000
+        data_dir=settings.data_dir,
+        database_url=settings.database_url,
+        max_upload_bytes=2000,
+        worker=False,
     )
     big = _bytes(_ico(), "stl")  # 4084 bytes
     before = _snapshot(db, settings)

@@ -9,9 +9,8 @@ Runs only when asked for and pointed at a robot::
 reach: the test commands the pose the arm already has, so it should not move, and checks that
 it did not. It needs ur_rtde installed.
 
-What is not here yet: the end-to-end job at reduced force and speed (approach, contact, a
-short polish stroke, retract against a fixture). It comes with the worker, which owns the job
-loop; it will run through :func:`tests.hardware.hold_pose`'s cycle the same way.
+The end-to-end job at reduced force and speed (approach, contact, a short polish stroke,
+retract against a plate) is tests/hardware/test_commissioning.py.
 """
 
 from __future__ import annotations

@@ -1,0 +1,250 @@
+"""``/api/v1/cell``: the served cell's state, moving it by hand, and its live data.
+
+Everyone signed in reads the cell and may press stop (``POST /cell/stop``: stopping is always
+safe). Operators and admins jog (hold-to-run: ``/cell/jog`` starts, ``/cell/jog/refresh``
+every ~100 ms keeps it going, it stops 200 ms after the last one), switch freedrive, record
+the current pose into a path and zero the sensor. Every change is audited, except jog
+refreshes (:mod:`app.services.cell`).
+
+``/api/v1/cell/live`` is a websocket: a ``hello`` with the cell's status, then JSON messages —
+``snapshot`` (≤ 30 Hz, or the ``hz`` the client asks for), ``phase``, ``job_finished``,
+``fault``, ``mode``, ``worker``, ``refused``, ``metrics`` (a job's metrics are stored) and
+``gap`` (the client fell behind and missed that many events). It authenticates like any
+request: the session cookie (and then the ``Origin`` must be this host: a page elsewhere cannot
+borrow the cookie) or a bearer token with ``cell:read``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import time
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Request, Response, WebSocket
+from starlette.concurrency import run_in_threadpool
+from starlette.websockets import WebSocketDisconnect, WebSocketState
+
+from app.api.cell_schemas import CellStatus, FreedriveBody, JogBody, RecordBody
+from app.api.deps import SESSION_ID, CurrentUser, SessionDep, require_roles
+from app.api.path_schemas import WaypointPublic
+from app.api.problems import PROBLEM_JSON
+from app.db import session_scope
+from app.models import User
+from app.security import authenticate_token, authenticate_web_session, token_scopes
+from app.services import cell as svc
+from app.services.jobs import READ_ROLES
+
+router = APIRouter(prefix="/cell", tags=["cell"])
+
+READ = require_roles(*READ_ROLES)
+# Read scope: whoever may watch the cell may stop it (stopping is always safe), the MES too.
+STOP = require_roles(*svc.STOP_ROLES, scope="cell:read")
+CONTROL = require_roles(*svc.CONTROL_ROLES)
+
+#: How often a live connection re-checks that its credential is still valid (a logout or a
+#: revoked token ends the feed within this time).
+REAUTH_S = 10.0
+MAX_LIVE_HZ = 30.0
+
+
+def _problem(description: str, detail: str, status: int) -> dict[str, Any]:
+    title = {409: "Conflict", 503: "Service Unavailable", 404: "Not Found"}[status]
+    return {
+        "description": description,
+        "content": {
+            PROBLEM_JSON: {
+                "schema": {"$ref": "#/components/schemas/Problem"},
+                "example": {"title": title, "status": status, "detail": detail},
+            }
+        },
+    }
+
+
+_503 = _problem(
+    "the cell's worker is not running (it restarts by itself) or did not answer",
+    "cannot jog: the cell's worker is restarting (the worker process died (killed by signal 9))",
+    503,
+)
+_409 = _problem(
+    "the cell is busy (a job, a jog, freedrive) and refused",
+    "the cell refused: the cell is in job",
+    409,
+)
+
+
+def get_runtime(request: Request) -> svc.CellRuntime:
+    runtime: svc.CellRuntime = request.app.state.cell
+    return runtime
+
+
+Runtime = Annotated[svc.CellRuntime, Depends(get_runtime)]
+
+
+@router.get("", dependencies=[READ])
+def get_cell(runtime: Runtime, user: CurrentUser) -> CellStatus:
+    """The cell, its worker, and the latest live snapshot (pose, force, mode, safety state)."""
+    return CellStatus.model_validate(runtime.status())
+
+
+@router.post("/stop", dependencies=[STOP], responses={503: _503})
+def stop(runtime: Runtime, user: CurrentUser, session: SessionDep) -> CellStatus:
+    """Stop whatever moves: a job ramps its force down and retracts, a jog stops."""
+    return CellStatus.model_validate(runtime.stop(session, user))
+
+
+@router.post("/jog", dependencies=[CONTROL], responses={409: _409, 503: _503})
+def jog(body: JogBody, runtime: Runtime, user: CurrentUser, session: SessionDep) -> CellStatus:
+    """Start or change a hold-to-run jog; 422 above the cell's jog speed limits."""
+    request = svc.JogRequest(body.linear_mm_per_s, body.angular_rad_per_s, body.frame)
+    return CellStatus.model_validate(runtime.jog(session, user, request))
+
+
+@router.post("/jog/refresh", status_code=204, dependencies=[CONTROL], responses={503: _503})
+def jog_refresh(runtime: Runtime, user: CurrentUser) -> Response:
+    """Keep the jog going (the button is still held); not audited."""
+    runtime.jog_refresh(user)
+    return Response(status_code=204)
+
+
+@router.post("/jog/stop", dependencies=[CONTROL], responses={503: _503})
+def jog_stop(runtime: Runtime, user: CurrentUser, session: SessionDep) -> CellStatus:
+    """End the jog now (the button was released)."""
+    return CellStatus.model_validate(runtime.jog_stop(session, user))
+
+
+@router.post("/freedrive", dependencies=[CONTROL], responses={409: _409, 503: _503})
+def freedrive(
+    body: FreedriveBody, runtime: Runtime, user: CurrentUser, session: SessionDep
+) -> CellStatus:
+    """Hand-guiding on or off; refused (409) while a job or a jog runs."""
+    return CellStatus.model_validate(runtime.freedrive(session, user, body.on))
+
+
+@router.post(
+    "/record",
+    status_code=201,
+    dependencies=[CONTROL],
+    responses={
+        404: _problem("no such path", "no path 3", 404),
+        409: _409,
+        503: _503,
+    },
+)
+def record(
+    body: RecordBody, runtime: Runtime, user: CurrentUser, session: SessionDep
+) -> WaypointPublic:
+    """Append the robot's actual TCP pose to a path as a hand-guided waypoint."""
+    return WaypointPublic.model_validate(runtime.record(session, user, body.path_id))
+
+
+@router.post("/zero-sensor", dependencies=[CONTROL], responses={409: _409, 503: _503})
+def zero_sensor(runtime: Runtime, user: CurrentUser, session: SessionDep) -> CellStatus:
+    """Bias the force sensor at its current load; refused (409) during a job."""
+    return CellStatus.model_validate(runtime.zero_sensor(session, user))
+
+
+# --- the live feed ----------------------------------------------------------------------------
+
+
+def _same_origin(websocket: WebSocket) -> bool:
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return True  # not a browser: it cannot have borrowed a cookie
+    host = websocket.headers.get("host", "")
+    return origin.split("://", 1)[-1].rstrip("/") == host
+
+
+def _authenticate(websocket: WebSocket) -> User | None:
+    """The user behind a websocket's credential (as :func:`app.api.deps.current_user`)."""
+    engine = websocket.app.state.engine
+    header = websocket.headers.get("authorization")
+    with session_scope(engine) as session:
+        if header is not None:
+            scheme, _, token = header.partition(" ")
+            if scheme.lower() != "bearer" or not token.strip():
+                return None
+            found = authenticate_token(session, token.strip())
+            if found is None or "cell:read" not in token_scopes(found[1]):
+                return None
+            user = found[0]
+        else:
+            sid = websocket.session.get(SESSION_ID) if "session" in websocket.scope else None
+            if not isinstance(sid, str) or not sid or not _same_origin(websocket):
+                return None
+            live = authenticate_web_session(session, sid)
+            if live is None:
+                return None
+            user = live[0]
+        if user.role not in READ_ROLES:
+            return None
+        session.expunge(user)
+        return user
+
+
+def _hz(websocket: WebSocket) -> float:
+    try:
+        hz = float(websocket.query_params.get("hz", MAX_LIVE_HZ))
+    except ValueError:
+        return MAX_LIVE_HZ
+    return min(max(hz, 0.2), MAX_LIVE_HZ) if hz == hz else MAX_LIVE_HZ
+
+
+@router.websocket("/live")
+async def live(websocket: WebSocket) -> None:
+    """The live feed (module docstring); closes with 1008 without a valid credential."""
+    user = await run_in_threadpool(_authenticate, websocket)
+    if user is None:
+        await websocket.close(code=1008, reason="not authenticated")
+        return
+    runtime: svc.CellRuntime = websocket.app.state.cell
+    hub = runtime.live
+    await websocket.accept()
+    period = 1.0 / _hz(websocket)
+    seq = hub.seq
+    hello = {"type": "hello", "user": user.username, "role": user.role, **runtime.status()}
+    checked = time.monotonic()
+    closed = asyncio.Event()
+
+    async def watch_close() -> None:
+        # Reading is the only way to learn that the client went away while nothing is sent.
+        try:
+            while True:
+                message = await websocket.receive()
+                if message["type"] == "websocket.disconnect":
+                    break
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+        closed.set()
+
+    watcher = asyncio.create_task(watch_close())
+    try:
+        await websocket.send_text(json.dumps(hello, default=str))
+        last_snapshot = 0.0
+        while not closed.is_set():
+            seq, messages, missed = await hub.wait(seq, 1.0)
+            if missed:
+                await websocket.send_text(json.dumps({"type": "gap", "missed": missed}))
+            now = time.monotonic()
+            for message in messages:
+                if message.get("type") == "snapshot":
+                    if now - last_snapshot < period * 0.9:
+                        continue
+                    last_snapshot = now
+                await websocket.send_text(json.dumps(message, allow_nan=False))
+            if now - checked > REAUTH_S:
+                checked = now
+                if await run_in_threadpool(_authenticate, websocket) is None:
+                    await websocket.close(code=1008, reason="credential revoked or expired")
+                    return
+            # At most ``hz`` wake-ups a second: a 30 Hz snapshot stream to a 5 Hz client
+            # costs 5 sends, not 30 skipped wake-ups.
+            await asyncio.sleep(min(period, 0.2) if runtime.snapshot is not None else 0)
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        watcher.cancel()
+        if websocket.application_state != WebSocketState.DISCONNECTED:
+            with contextlib.suppress(RuntimeError):
+                await websocket.close()

@@ -1,0 +1,696 @@
+"""The cell as the service sees it: its worker, its jobs in motion, and what it reports live.
+
+:class:`CellRuntime` lives in the main process, one per served cell. It owns the
+:class:`~app.worker.supervisor.WorkerSupervisor` and turns the worker's events into stored
+facts:
+
+- ``PhaseChanged`` → the job's ``phase``;
+- ``JobFinished`` → :func:`app.services.jobs.transition` to done, stopped or failed, with the
+  worker's reason;
+- ``TelemetryFlushed`` → the job's ``metrics`` (notes §8, from the committed telemetry);
+- the worker's death (``kill -9``, a crash, a lost robot) → the job it was running is failed
+  with the reason, its metrics computed from the chunks that were committed; a new worker
+  starts idle.
+
+On start-up a job still marked ``running`` for this cell was running when the service went
+down: it becomes ``interrupted`` before a worker exists, so nothing can resume it.
+
+Operations (start, stop, abort, jog, freedrive, record, zero) check the actor's role, refuse
+with the services' errors (409 when the cell is busy or the job is in the wrong state, 503
+when the worker is not running), write their audit row and, for a start, commit the
+``running`` transition *before* the worker hears of the job: the worker's ``JobFinished`` may
+come back within milliseconds and must find the job running.
+
+Jog refreshes are not audited: they change nothing (the jog they keep alive was audited when it
+started), and a held button sends ten a second.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sqlalchemy import Engine, select, update
+from sqlalchemy.exc import DBAPIError
+from sqlalchemy.orm import Session
+
+from app.cell_config import CellSpec
+from app.db import WRITE_OPTION, session_scope
+from app.live import LiveHub
+from app.models import Job, RecipeVersion, TaughtPath, User, Waypoint
+from app.services import jobs as job_svc
+from app.services import paths as path_svc
+from app.services.common import (
+    ConflictError,
+    InvalidInputError,
+    NotFoundError,
+    UnavailableError,
+    audit,
+    require,
+)
+from app.services.recipes import controller_kwargs, data_of, job_recipe, runnable_errors
+from app.worker.commands import (
+    Abort,
+    Acknowledged,
+    CommandRefused,
+    Event,
+    Fault,
+    Freedrive,
+    JobFinished,
+    JobPlan,
+    Jog,
+    JogRefresh,
+    JogStop,
+    ModeChanged,
+    PhaseChanged,
+    PoseRecorded,
+    RecordPose,
+    Snapshot,
+    StartJob,
+    Stop,
+    TelemetryFlushed,
+    WorkerExited,
+    ZeroSensor,
+)
+from app.worker.process import WorkerSpec
+from app.worker.supervisor import WorkerSupervisor, WorkerUnavailableError
+from app.worker.telemetry import metrics_from_telemetry, read_telemetry
+from core.metrics import metrics_to_jsonable
+from core.planner import Trajectory
+from core.poses import MM_PER_M
+from drivers.sim.servo import UR_SERVO_LAG_S
+
+__all__ = ["CONTROL_ROLES", "STOP_ROLES", "CellRuntime", "interrupt_running_jobs"]
+
+log = logging.getLogger("polishcell.cell")
+
+#: Who may move the cell by hand (jog, freedrive), record poses and zero the sensor.
+CONTROL_ROLES = ("operator", "admin")
+#: Who may press stop: anyone signed in. Stopping is always safe, and the person who sees
+#: the problem may not be the one who started the job.
+STOP_ROLES = ("operator", "engineer", "admin", "mes")
+#: How long an HTTP request waits for the worker to answer a command.
+ANSWER_TIMEOUT_S = 2.0
+OBJECT_TYPE = "cell"
+
+
+def _mm_rad(pose: Any) -> list[float] | None:
+    """A pose in m and rad as a JSON list in mm and rad (None if absent or not finite)."""
+    if pose is None:
+        return None
+    values = [float(v) for v in pose]
+    if not all(math.isfinite(v) for v in values):
+        return None
+    return [v * MM_PER_M for v in values[:3]] + values[3:]
+
+
+def _finite(value: float) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def snapshot_message(s: Snapshot) -> dict[str, Any]:
+    """A snapshot as the websocket and ``GET /cell`` speak it (mm, rad, N, s)."""
+    loop = s.loop
+    return {
+        "type": "snapshot",
+        "t_s": s.t,
+        "mode": s.mode,
+        "phase": s.phase,
+        "job_id": s.job_id,
+        "progress": _finite(s.progress),
+        "force_desired_n": _finite(s.force_desired_n),
+        "force_measured_n": _finite(s.force_measured_n),
+        "pose_cmd_mm_rad": _mm_rad(s.pose_cmd),
+        "pose_act_mm_rad": _mm_rad(s.pose_act),
+        "safety": s.safety,
+        "fault": s.fault,
+        "loop": {
+            "periods": int(loop.count),
+            "p50_ms": _ms(loop.p50_s),
+            "p99_ms": _ms(loop.p99_s),
+            "max_ms": _ms(loop.max_s),
+            "overruns": int(loop.overruns),
+        },
+        "telemetry_dropped": s.telemetry_dropped,
+        "snapshots_dropped": s.snapshots_dropped,
+    }
+
+
+def _ms(seconds: float) -> float | None:
+    return None if not math.isfinite(seconds) else seconds * 1000.0
+
+
+def event_message(event: Event) -> dict[str, Any] | None:
+    """The websocket form of an event other than a snapshot (None: not for clients)."""
+    if isinstance(event, PhaseChanged):
+        return {"type": "phase", "job_id": event.job_id, "phase": event.phase, "t_s": event.t}
+    if isinstance(event, JobFinished):
+        return {
+            "type": "job_finished",
+            "job_id": event.job_id,
+            "state": event.state,
+            "reason": event.reason,
+            "t_s": event.t,
+        }
+    if isinstance(event, Fault):
+        return {"type": "fault", "reason": event.reason, "job_id": event.job_id, "t_s": event.t}
+    if isinstance(event, ModeChanged):
+        return {"type": "mode", "mode": event.mode, "reason": event.reason, "t_s": event.t}
+    if isinstance(event, CommandRefused):
+        return {"type": "refused", "command": event.command, "reason": event.reason}
+    if isinstance(event, WorkerExited):
+        return {"type": "worker", "state": "exiting", "reason": event.reason}
+    if isinstance(event, TelemetryFlushed):
+        return {"type": "metrics", "job_id": event.job_id}
+    return None
+
+
+def interrupt_running_jobs(engine: Engine, cell: str) -> list[int]:
+    """Mark every job still ``running`` on ``cell`` as ``interrupted``; their ids.
+
+    Called before the cell's worker starts: such a job was running when the service went
+    down, its motion is over, and it must never resume.
+    """
+    done: list[int] = []
+    with session_scope(engine.execution_options(**{WRITE_OPTION: True})) as session:
+        found = session.scalars(
+            select(Job).where(Job.cell == cell, Job.state == "running").order_by(Job.id)
+        ).all()
+        for job in found:
+            reason = (
+                "interrupted: the service stopped while the job ran "
+                f"(phase {job.phase or 'unknown'}); it does not resume"
+            )
+            before = {"state": job.state, "reason": job.reason}
+            job_svc.transition(session, None, job, "interrupted", reason)
+            audit(session, None, "job.interrupt", "job", job.id, before, {"state": job.state})
+            done.append(job.id)
+    for job_id in done:
+        log.warning("job %d was running when the service stopped: interrupted", job_id)
+    return done
+
+
+@dataclass(frozen=True)
+class JogRequest:
+    """A jog as the API sends it: mm/s and rad/s in ``frame``."""
+
+    linear_mm_per_s: tuple[float, float, float]
+    angular_rad_per_s: tuple[float, float, float]
+    frame: str = "base"
+
+
+class CellRuntime:
+    """One served cell: its worker and the bookkeeping around it (module docstring).
+
+    Parameters
+    ----------
+    engine : Engine
+        The service's database.
+    cell : CellSpec
+    worker_spec : WorkerSpec
+    data_dir : Path
+        Where workpiece meshes are stored (a simulated cell's surface comes from them).
+    run_worker : bool
+        False: no worker process (tests of other routes; ``GET /cell`` then says ``off``).
+    supervisor_factory : callable
+        Builds the supervisor (tests pass one with a stand-in worker).
+    """
+
+    def __init__(
+        self,
+        engine: Engine,
+        cell: CellSpec,
+        worker_spec: WorkerSpec,
+        data_dir: Path,
+        *,
+        run_worker: bool = True,
+        supervisor_factory: Callable[..., WorkerSupervisor] = WorkerSupervisor,
+    ) -> None:
+        self.engine = engine
+        self._write_engine = engine.execution_options(**{WRITE_OPTION: True})
+        self.cell = cell
+        self.name = cell.name
+        self.data_dir = data_dir
+        self.run_worker = run_worker
+        self.live = LiveHub()
+        self.supervisor = supervisor_factory(worker_spec, self._on_event, self._on_exit)
+        self._start_lock = threading.Lock()
+        self._snapshot: Snapshot | None = None
+        self._snapshot_at = 0.0
+        self._worker_state = "off" if not run_worker else "starting"
+
+    # -- lifetime ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Interrupt what was running before; then start the worker."""
+        try:
+            interrupt_running_jobs(self.engine, self.name)
+        except DBAPIError as e:
+            # An unmigrated database (``/readyz`` says so): there are no jobs to interrupt.
+            log.warning("could not look for interrupted jobs: %s", e.orig)
+        if self.run_worker:
+            self.supervisor.start()
+
+    def close(self) -> None:
+        if self.run_worker:
+            self.supervisor.close()
+            self._worker_state = "stopped"
+
+    # -- state -------------------------------------------------------------------------------
+
+    @property
+    def snapshot(self) -> Snapshot | None:
+        return self._snapshot
+
+    def status(self) -> dict[str, Any]:
+        """``GET /cell``: the cell, its worker, and the latest snapshot (None before one)."""
+        snap = self._snapshot
+        sup = self.supervisor
+        return {
+            "name": self.name,
+            "description": self.cell.description,
+            "robot": self.cell.robot.kind,
+            "sensor": self.cell.sensor.kind,
+            "rate_hz": self.cell.robot.rate_hz,
+            "worker": {
+                "state": self._worker_state,
+                "pid": sup.pid if self.run_worker else None,
+                "starts": sup.starts,
+                "last_exit": sup.last_exit,
+            },
+            "connected": snap is not None and self._worker_state == "running",
+            "live": None if snap is None else snapshot_message(snap),
+            "live_age_s": None if snap is None else max(time.monotonic() - self._snapshot_at, 0),
+        }
+
+    def _require_idle(self, what: str) -> Snapshot:
+        snap = self._snapshot
+        if not self.run_worker or self._worker_state != "running" or snap is None:
+            raise UnavailableError(
+                f"cannot {what}: the cell's worker is {self._worker_state} "
+                f"({self.supervisor.last_exit or 'no report yet'})"
+            )
+        return snap
+
+    # -- jobs --------------------------------------------------------------------------------
+
+    def start_job(self, session: Session, actor: User, job_id: int) -> Job:
+        """``ready`` → ``running`` and the worker starts it (module docstring).
+
+        Commits ``session``. 409: the job is not ready, is for another cell, or the cell is
+        busy (another job, a jog, freedrive); 503: no worker; 422: the plan or the recipe
+        refuses now.
+        """
+        require(actor, job_svc.WRITE_ROLES)
+        job = job_svc.get_job(session, actor, job_id)
+        if job.cell != self.name:
+            raise ConflictError(
+                f"job {job.id} is for cell {job.cell!r}; this service runs cell {self.name!r}"
+            )
+        if job.state != "ready":
+            hint = ": release it first" if job.state == "draft" else ""
+            raise ConflictError(f"job {job.id} is {job.state}: only a ready job can start{hint}")
+        snap = self._require_idle("start a job")
+        version = session.get(RecipeVersion, job.recipe_version_id)
+        assert version is not None  # a foreign key
+        errors = runnable_errors(session, version)
+        if errors:
+            raise ConflictError(
+                f"job {job.id} cannot start: recipe version {version.id} may not run: "
+                + "; ".join(dict.fromkeys(msg for _loc, msg in errors))
+            )
+        command = self._start_command(session, actor, job, version)
+        with self._start_lock:
+            running = session.scalar(
+                select(Job.id).where(Job.cell == self.name, Job.state == "running").limit(1)
+            )
+            if running is not None:
+                raise ConflictError(
+                    f"cell {self.name!r} is running job {running}: one job at a time"
+                )
+            snap = self._snapshot or snap
+            if snap.mode != "idle":
+                busy = f"job {snap.job_id}" if snap.job_id is not None else snap.mode
+                raise ConflictError(f"cell {self.name!r} is busy ({busy})")
+            before = {"state": job.state, "reason": job.reason}
+            job_svc.transition(session, actor, job, "running")
+            audit(session, actor, "job.start", "job", job.id, before, {"state": job.state})
+            session.commit()
+            try:
+                self.supervisor.send(command)
+            except WorkerUnavailableError as e:
+                job_svc.transition(session, None, job, "failed", f"could not reach the worker: {e}")
+                session.commit()
+                raise UnavailableError(str(e)) from None
+        log.info("job %d started by %s", job.id, actor.username)
+        return job
+
+    def _start_command(
+        self, session: Session, actor: User, job: Job, version: RecipeVersion
+    ) -> StartJob:
+        data = data_of(version)
+        options = dict(job.plan_options)
+        # The plan is sampled at the loop's period: the cell's rate, whatever the job was
+        # validated at (a CB3 runs at 125 Hz, an e-Series at 500).
+        options["rate_hz"] = self.cell.robot.rate_hz
+        try:
+            traj = path_svc.plan_poses(
+                np.asarray(job.waypoints, dtype=np.float64),
+                v_max_mm_per_s=version.v_max_mm_per_s,
+                duration_s=version.duration_s,
+                t_acc_s=version.t_acc_s,
+                t_dec_s=version.t_dec_s,
+                **options,
+            )
+        except InvalidInputError as e:
+            raise ConflictError(f"job {job.id} cannot start: its path does not plan: {e}") from None
+        sim = self.cell.robot.kind == "sim"
+        depth = self._surface_depth(session, actor, job, traj) if sim else None
+        if self.cell.sim is not None:
+            lag = self.cell.sim.lag_s if not self.cell.sim.ideal_robot else 0.0
+        else:
+            lag = UR_SERVO_LAG_S
+        return StartJob(
+            job_id=job.id,
+            plan=JobPlan.from_trajectory(traj),
+            recipe=job_recipe(data),
+            controller=version.controller,
+            gains=controller_kwargs(data),
+            servo_lag_s=lag,
+            surface_depth_m=depth,
+        )
+
+    def _surface_depth(self, session: Session, actor: User, job: Job, traj: Trajectory) -> Any:
+        """The simulated part along the plan: the workpiece's mesh if the path has one, else
+        the taught surface itself (depth 0: the part is exactly where it was taught)."""
+        path = session.get(TaughtPath, job.path_id)
+        workpiece_id = None if path is None else path.workpiece_id
+        if workpiece_id is None:
+            return np.zeros(traj.n_samples)
+        from app.services.workpieces import StoredMeshError, get_workpiece, load_mesh_m
+        from core.contact import SurfaceAlongPath
+        from core.poses import matrix_from_rotvec
+
+        try:
+            wp = get_workpiece(session, actor, workpiece_id)
+            mesh = load_mesh_m(session, actor, workpiece_id, self.data_dir)
+        except (StoredMeshError, NotFoundError) as e:
+            raise ConflictError(f"job {job.id} cannot start in simulation: {e}") from None
+        R = matrix_from_rotvec([wp.pose_rx_rad, wp.pose_ry_rad, wp.pose_rz_rad])
+        t = np.array([wp.pose_x_mm, wp.pose_y_mm, wp.pose_z_mm]) / MM_PER_M
+        vertices = np.asarray(mesh.vertices, dtype=np.float64) @ R.T + t
+        try:
+            found = SurfaceAlongPath.from_mesh(
+                vertices, np.asarray(mesh.faces), traj.t_s, traj.p_base_m, traj.tool_axis_base
+            )
+        except ValueError as e:
+            raise ConflictError(
+                f"job {job.id} cannot start in simulation: workpiece {wp.id}'s mesh along the "
+                f"path: {e}"
+            ) from None
+        return found.depth_m
+
+    def _running_job(self, session: Session, actor: User, job_id: int) -> Job:
+        job = job_svc.get_job(session, actor, job_id)
+        if job.cell != self.name:
+            raise ConflictError(f"job {job.id} is for cell {job.cell!r}, not {self.name!r}")
+        if job.state != "running":
+            raise ConflictError(f"job {job.id} is {job.state}: only a running job can stop")
+        return job
+
+    def stop_job(self, session: Session, actor: User, job_id: int, *, abort: bool = False) -> Job:
+        """Ask the worker to stop (ramp down, retract) or abort (stop now) a running job.
+
+        The job's final state arrives with the worker's ``JobFinished``; this returns the job
+        still ``running``. 409 if it is not running here, 503 if there is no worker.
+        """
+        require(actor, job_svc.WRITE_ROLES)
+        job = self._running_job(session, actor, job_id)
+        command: Stop | Abort = Abort() if abort else Stop(f"stopped by {actor.username}")
+        self._send(command)
+        action = "job.abort" if abort else "job.stop"
+        audit(session, actor, action, "job", job.id, None, {"requested": action.split(".")[1]})
+        return job
+
+    # -- the cell by hand --------------------------------------------------------------------
+
+    def _send(self, command: Any) -> None:
+        try:
+            self.supervisor.send(command)
+        except WorkerUnavailableError as e:
+            raise UnavailableError(str(e)) from None
+
+    def _ask(self, make: Callable[[int], Any]) -> Event:
+        try:
+            future: Future[Event] = self.supervisor.request(make)
+        except WorkerUnavailableError as e:
+            raise UnavailableError(str(e)) from None
+        try:
+            answer = future.result(ANSWER_TIMEOUT_S)
+        except FutureTimeout:
+            self.supervisor.forget(future)
+            raise UnavailableError(
+                f"the cell's worker did not answer within {ANSWER_TIMEOUT_S:g} s"
+            ) from None
+        except WorkerUnavailableError as e:
+            raise UnavailableError(str(e)) from None
+        if isinstance(answer, CommandRefused):
+            raise ConflictError(f"the cell refused: {answer.reason}")
+        return answer
+
+    def stop(self, session: Session, actor: User) -> dict[str, Any]:
+        """Stop whatever moves (a job ramps down and retracts, a jog stops); always allowed."""
+        require(actor, STOP_ROLES)
+        self._send(Stop(f"stopped by {actor.username}"))
+        snap = self._snapshot
+        audit(
+            session,
+            actor,
+            "cell.stop",
+            OBJECT_TYPE,
+            self.name,
+            None,
+            {"mode": None if snap is None else snap.mode},
+        )
+        return self.status()
+
+    def jog(self, session: Session, actor: User, request: JogRequest) -> dict[str, Any]:
+        """Start or change a hold-to-run jog (it expires unless refreshed)."""
+        require(actor, CONTROL_ROLES)
+        self._require_idle("jog")
+        limits = self.cell.limits
+        errors = []
+        v = math.hypot(*request.linear_mm_per_s)
+        w = math.hypot(*request.angular_rad_per_s)
+        v_max = limits.jog_max_speed_m_per_s * MM_PER_M
+        if v > v_max * (1 + 1e-9):
+            errors.append(
+                (
+                    ("linear_mm_per_s",),
+                    f"linear_mm_per_s: {v:.4g} mm/s is above the cell's jog limit of "
+                    f"{v_max:g} mm/s",
+                )
+            )
+        if w > limits.jog_max_angular_speed_rad_per_s * (1 + 1e-9):
+            errors.append(
+                (
+                    ("angular_rad_per_s",),
+                    f"angular_rad_per_s: {w:.4g} rad/s is above the cell's jog limit of "
+                    f"{limits.jog_max_angular_speed_rad_per_s:g} rad/s",
+                )
+            )
+        if not (math.isfinite(v) and math.isfinite(w)):
+            errors.append((("linear_mm_per_s",), "linear_mm_per_s: must be finite"))
+        if errors:
+            raise InvalidInputError(errors)
+        linear = tuple(float(x) / MM_PER_M for x in request.linear_mm_per_s)
+        angular = tuple(float(x) for x in request.angular_rad_per_s)
+        self._ask(
+            lambda rid: Jog(
+                linear,  # type: ignore[arg-type]
+                angular,  # type: ignore[arg-type]
+                request.frame,  # type: ignore[arg-type]
+                request_id=rid,
+            )
+        )
+        audit(
+            session,
+            actor,
+            "cell.jog",
+            OBJECT_TYPE,
+            self.name,
+            None,
+            {
+                "linear_mm_per_s": list(request.linear_mm_per_s),
+                "angular_rad_per_s": list(request.angular_rad_per_s),
+                "frame": request.frame,
+            },
+        )
+        return self.status()
+
+    def jog_refresh(self, actor: User) -> None:
+        require(actor, CONTROL_ROLES)
+        self._send(JogRefresh())
+
+    def jog_stop(self, session: Session, actor: User) -> dict[str, Any]:
+        require(actor, CONTROL_ROLES)
+        self._send(JogStop())
+        audit(session, actor, "cell.jog_stop", OBJECT_TYPE, self.name, None, None)
+        return self.status()
+
+    def freedrive(self, session: Session, actor: User, on: bool) -> dict[str, Any]:
+        require(actor, CONTROL_ROLES)
+        self._require_idle("switch freedrive")
+        self._ask(lambda rid: Freedrive(on, request_id=rid))
+        audit(session, actor, "cell.freedrive", OBJECT_TYPE, self.name, None, {"on": on})
+        return self.status()
+
+    def zero_sensor(self, session: Session, actor: User) -> dict[str, Any]:
+        require(actor, CONTROL_ROLES)
+        self._require_idle("zero the sensor")
+        self._ask(lambda rid: ZeroSensor(request_id=rid))
+        audit(session, actor, "cell.zero_sensor", OBJECT_TYPE, self.name, None, None)
+        return self.status()
+
+    def record(self, session: Session, actor: User, path_id: int) -> Waypoint:
+        """Append the robot's actual TCP pose to a path as a hand-guided waypoint."""
+        require(actor, CONTROL_ROLES)
+        path_svc.get_path(session, actor, path_id)  # 404 before the robot is asked
+        self._require_idle("record a pose")
+        answer = self._ask(lambda rid: RecordPose(path_id, request_id=rid))
+        assert isinstance(answer, PoseRecorded)
+        pose = answer.pose_base_tcp
+        point = path_svc.WaypointData(
+            x=pose[0] * MM_PER_M,
+            y=pose[1] * MM_PER_M,
+            z=pose[2] * MM_PER_M,
+            rx=pose[3],
+            ry=pose[4],
+            rz=pose[5],
+            source="hand_guided",
+        )
+        return path_svc.append_waypoint(session, actor, path_id, point)
+
+    # -- events (the supervisor's pump thread) ------------------------------------------------
+
+    def _on_event(self, event: Event) -> None:
+        if isinstance(event, Snapshot):
+            self._snapshot = event
+            self._snapshot_at = time.monotonic()
+            if self._worker_state != "running":
+                self._worker_state = "running"
+                self.live.publish({"type": "worker", "state": "running"})
+            self.live.publish(snapshot_message(event))
+            return
+        if isinstance(event, Acknowledged):
+            return
+        if isinstance(event, PhaseChanged):
+            self._store_phase(event)
+        elif isinstance(event, JobFinished):
+            self._store_finished(event)
+        elif isinstance(event, TelemetryFlushed):
+            self._store_metrics(event.job_id, event)
+        elif isinstance(event, WorkerExited):
+            self._worker_state = "stopping"
+        message = event_message(event)
+        if message is not None:
+            self.live.publish(message)
+
+    def _store_phase(self, event: PhaseChanged) -> None:
+        with session_scope(self._write_engine) as session:
+            session.execute(
+                update(Job)
+                .where(Job.id == event.job_id, Job.state == "running")
+                .values(phase=event.phase)
+                .execution_options(synchronize_session=False)
+            )
+
+    def _store_finished(self, event: JobFinished) -> None:
+        with session_scope(self._write_engine) as session:
+            job = session.get(Job, event.job_id)
+            if job is None or job.state != "running":
+                log.warning(
+                    "job %s finished (%s) but is stored as %s: left as it is",
+                    event.job_id,
+                    event.state,
+                    None if job is None else job.state,
+                )
+                return
+            before = {"state": job.state, "reason": job.reason}
+            job_svc.transition(session, None, job, event.state, event.reason)
+            job.metrics = {
+                "telemetry": {"rows": event.telemetry_rows, "dropped": event.telemetry_dropped}
+            }
+            audit(session, None, f"job.{event.state}", "job", job.id, before, {"state": job.state})
+        log.info("job %d %s: %s", event.job_id, event.state, event.reason)
+
+    def _store_metrics(self, job_id: int, flushed: TelemetryFlushed | None) -> None:
+        """The job's metrics from its committed telemetry (and the writer's counts)."""
+        with session_scope(self._write_engine) as session:
+            job = session.get(Job, job_id)
+            if job is None:
+                return
+            version = session.get(RecipeVersion, job.recipe_version_id)
+            threshold = 0.5 if version is None else float(version.contact_threshold_n)
+            committed = 0
+            try:
+                cols = read_telemetry(self.engine, job_id)
+                committed = len(cols["t_s"])
+                metrics = metrics_from_telemetry(
+                    cols,
+                    contact_threshold_n=threshold,
+                    nominal_period_s=1.0 / self.cell.robot.rate_hz,
+                )
+                values: dict[str, Any] = dict(metrics_to_jsonable(metrics))
+            except Exception as e:
+                log.exception("metrics of job %d failed", job_id)
+                values = {"error": f"{type(e).__name__}: {e}"}
+            telemetry = dict((job.metrics or {}).get("telemetry", {}))
+            telemetry["committed_rows"] = committed
+            if flushed is not None:
+                telemetry.update(
+                    rows=flushed.rows,
+                    chunks=flushed.chunks,
+                    dropped=flushed.dropped,
+                    errors=list(flushed.errors),
+                )
+            values["telemetry"] = telemetry
+            job.metrics = values
+
+    def _on_exit(self, exitcode: int | None, reason: str) -> None:
+        """The worker is gone: fail the job it ran (module docstring)."""
+        self._worker_state = "restarting" if self.run_worker else "off"
+        self._snapshot = None
+        failed: list[int] = []
+        with session_scope(self._write_engine) as session:
+            for job in session.scalars(
+                select(Job).where(Job.cell == self.name, Job.state == "running")
+            ).all():
+                text = f"the worker stopped during the job ({job.phase or 'starting'}): {reason}"
+                before = {"state": job.state, "reason": job.reason}
+                job_svc.transition(session, None, job, "failed", text)
+                audit(session, None, "job.failed", "job", job.id, before, {"state": job.state})
+                failed.append(job.id)
+        for job_id in failed:
+            log.error("job %d failed: the worker stopped (%s)", job_id, reason)
+            self.live.publish(
+                {
+                    "type": "job_finished",
+                    "job_id": job_id,
+                    "state": "failed",
+                    "reason": reason,
+                    "t_s": None,
+                }
+            )
+            self._store_metrics(job_id, None)
+        self.live.publish({"type": "worker", "state": "down", "reason": reason})
