@@ -12,6 +12,8 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import APIRouter, FastAPI
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.middleware.sessions import SessionMiddleware
 
 from app import db_command
@@ -123,6 +125,14 @@ def create_app(
     api.include_router(jobs.router)
     api.include_router(cell.router)
     app.include_router(api)
+
+    # The browser application (web/): its pages, and their static files from this machine.
+    from web import pages
+
+    app.include_router(pages.router)
+    app.mount("/static", StaticFiles(directory=pages.STATIC_DIR), name="static")
+    app.add_exception_handler(pages.LoginRequiredError, pages.login_redirect)
+    app.add_exception_handler(StarletteHTTPException, pages.page_error)
 
     default_openapi = app.openapi
 

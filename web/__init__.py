@@ -1,1 +1,2 @@
-"""Browser UI (templates, static files) and the viser 3D scene. Empty until the service exists."""
+"""The browser application: server-rendered pages (Jinja2) with small scripts, served by
+``polishcell serve`` from the machine itself (no CDN: a cell PC is often offline)."""

@@ -82,6 +82,7 @@ def test_role_matrix(
     roles: tuple[str, ...],
 ) -> None:
     url = re.sub(r"\{[^}]+\}", "1", path)
+    is_api = path.startswith("/api/")
     for role in ROLES:
         r = client.request(method, url, headers=tokens[role])
         assert r.status_code < 500, (role, r.status_code, r.text)
@@ -89,6 +90,10 @@ def test_role_matrix(
             assert r.status_code not in (401, 403), (role, r.status_code, r.text)
         else:
             assert r.status_code == 403, (role, r.status_code, r.text)
-            assert "role" in r.json()["detail"]
-    r = client.request(method, url)
-    assert r.status_code == 401, r.text
+            assert "role" in (r.json()["detail"] if is_api else r.text)
+    r = client.request(method, url, follow_redirects=False)
+    if is_api:
+        assert r.status_code == 401, r.text
+    else:
+        # A page sends the browser to the login page and back.
+        assert r.status_code == 303 and r.headers["location"].startswith("/login?next="), r.text

@@ -1,0 +1,145 @@
+"""The pages of the operator application.
+
+Every page is server-rendered from ``web/templates`` and talks to the JSON API
+(``/api/v1``) with small scripts from ``web/static``. A page needs the session cookie (or a
+bearer token, for scripts): without one it redirects to ``/login?next=…``; with a role the
+page does not admit it answers 403 with a page that says so. The CSRF token of the session is
+rendered into the page (``<meta name="csrf-token">``) so scripts can send it on every change.
+
+Pages carry a permission marker like the API routes (:func:`page`), so the app's check that
+every route declares its permission covers them too.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+from urllib.parse import quote
+
+from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from fastapi.templating import Jinja2Templates
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from app.api.deps import PERMISSION_ATTR, SESSION_ID, SessionDep, public
+from app.api.problems import _http_exception
+from app.models import ROLES, User
+from app.security import authenticate_token, authenticate_web_session
+
+WEB_DIR = Path(__file__).resolve().parent
+TEMPLATES = Jinja2Templates(directory=str(WEB_DIR / "templates"))
+STATIC_DIR = WEB_DIR / "static"
+
+router = APIRouter(include_in_schema=False)
+
+ALL = ROLES
+#: Who may use which page; the API behind each page checks again.
+TEACH_ROLES = ("operator", "admin")
+ENGINEER_ROLES = ("engineer", "admin")
+
+
+class LoginRequiredError(Exception):
+    """No credential on a page request: go to the login page and come back."""
+
+    def __init__(self, next_url: str) -> None:
+        self.next_url = next_url
+
+
+class PageContext:
+    """Who is looking, and the CSRF token their scripts send."""
+
+    def __init__(self, user: User, csrf_token: str) -> None:
+        self.user = user
+        self.csrf_token = csrf_token
+
+
+def _identify(request: Request, session: SessionDep) -> PageContext | None:
+    header = request.headers.get("authorization")
+    if header is not None:
+        scheme, _, token = header.partition(" ")
+        found = authenticate_token(session, token.strip()) if scheme.lower() == "bearer" else None
+        return None if found is None else PageContext(found[0], "")
+    sid = request.session.get(SESSION_ID)
+    if not isinstance(sid, str) or not sid:
+        return None
+    live = authenticate_web_session(session, sid)
+    if live is None:
+        request.session.clear()
+        return None
+    return PageContext(live[0], live[1].csrf_token)
+
+
+def page(*roles: str) -> Any:
+    """The dependency (and permission marker) of a page admitting ``roles``."""
+    unknown = [r for r in roles if r not in ROLES]
+    if not roles or unknown:
+        raise ValueError(f"page: unknown or no roles {unknown or roles}")
+
+    def _page(request: Request, session: SessionDep) -> PageContext:
+        ctx = _identify(request, session)
+        if ctx is None:
+            target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
+            raise LoginRequiredError(target)
+        if ctx.user.role not in roles:
+            raise HTTPException(403, f"role {ctx.user.role!r} may not open this page")
+        return ctx
+
+    setattr(_page, PERMISSION_ATTR, tuple(roles))
+    return Depends(_page)
+
+
+Viewer = Annotated[PageContext, page(*ALL)]
+
+
+def render(request: Request, template: str, ctx: PageContext | None, **values: Any) -> Response:
+    """A page: the template with the viewer and the cell's name in its context."""
+    context = {
+        "user": None if ctx is None else ctx.user,
+        "csrf_token": "" if ctx is None else ctx.csrf_token,
+        "cell_name": request.app.state.cell.name,
+        **values,
+    }
+    return TEMPLATES.TemplateResponse(request, template, context)
+
+
+async def login_redirect(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, LoginRequiredError)
+    return RedirectResponse(f"/login?next={quote(exc.next_url, safe='')}", status_code=303)
+
+
+def _is_page(request: Request) -> bool:
+    return not request.url.path.startswith(("/api/", "/static/", "/scene/", "/healthz", "/readyz"))
+
+
+async def page_error(request: Request, exc: Exception) -> Response:
+    """403/404 of a page as a page; anything else (and the API) as problem details."""
+    assert isinstance(exc, StarletteHTTPException)
+    if _is_page(request) and exc.status_code in (403, 404):
+        return TEMPLATES.TemplateResponse(
+            request,
+            "error.html",
+            {
+                "user": None,
+                "csrf_token": "",
+                "cell_name": request.app.state.cell.name,
+                "status": exc.status_code,
+                "detail": exc.detail,
+            },
+            status_code=exc.status_code,
+        )
+    return await _http_exception(request, exc)
+
+
+# --- pages ------------------------------------------------------------------------------------
+
+
+@router.get("/login", response_class=HTMLResponse, dependencies=[public()])
+def login_page(request: Request, next: str = "/") -> Response:
+    # Only a path on this site: an open redirect would make the login page a phishing aid.
+    target = next if next.startswith("/") and not next.startswith("//") else "/"
+    return render(request, "login.html", None, next=target)
+
+
+@router.get("/", response_class=HTMLResponse)
+def home(request: Request, ctx: Viewer) -> Response:
+    return render(request, "home.html", ctx)
