@@ -27,6 +27,7 @@ from app.api import (
     planning,
     problems,
     recipes,
+    reports,
     service_errors,
     users,
     workpieces,
@@ -124,12 +125,15 @@ def create_app(
     api.include_router(cell_limits.router)
     api.include_router(jobs.router)
     api.include_router(cell.router)
+    api.include_router(reports.router)
     app.include_router(api)
 
     # The browser application (web/): its pages, and their static files from this machine.
-    from web import pages
+    from web import operator_pages, pages, report_pages
 
     app.include_router(pages.router)
+    app.include_router(operator_pages.router)
+    app.include_router(report_pages.router)
     app.mount("/static", StaticFiles(directory=pages.STATIC_DIR), name="static")
     app.add_exception_handler(pages.LoginRequiredError, pages.login_redirect)
     app.add_exception_handler(StarletteHTTPException, pages.page_error)

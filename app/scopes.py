@@ -13,7 +13,7 @@ from collections.abc import Iterable
 
 from app.models import ROLES
 
-RESOURCES = ("paths", "workpieces", "recipes", "limits", "jobs", "cell", "users")
+RESOURCES = ("paths", "workpieces", "recipes", "limits", "jobs", "cell", "reports", "users")
 READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 #: Paths under /api/v1 that any authenticated caller may use whatever its scopes (who am I,
 #: log out): they act on the caller's own credentials.
@@ -22,16 +22,16 @@ UNSCOPED = frozenset({"auth"})
 SCOPES = tuple(f"{r}:{a}" for r in RESOURCES for a in ("read", "write"))
 
 _WRITE_BY_ROLE = {
-    "operator": ("paths", "workpieces", "jobs", "cell"),
-    "engineer": ("workpieces", "recipes", "limits"),
+    "operator": ("paths", "workpieces", "jobs", "cell", "reports"),
+    "engineer": ("workpieces", "recipes", "limits", "reports"),
     "admin": RESOURCES,
     "mes": ("jobs",),
 }
 _READ_BY_ROLE = {
-    "operator": ("paths", "workpieces", "recipes", "limits", "jobs", "cell"),
-    "engineer": ("paths", "workpieces", "recipes", "limits", "jobs", "cell"),
+    "operator": ("paths", "workpieces", "recipes", "limits", "jobs", "cell", "reports"),
+    "engineer": ("paths", "workpieces", "recipes", "limits", "jobs", "cell", "reports"),
     "admin": RESOURCES,
-    "mes": ("paths", "workpieces", "recipes", "limits", "jobs", "cell"),
+    "mes": ("paths", "workpieces", "recipes", "limits", "jobs", "cell", "reports"),
 }
 
 #: The scopes each role may hold (a new token gets all of them unless narrowed).
