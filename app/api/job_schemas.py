@@ -70,7 +70,8 @@ class JobCreate(BaseModel):
     recipe_version_id: Id
     #: The MES's own reference (work order, operation); listed with ``?mes_reference=``.
     mes_reference: MesReference | None = None
-    cell: Cell = "sim"
+    #: The cell that is to run it; default: the cell this service runs.
+    cell: Cell | None = None
     plan: JobPlanOptions = JobPlanOptions()
 
 

@@ -152,6 +152,7 @@ def _detail(session: SessionDep, job: Job) -> JobDetail:
 def create_job(
     body: JobCreate,
     request: Request,
+    runtime: Runtime,
     response: Response,
     user: CurrentUser,
     session: SessionDep,
@@ -165,7 +166,7 @@ def create_job(
         path_id=body.path_id,
         recipe_version_id=body.recipe_version_id,
         mes_reference=body.mes_reference,
-        cell=body.cell,
+        cell=body.cell if body.cell is not None else runtime.name,
         plan=svc.PlanOptions(**body.plan.model_dump()),
     )
     job, replayed = svc.create_job(session, user, req, idempotency_key=idempotency_key)
