@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -171,8 +172,8 @@ class JobSequencer:
         self.p_ref = p
         self.axis = a / np.linalg.norm(a, axis=1, keepdims=True)
         # Plain-float copies for the per-tick geometry (see locate_on_plan).
-        self._p_list: list[list[float]] = p.tolist()
-        self._a_list: list[list[float]] = self.axis.tolist()
+        self._p_list: list[list[float]] = rows_as_lists(p)
+        self._a_list: list[list[float]] = rows_as_lists(self.axis)
         self._last_point: list[float] | None = None
         self._last_f = 0.0
         # The reference's own rate along its tool axis: what ABBIFC's corrector feeds forward.
@@ -355,6 +356,24 @@ class JobSequencer:
         return cmd
 
 
+ROWS_PER_CONVERSION = 1024
+
+
+def rows_as_lists(a: npt.ArrayLike) -> list[Any]:
+    """``np.asarray(a).tolist()`` in slices of :data:`ROWS_PER_CONVERSION` rows.
+
+    One ``tolist()`` of a 30,000-row plan holds the GIL for 4–13 ms in one C call; a job's
+    plan is converted on a helper thread while the control loop runs, and a loop that cannot
+    get the GIL back for that long overruns. Slices let the interpreter switch threads
+    between them (every 0.5 ms while the worker runs).
+    """
+    arr = np.asarray(a)
+    out: list[Any] = []
+    for start in range(0, arr.shape[0], ROWS_PER_CONVERSION):
+        out.extend(arr[start : start + ROWS_PER_CONVERSION].tolist())
+    return out
+
+
 def locate_on_plan(
     p: Sequence[Sequence[float]],
     axis: Sequence[Sequence[float]],
@@ -446,7 +465,7 @@ def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) ->
     alpha = math.exp(-dt / lag_s)
     # q_k = α q_{k-1} + (1-α) p_k, started at rest on p_0.
     q = lfilter([1.0 - alpha], [1.0, -alpha], p - p[0], axis=0) + p[0]
-    p_list, a_list, q_list = p.tolist(), axis.tolist(), q.tolist()
+    p_list, a_list, q_list = rows_as_lists(p), rows_as_lists(axis), rows_as_lists(q)
     out = np.empty(n)
     j = 0
     for k in range(n):

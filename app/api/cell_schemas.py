@@ -51,6 +51,8 @@ class LiveSnapshot(BaseModel):
     loop: LoopSummary
     telemetry_dropped: int
     snapshots_dropped: int
+    #: The control loop runs under SCHED_FIFO (granted only with CAP_SYS_NICE).
+    realtime: bool
 
 
 class CellStatus(BaseModel):

@@ -143,6 +143,7 @@ def snapshot_message(s: Snapshot) -> dict[str, Any]:
         },
         "telemetry_dropped": s.telemetry_dropped,
         "snapshots_dropped": s.snapshots_dropped,
+        "realtime": s.realtime,
     }
 
 

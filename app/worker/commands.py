@@ -337,6 +337,8 @@ class Snapshot:
     loop: LoopStats
     telemetry_dropped: int = 0
     snapshots_dropped: int = 0
+    #: The loop runs under SCHED_FIFO.
+    realtime: bool = False
 
 
 Event = (

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
@@ -307,11 +308,19 @@ class JobPreparation:
     than the robot's watchdog allows a tick to."""
 
     def __init__(
-        self, command: StartJob, period_s: float, limits: SafetyLimits, in_thread: bool = True
+        self,
+        command: StartJob,
+        period_s: float,
+        limits: SafetyLimits,
+        in_thread: bool = True,
+        prepare_surface: Callable[[FloatArray, FloatArray, FloatArray], object] | None = None,
     ) -> None:
         self.command = command
         self.run: JobRun | None = None
         self.error: str | None = None
+        #: A simulated robot's job surface, built here too (``prepare_job_surface``).
+        self.surface: object | None = None
+        self._prepare_surface = prepare_surface
         self._thread = threading.Thread(
             target=self._build, args=(period_s, limits), name=f"prepare-job-{command.job_id}"
         )
@@ -325,6 +334,9 @@ class JobPreparation:
         normal_priority()
         try:
             self.run = JobRun(self.command, period_s, limits)
+            depth = self.command.surface_depth_m
+            if depth is not None and self._prepare_surface is not None:
+                self.surface = self._prepare_surface(self.run.p_ref, self.run.axis, depth)
         except ValueError as e:
             self.error = f"cannot start: {e}"
         except Exception as e:

@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from app.worker.commands import Command, Event, Shutdown, WorkerExited
+from app.worker.commands import Command, Event, ModeChanged, Shutdown, WorkerExited
 
 __all__ = ["WorkerSpec", "worker_main"]
 
@@ -129,6 +129,10 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
         if engine is not None:
             engine.dispose()
         sys.exit(1)
+    # The event queue's feeder thread starts with its first put and inherits the policy of the
+    # thread that makes it: put once now, before the loop takes SCHED_FIFO, or the feeder runs
+    # at real-time priority beside the loop.
+    events.put(ModeChanged("idle", "worker started", time.monotonic()))
     log.info(
         "cell %s: %s robot at %g Hz, %s sensor (pid %d)",
         cell.name,

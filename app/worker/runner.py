@@ -452,5 +452,6 @@ class Worker(ModeControl):
                 loop=self.stats.summary(SNAPSHOT_WINDOW),
                 telemetry_dropped=0 if channel is None else channel.dropped,
                 snapshots_dropped=self.outbox.snapshots_dropped,
+                realtime=self.realtime,
             )
         )

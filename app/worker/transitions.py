@@ -9,6 +9,7 @@ there is room, so a JobFinished or a Fault is never lost to a slow reader.
 
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import re
@@ -114,6 +115,7 @@ class ModeControl:
     _faulted_this_tick: bool
     _contact_force: Callable[[ForceSample, RobotState], float]
     _refused: bool = False
+    _frozen: bool
 
     def _robot_call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         try:
@@ -228,7 +230,11 @@ class ModeControl:
             self._emit(JobFinished(job_id, "failed", f"the cell is busy ({busy})", now))
             return
         self._preparing = JobPreparation(
-            command, self.period_s, self.limits, in_thread=self._prepare_in_thread
+            command,
+            self.period_s,
+            self.limits,
+            in_thread=self._prepare_in_thread,
+            prepare_surface=getattr(self.robot, "prepare_job_surface", None),
         )
         self.last_fault = None
         self._set_mode("job", f"job {job_id} accepted", now)
@@ -253,9 +259,17 @@ class ModeControl:
             self._emit(JobFinished(job_id, "failed", failure or "cannot start", now))
             self._set_mode("idle", f"job {job_id} failed", now)
             return
+        use = getattr(self.robot, "use_job_surface", None)
         load = getattr(self.robot, "load_job_surface", None)
-        if command.surface_depth_m is not None and callable(load):
+        if prep.surface is not None and callable(use):
+            use(prep.surface)  # built on the preparation thread: a swap, not a build
+        elif command.surface_depth_m is not None and callable(load):
             load(run.p_ref, run.axis, command.surface_depth_m)
+        if self._frozen:
+            # The plan's per-tick lists (tens of thousands of them) were made after open's
+            # freeze: out of the collector's walks too, or each full collection in the loop
+            # walks them all (8 ms for a minute of plan). Refcounting still frees them.
+            gc.freeze()
         self.job = run
         self._channel = channel
         self._last_phase = None

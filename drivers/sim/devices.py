@@ -53,7 +53,7 @@ from core.gravity import (
     gravity_wrench_sensor,
     wrench_sensor_from_wrench_tool,
 )
-from core.job import locate_on_plan, offset_on_plan
+from core.job import locate_on_plan, offset_on_plan, rows_as_lists
 from drivers.base import Device, FloatArray, RobotState
 from drivers.sim.robot import SimRobot, SimRobotConfig
 from drivers.sim.sensor import SimForceSensor
@@ -218,9 +218,9 @@ class _PathSurface:
         if not (np.isfinite(p).all() and np.isfinite(a).all() and np.isfinite(d).all()):
             raise ValueError("p_ref_m, axis and depth_m must be finite")
         a = a / np.linalg.norm(a, axis=1, keepdims=True)
-        self._p: list[list[float]] = p.tolist()
-        self._a: list[list[float]] = a.tolist()
-        self._d: list[float] = d.tolist()
+        self._p: list[list[float]] = rows_as_lists(p)
+        self._a: list[list[float]] = rows_as_lists(a)
+        self._d: list[float] = rows_as_lists(d)
         self._j = 0
 
     def penetration(self, point: list[float]) -> float:
@@ -303,7 +303,20 @@ class SimCell(Device):
 
     def load_job_surface(self, p_ref_m: FloatArray, axis: FloatArray, depth_m: FloatArray) -> None:
         """Use the true surface along a job's plan (one depth per planned sample, m)."""
-        self._surface = _PathSurface(p_ref_m, axis, depth_m)
+        self.use_job_surface(self.prepare_job_surface(p_ref_m, axis, depth_m))
+
+    @staticmethod
+    def prepare_job_surface(p_ref_m: FloatArray, axis: FloatArray, depth_m: FloatArray) -> object:
+        """Build a job's surface without using it: the worker builds it on its preparation
+        thread (tens of ms for a minute of plan) and swaps it in within a tick
+        (:meth:`use_job_surface`)."""
+        return _PathSurface(p_ref_m, axis, depth_m)
+
+    def use_job_surface(self, prepared: object) -> None:
+        """Swap in a surface from :meth:`prepare_job_surface`."""
+        if not isinstance(prepared, _PathSurface):
+            raise TypeError("use_job_surface: not a prepared job surface")
+        self._surface = prepared
         self._prev_pen = 0.0
 
     def clear_surface(self) -> None:

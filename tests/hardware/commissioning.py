@@ -28,8 +28,9 @@ def _recipe(client: TestClient, headers: dict[str, str]) -> int:
         "t_acc_s": 0.5,
         "t_dec_s": 0.5,
         "abrasive_grit": 240,
-        "air_pressure_bar": 0.0,
-        "tool_speed_rpm": 0.0,
+        # Recorded with the recipe; the worker does not drive the spindle or the air.
+        "air_pressure_bar": 4.0,
+        "tool_speed_rpm": 6000.0,
         "controller": "polishcell",
         "ke_nominal_n_per_m": 5000.0,
         "approach_speed_mm_per_s": 5.0,
