@@ -28,7 +28,14 @@ gives every tick's ``loop_period_s`` and ``phase``: p50/p99/max period, the p99 
 ``|period − nominal|`` (the period error), the periods over 2 × nominal (overruns beyond two
 periods) and over 1.5 × nominal (the cell's overrun rule), over all phases and over the polish
 phase; ``GET /jobs/{id}/metrics`` gives the telemetry rows and drops and the worker's own loop
-statistics. Percentiles are nearest-rank.
+statistics. Percentiles are nearest-rank. Every period over 2 × (and 1.5 ×) nominal is listed
+with its time, its phase and the API requests in flight during it (the telemetry's clock and
+this process's ``time.monotonic`` are the same CLOCK_MONOTONIC: the job's ``approach`` phase
+message on the websocket gives the first tick's time). Also reported: the worker's own loop
+counters from the snapshots before and after the job (they include the ticks before the job's
+first telemetry row, e.g. while its plan is prepared), every worker thread's scheduling policy,
+CPU and preemptions, the machine's CPU use by other processes during the job, and a 2 s spin
+before and after the run (how much of a core the shared machine gives, and its stalls).
 
 Targets (issue): p99 period error ≤ 0.5 ms, no period beyond two nominal periods (4 ms), zero
 telemetry drops, worker RSS ≤ 200 MB (its peak ``VmHWM``). Everything else is reported, not
@@ -391,10 +398,18 @@ def _start_ticks(path: str) -> int:
     return int(Path(path).read_text().rsplit(")", 1)[1].split()[19])
 
 
-def thread_policies(pid: int) -> dict[int, tuple[str, str, int, float]]:
-    """``tid → (thread name, policy, priority, started s after the process)`` of every
-    thread of ``pid``."""
-    out: dict[int, tuple[str, str, int, float]] = {}
+@dataclass(frozen=True)
+class ThreadInfo:
+    policy: str
+    priority: int
+    started_s: float  # after the process
+    cpu_s: float
+    involuntary: int  # context switches: preempted while runnable
+
+
+def thread_policies(pid: int) -> dict[int, ThreadInfo]:
+    """``tid → ThreadInfo`` of every thread of ``pid``."""
+    out: dict[int, ThreadInfo] = {}
     try:
         born = _start_ticks(f"/proc/{pid}/stat")
     except (OSError, IndexError, ValueError):
@@ -403,17 +418,26 @@ def thread_policies(pid: int) -> dict[int, tuple[str, str, int, float]]:
         tids = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
     except OSError:
         return out
+    tick = os.sysconf("SC_CLK_TCK")
     for tid in tids:
+        task = f"/proc/{pid}/task/{tid}"
         try:
-            name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
             policy = os.sched_getscheduler(tid)
             prio = os.sched_getparam(tid).sched_priority
-            started = (_start_ticks(f"/proc/{pid}/task/{tid}/stat") - born) / os.sysconf(
-                "SC_CLK_TCK"
-            )
+            stat = Path(f"{task}/stat").read_text().rsplit(")", 1)[1].split()
+            involuntary = 0
+            for line in Path(f"{task}/status").read_text().splitlines():
+                if line.startswith("nonvoluntary_ctxt_switches:"):
+                    involuntary = int(line.split()[1])
         except (OSError, IndexError, ValueError):
             continue
-        out[tid] = (name, POLICY_NAMES.get(policy, str(policy)), prio, started)
+        out[tid] = ThreadInfo(
+            POLICY_NAMES.get(policy, str(policy)),
+            prio,
+            (int(stat[19]) - born) / tick,
+            (int(stat[11]) + int(stat[12])) / tick,
+            involuntary,
+        )
     return out
 
 
@@ -595,6 +619,8 @@ def seed(server: Server, seconds: float) -> Seed:
 @dataclass
 class KindLog:
     latency_ns: list[int] = field(default_factory=list)
+    #: (sent, answered) on CLOCK_MONOTONIC, the clock of the worker's telemetry.
+    spans: list[tuple[float, float]] = field(default_factory=list)
     errors: Counter[str] = field(default_factory=Counter)
     sent: int = 0
 
@@ -610,6 +636,8 @@ class LiveLog:
     finished: dict[str, Any] | None = None
     last_job_snapshot: dict[str, Any] | None = None
     first_snapshot: dict[str, Any] | None = None
+    #: The worker's clock at the job's first tick (its "approach" phase message).
+    job_t0: float | None = None
     last_snapshot: dict[str, Any] | None = None
     error: str | None = None
     closed: str | None = None
@@ -619,7 +647,7 @@ class LiveLog:
 class Samples:
     worker_rss_kb: list[int] = field(default_factory=list)
     server_rss_kb: list[int] = field(default_factory=list)
-    threads: dict[int, tuple[str, str, int, float]] = field(default_factory=dict)
+    threads: dict[int, ThreadInfo] = field(default_factory=dict)
 
 
 @dataclass
@@ -637,6 +665,7 @@ async def one_request(
     scheduled_ns: int,
     log: KindLog,
 ) -> None:
+    sent = time.monotonic()
     try:
         resp = await client.request(method, target, json=body)
         await resp.aread()
@@ -646,6 +675,7 @@ async def one_request(
     except Exception as exc:  # connection errors: all count as errors
         error = type(exc).__name__
     log.latency_ns.append(time.perf_counter_ns() - scheduled_ns)
+    log.spans.append((sent, time.monotonic()))
     if error is not None:
         log.errors[error] += 1
 
@@ -726,6 +756,9 @@ async def live_client(
                     if message.get("job_id") == job_id:
                         log.job_snapshots.append(now)
                         log.last_job_snapshot = message
+                elif kind == "phase" and message.get("job_id") == job_id:
+                    if log.job_t0 is None and message.get("t_s") is not None:
+                        log.job_t0 = float(message["t_s"])
                 elif kind == "gap":
                     log.missed += int(message.get("missed", 0))
                 elif kind == "job_finished" and message.get("job_id") == job_id:
@@ -860,6 +893,7 @@ async def measure(
             window.cpu["machine"] = machine1[0] - machine0[0]
             window.cpu["steal"] = machine1[1] - machine0[1]
         worker_hwm = proc_status_kb(worker_pid, "VmHWM")
+        samples.threads.update(thread_policies(worker_pid))
         server_hwm = proc_status_kb(server.pid, "VmHWM")
         await asyncio.sleep(0.2)
         ws_task.cancel()
@@ -962,15 +996,60 @@ def phase_starts(tel: Telemetry) -> list[tuple[str, float]]:
     return out
 
 
-def long_periods(tel: Telemetry, threshold_s: float, limit: int = 12) -> list[str]:
-    idx = np.flatnonzero(np.nan_to_num(tel.period_s) > threshold_s)
-    out = [
-        f"t {tel.t_s[k]:.3f} s ({tel.phase[k]}): {1e3 * tel.period_s[k]:.2f} ms"
-        for k in idx[:limit]
-    ]
-    if idx.size > limit:
-        out.append(f"… and {idx.size - limit} more")
+@dataclass(frozen=True)
+class LongPeriod:
+    t_s: float  # the tick that ended it, from the job's first tick
+    phase: str
+    period_ms: float
+    #: API requests in flight at some time during the period, by kind (None: no clock).
+    in_flight: dict[str, int] | None
+
+
+def long_periods(
+    tel: Telemetry, threshold_s: float, job_t0: float | None, logs: dict[str, KindLog]
+) -> list[LongPeriod]:
+    out = []
+    for k in np.flatnonzero(np.nan_to_num(tel.period_s) > threshold_s).tolist():
+        flight = None
+        if job_t0 is not None:
+            end = job_t0 + float(tel.t_s[k])
+            begin = end - float(tel.period_s[k])
+            flight = {}
+            for kind, log in logs.items():
+                n = sum(1 for a, b in log.spans if a < end and b > begin)
+                if n:
+                    flight[kind] = n
+        out.append(LongPeriod(float(tel.t_s[k]), tel.phase[k], 1e3 * tel.period_s[k], flight))
     return out
+
+
+def busy_share(logs: dict[str, KindLog], t0: float, t1: float) -> float:
+    """The share of [t0, t1] with at least one API request in flight."""
+    spans = sorted((max(a, t0), min(b, t1)) for log in logs.values() for a, b in log.spans)
+    covered, end = 0.0, t0
+    for a, b in spans:
+        if b <= end:
+            continue
+        covered += b - max(a, end)
+        end = b
+    return covered / (t1 - t0) if t1 > t0 else math.nan
+
+
+def long_text(items: list[LongPeriod], limit: int) -> str:
+    def one(x: LongPeriod) -> str:
+        flight = ""
+        if x.in_flight is not None:
+            flight = (
+                " [" + ", ".join(f"{k} {v}" for k, v in x.in_flight.items()) + "]"
+                if x.in_flight
+                else " [no request]"
+            )
+        return f"t {x.t_s:.3f} s ({x.phase}) {x.period_ms:.2f} ms{flight}"
+
+    text = "; ".join(one(x) for x in items[:limit])
+    if len(items) > limit:
+        text += f"; … and {len(items) - limit} more (all in --json)"
+    return text
 
 
 # --------------------------------------------------------------------------------------------
@@ -1054,6 +1133,18 @@ def report(
         f"periods > 1.5 × nominal ({1.5e3 * nominal_s:g} ms) (all / polish); longest run",
         f"{all_stats.over_1_5x} / {pol_stats.over_1_5x}; {all_stats.longest_1_5x}",
     )
+    over2 = long_periods(tel, TARGET_MAX_PERIODS * nominal_s, run.live.job_t0, run.logs)
+    over15 = long_periods(tel, 1.5 * nominal_s, run.live.job_t0, run.logs)
+    if run.live.job_t0 is not None and len(tel.phase):
+        t_first = run.live.job_t0
+        t_last = t_first + float(np.nanmax(tel.t_s))
+        share_busy = busy_share(run.logs, t_first, t_last)
+        with_req = sum(1 for x in over2 if x.in_flight)
+        row(
+            f"periods > {two_x:g} ms during which an API request was in flight; the share of "
+            "the job's time with one in flight",
+            f"{with_req} of {len(over2)}; {100 * share_busy:.0f} %",
+        )
     row(
         "telemetry drops (GET /jobs/{id}/metrics)",
         "—" if dropped is None else f"{dropped}",
@@ -1183,12 +1274,17 @@ def report(
         "Judged over all phases of the job (approach to retract); the polish column is the "
         "steady part. Percentiles nearest-rank.",
     ]
-    over = long_periods(tel, TARGET_MAX_PERIODS * nominal_s)
-    if over:
-        lines += ["", f"Periods over {two_x:g} ms: " + "; ".join(over)]
-    over15 = long_periods(tel, 1.5 * nominal_s)
+    if over2:
+        lines += [
+            "",
+            f"Periods over {two_x:g} ms (t from the job's first tick; [API requests in flight "
+            "during the period, by kind]): " + long_text(over2, 40),
+        ]
     if over15:
-        lines += ["", f"Periods over {1.5e3 * nominal_s:g} ms: " + "; ".join(over15)]
+        lines += [
+            "",
+            f"Periods over {1.5e3 * nominal_s:g} ms: " + long_text(over15, 15),
+        ]
     notes = list(head.get("notes", []))
     if not metrics_stored:
         notes.append(
@@ -1227,6 +1323,8 @@ def report(
         },
         "periods_all": all_stats.__dict__,
         "periods_polish": pol_stats.__dict__,
+        "periods_over_2x": [x.__dict__ for x in over2],
+        "periods_over_1_5x": [x.__dict__ for x in over15],
         "telemetry": telemetry,
         "worker_metrics": worker_metrics,
         "worker_rss_peak_mb": mb(worker_peak_kb),
@@ -1259,22 +1357,20 @@ def report(
     return "\n".join(lines), data
 
 
-def sched_summary(
-    threads: dict[int, tuple[str, str, int, float]], worker_pid: int
-) -> tuple[str, str]:
+def sched_summary(threads: dict[int, ThreadInfo], worker_pid: int) -> tuple[str, str]:
     """(SCHED_FIFO verdict for the loop's thread, a list of every thread seen)."""
     main = threads.get(worker_pid)
     if main is None:
         verdict = "unknown (the worker's main thread could not be read)"
-    elif main[1] == "SCHED_FIFO":
-        verdict = f"granted (the loop's thread: SCHED_FIFO priority {main[2]})"
+    elif main.policy == "SCHED_FIFO":
+        verdict = f"granted (the loop's thread: SCHED_FIFO priority {main.priority})"
     else:
-        verdict = f"not granted (the loop's thread runs {main[1]})"
-    listing = ", ".join(
-        f"{'main' if tid == worker_pid else f'tid {tid}'} {policy}"
-        + (f" {prio}" if policy in ("SCHED_FIFO", "SCHED_RR") else "")
-        + f" (from {started:.1f} s)"
-        for tid, (_name, policy, prio, started) in sorted(threads.items())
+        verdict = f"not granted (the loop's thread runs {main.policy})"
+    listing = "; ".join(
+        f"{'main' if tid == worker_pid else f'tid {tid}'} {t.policy}"
+        + (f" {t.priority}" if t.policy in ("SCHED_FIFO", "SCHED_RR") else "")
+        + f" (from {t.started_s:.1f} s, {t.cpu_s:.1f} s CPU, {t.involuntary:,} preemptions)"
+        for tid, t in sorted(threads.items())
     )
     return verdict, listing or "none read"
 
