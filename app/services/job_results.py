@@ -18,20 +18,26 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine
+from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
-from app.models import Job, RecipeVersion, User
+from app.models import Job, RecipeVersion, TelemetryChunk, User
 from app.services import jobs as job_svc
 from app.services.common import ConflictError
-from app.worker.telemetry import metrics_from_telemetry, phase_names, read_telemetry
+from app.worker.telemetry import (
+    DTYPE,
+    TELEMETRY_COLUMNS,
+    metrics_from_telemetry,
+    phase_names,
+    read_telemetry,
+)
 from core.metrics import metrics_to_jsonable
 from core.poses import MM_PER_M
 
 __all__ = ["csv_columns", "job_metrics_view", "telemetry_csv"]
 
-#: Rows formatted per piece of the streamed CSV.
-ROWS_PER_PIECE = 2000
+#: Stored chunks (0.2 s of ticks each) formatted per piece of the streamed CSV.
+CHUNKS_PER_PIECE = 10
 NOT_RUN_STATES = frozenset({"draft", "ready", "cancelled"})
 
 
@@ -56,34 +62,52 @@ def _has_run(job: Job) -> None:
 def telemetry_csv(
     session: Session, engine: Engine, actor: User, job_id: int
 ) -> tuple[Job, Iterator[str]]:
-    """The job and its telemetry CSV in pieces (header first); 409 for a job that never ran."""
+    """The job and its telemetry CSV in pieces (header first); 409 for a job that never ran.
+
+    Streamed a batch of stored chunks at a time on a connection of its own (the pieces are
+    produced after the request's session has closed): an hour of telemetry is half a
+    gigabyte as one array, a batch is ~100 kB.
+    """
     job = job_svc.get_job(session, actor, job_id)
     _has_run(job)
-    cols = read_telemetry(engine, job.id)
-    names = [n for n in cols if n != "phase"]
+    return job, _pieces(engine, job.id)
+
+
+def _pieces(engine: Engine, job_id: int) -> Iterator[str]:
+    names = [n for n in TELEMETRY_COLUMNS if n != "phase"]
     mapping = csv_columns(names)
-
-    def pieces() -> Iterator[str]:
-        yield "phase," + ",".join(csv for _n, csv, _f in mapping) + "\n"
-        n = len(cols.get("t_s", ()))
-        if n == 0:
-            return
-        t0 = float(cols["t_s"][0])
-        phases = phase_names(cols["phase"])
-        matrix = np.column_stack(
-            [(cols[name] - t0 if name == "t_s" else cols[name] * f) for name, _c, f in mapping]
+    yield "phase," + ",".join(csv for _n, csv, _f in mapping) + "\n"
+    factors = np.array([f for _n, _c, f in mapping])
+    t_index = names.index("t_s")
+    t0: float | None = None
+    with engine.connect() as conn:
+        result = conn.execution_options(yield_per=CHUNKS_PER_PIECE).execute(
+            select(TelemetryChunk.n, TelemetryChunk.columns, TelemetryChunk.data)
+            .where(TelemetryChunk.job_id == job_id)
+            .order_by(TelemetryChunk.seq)
         )
-        for start in range(0, n, ROWS_PER_PIECE):
+        for batch in result.partitions():
             buf = io.StringIO()
-            block = matrix[start : start + ROWS_PER_PIECE]
-            for phase, row in zip(phases[start : start + ROWS_PER_PIECE], block, strict=True):
-                buf.write(phase)
-                for value in row.tolist():
-                    buf.write("," if value != value else f",{value:.9g}")
-                buf.write("\n")
+            for n, columns_text, data in batch:
+                stored = columns_text.split(",")
+                matrix = np.frombuffer(data, dtype=DTYPE).reshape(n, len(stored))
+                where = {name: i for i, name in enumerate(stored)}
+                # Columns by name: a chunk written before a column existed has NaN there.
+                out = np.full((n, len(names)), np.nan)
+                for k, name in enumerate(names):
+                    if name in where:
+                        out[:, k] = matrix[:, where[name]]
+                out *= factors
+                if t0 is None:
+                    t0 = float(out[0, t_index])
+                out[:, t_index] -= t0
+                phases = phase_names(matrix[:, where["phase"]]) if "phase" in where else [""] * n
+                for phase, row in zip(phases, out.tolist(), strict=True):
+                    buf.write(phase)
+                    for value in row:
+                        buf.write("," if value != value else f",{value:.9g}")
+                    buf.write("\n")
             yield buf.getvalue()
-
-    return job, pieces()
 
 
 def job_metrics_view(
