@@ -21,7 +21,7 @@ import scipy.signal  # noqa: F401
 
 from app.worker.commands import JobPlan, Jog, StartJob
 from app.worker.limits import SafetyLimits
-from app.worker.loop import normal_priority
+from app.worker.loop import helper_priority
 from app.worker.telemetry import PHASE_CODES
 from core.control import CONTROLLERS, ForceController
 from core.job import PHASE_APPROACH, PHASE_DONE, PHASE_FAILED, PHASE_POLISH, JobSequencer
@@ -328,10 +328,11 @@ class JobPreparation:
         if in_thread:
             self._thread.start()
         else:
-            self._build(period_s, limits)
+            self._build(period_s, limits, in_thread=False)
 
-    def _build(self, period_s: float, limits: SafetyLimits) -> None:
-        normal_priority()
+    def _build(self, period_s: float, limits: SafetyLimits, in_thread: bool = True) -> None:
+        if in_thread:
+            helper_priority()
         try:
             self.run = JobRun(self.command, period_s, limits)
             depth = self.command.surface_depth_m
