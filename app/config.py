@@ -44,6 +44,8 @@ class Settings(BaseSettings):
     cell_config: str = ""
     # Start the cell's worker process (False: the API only; GET /cell says "off").
     worker: bool = True
+    # Start the 3D scene (a viser server on loopback, reached through /scene).
+    scene: bool = True
     # SCHED_FIFO priority the worker asks for (granted only with CAP_SYS_NICE); None: never.
     realtime_priority: int | None = Field(default=50, ge=1, le=99)
 

@@ -94,6 +94,10 @@ def create_app(
     app.state.settings = settings
     app.state.engine = engine
     app.state.cell = runtime
+    # The 3D scene (viser on loopback), served through the app behind the session.
+    from app.scene import install_scene
+
+    install_scene(app, settings)
     app.state.migration_head = db_command.migration_head()
     problems.install(app)
     service_errors.install(app)

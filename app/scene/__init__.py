@@ -1,0 +1,12 @@
+"""The 3D scene of the operator application (viser), served through the app.
+
+:func:`install_scene` adds it to an app made by :func:`app.main.create_app`; a page embeds
+it as ``<iframe src="/scene/path/3/">`` (or ``/scene/?path=3``, which redirects there).
+What is drawn, how the proxy authenticates and what edits do: docs/scene.md.
+"""
+
+from app.scene.edits import Focus, Viewer
+from app.scene.proxy import install_scene, router
+from app.scene.server import SceneServer
+
+__all__ = ["Focus", "SceneServer", "Viewer", "install_scene", "router"]
