@@ -6,9 +6,11 @@ metrics and telemetry; stop, abort; a worker killed with SIGKILL mid-job; a serv
 with a job marked running.
 
 The cell is ``tests/fixtures/cells/sim-ci.toml``: the built-in simulated cell with the loop's
-overrun rule relaxed (25 periods over 6 ms in a row instead of 5 over 3 ms), because these
-tests run the 500 Hz loop without SCHED_FIFO on a shared two-core machine beside the test
-process itself. The rule itself is tested in tests/worker; the loop's timing is measured by
+overrun rule relaxed (25 periods over 6 ms in a row instead of 5 over 3 ms) and the sensor's
+staleness limit at 250 ms instead of 50, because these tests run the 500 Hz loop on a shared
+two-core machine beside the test process itself and PostgreSQL (SCHED_FIFO is asked for and
+granted where the tests run as root, as in CI; without it a loaded machine has stalled the
+worker for 100 ms). The rule itself is tested in tests/worker; the loop's timing is measured by
 benchmarks/bench_loop.py.
 """
 
@@ -81,7 +83,7 @@ def _recipe_version(db: Engine, **values: Any) -> int:
 @pytest.fixture
 def live_settings(settings: Settings) -> Settings:
     return settings.model_copy(
-        update={"worker": True, "realtime_priority": None, "cell_config": str(CELL_FILE)}
+        update={"worker": True, "realtime_priority": 50, "cell_config": str(CELL_FILE)}
     )
 
 

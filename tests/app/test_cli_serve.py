@@ -281,7 +281,7 @@ def test_serve_really_serves_on_a_free_local_port(tmp_path: Path) -> None:
         text=True,
     )
     try:
-        deadline = time.monotonic() + 10
+        deadline = time.monotonic() + 60  # it starts its worker too: slow on a loaded machine
         status = None
         while time.monotonic() < deadline and status is None:
             try:
@@ -294,7 +294,7 @@ def test_serve_really_serves_on_a_free_local_port(tmp_path: Path) -> None:
     finally:
         proc.send_signal(signal.SIGINT)
         try:
-            _, err = proc.communicate(timeout=5)
+            _, err = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
             _, err = proc.communicate()
