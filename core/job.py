@@ -450,6 +450,26 @@ def offset_on_plan(
     return ((point[0] - bx) * ax + (point[1] - by) * ay + (point[2] - bz) * az) / norm
 
 
+def first_order_lag(rows: list[list[float]], alpha: float) -> list[list[float]]:
+    """``q_k = α q_{k-1} + (1-α) p_k`` over rows of 3 floats, started at rest on ``p_0``.
+
+    What ``scipy.signal.lfilter([1 - α], [1, -α], p - p₀) + p₀`` computes (the tests check it),
+    as a plain loop: scipy.signal would add ~75 MB to the worker process for this one filter,
+    and a minute of plan (30,000 rows) takes ~20 ms this way, on the preparation thread.
+    """
+    if not rows:
+        return []
+    b = 1.0 - alpha
+    x, y, z = rows[0]
+    out = []
+    for px, py, pz in rows:
+        x = alpha * x + b * px
+        y = alpha * y + b * py
+        z = alpha * z + b * pz
+        out.append([x, y, z])
+    return out
+
+
 def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) -> FloatArray:
     """Depth error (m, (m,)) a first-order servo lag makes along the plan, per sample.
 
@@ -457,15 +477,12 @@ def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) ->
     inside its turns; its offset along the plan's axis where it really is
     (:func:`locate_on_plan`, as for the tool itself) is the error to pre-compensate.
     """
-    from scipy.signal import lfilter
-
     n = p.shape[0]
     if lag_s <= 0.0:
         return np.zeros(n)
     alpha = math.exp(-dt / lag_s)
-    # q_k = α q_{k-1} + (1-α) p_k, started at rest on p_0.
-    q = lfilter([1.0 - alpha], [1.0, -alpha], p - p[0], axis=0) + p[0]
-    p_list, a_list, q_list = rows_as_lists(p), rows_as_lists(axis), rows_as_lists(q)
+    p_list, a_list = rows_as_lists(p), rows_as_lists(axis)
+    q_list = first_order_lag(p_list, alpha)
     out = np.empty(n)
     j = 0
     for k in range(n):

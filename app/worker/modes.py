@@ -15,10 +15,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-# The sequencer filters the plan with scipy.signal: imported with the worker, not by the first
-# job (a second and more of imports).
-import scipy.signal  # noqa: F401
-
 from app.worker.commands import JobPlan, Jog, StartJob
 from app.worker.limits import SafetyLimits
 from app.worker.loop import helper_priority

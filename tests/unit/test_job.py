@@ -146,3 +146,17 @@ def test_no_lag_needs_no_corner_compensation() -> None:
     assert not job._corner_cutting(p, axis, DT, 0.0).any()
     # A straight path is not cut either, whatever the lag.
     assert abs(job._corner_cutting(p, axis, DT, 0.01)).max() < 1e-12
+
+
+def test_first_order_lag_is_scipys_lfilter() -> None:
+    from scipy.signal import lfilter
+
+    from core.job import first_order_lag
+
+    rng = np.random.default_rng(7)
+    p = np.cumsum(rng.normal(size=(500, 3)), axis=0)
+    for alpha in (0.0, 0.5, 0.8187, 0.999):
+        expected = lfilter([1.0 - alpha], [1.0, -alpha], p - p[0], axis=0) + p[0]
+        got = np.array(first_order_lag(p.tolist(), alpha))
+        assert np.allclose(got, expected, atol=1e-9), alpha
+    assert first_order_lag([], 0.5) == []
