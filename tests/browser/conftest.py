@@ -21,6 +21,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.parse
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -120,12 +121,15 @@ def tokens(server: Server) -> dict[str, dict[str, str]]:
     """Bearer headers per user name, made through the API as root."""
     out = {}
     admin = _session(server, "root")
-    users = admin.get("/api/v1/users").json()["items"]
-    for user in users:
-        if user["username"] in USERS:
-            r = admin.post(f"/api/v1/users/{user['id']}/tokens", json={"name": "browser-tests"})
-            assert r.status_code == 201, r.text
-            out[user["username"]] = {"Authorization": f"Bearer {r.json()['token']}"}
+    try:
+        users = admin.get("/api/v1/users").json()["items"]
+        for user in users:
+            if user["username"] in USERS:
+                r = admin.post(f"/api/v1/users/{user['id']}/tokens", json={"name": "browser-tests"})
+                assert r.status_code == 201, r.text
+                out[user["username"]] = {"Authorization": f"Bearer {r.json()['token']}"}
+    finally:
+        admin.close()  # an open socket is a ResourceWarning, an error under this suite
     return out
 
 
@@ -194,4 +198,5 @@ def login(page: Any, username: str, next_path: str = "/") -> None:
     page.fill("#username", username)
     page.fill("#password", PASSWORD)
     page.click("#login-submit")
-    page.wait_for_url(f"**{next_path}")
+    # Not a glob on next_path: the login page's own URL ends with it too.
+    page.wait_for_url(lambda url: urllib.parse.urlsplit(url).path != "/login")

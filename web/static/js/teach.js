@@ -1,0 +1,346 @@
+// Teaching a path: the robot's live pose, hold-to-run jog, freedrive, "record pose", CSV
+// import, and the waypoint list (edit inline, move up/down, delete, add a typed one).
+// Every change goes through the JSON API with the path's version as If-Match; a refused edit
+// shows the API's message next to the field its `loc` names. The 3D view (when there is one)
+// changes the path too: the list polls GET /paths/{id} every 2 s while the tab is visible.
+"use strict";
+(() => {
+  const $ = (id) => document.getElementById(id);
+  const root = $("teach-page");
+  const pathId = Number(root.dataset.pathId);
+  const jogMax = Number(root.dataset.jogMax);
+  const API = "/api/v1";
+  const PATH = `${API}/paths/${pathId}`;
+  const AXES = ["x", "y", "z", "rx", "ry", "rz"];
+  const DIGITS = { x: 3, y: 3, z: 3, rx: 5, ry: 5, rz: 5 };
+
+  let path = null; // the path as last read: {version, waypoints, ...}
+  let busy = 0; // changes in flight: the poll waits for them
+
+  function el(tag, attrs = {}, ...children) {
+    const node = document.createElement(tag);
+    for (const [k, v] of Object.entries(attrs)) {
+      if (v === null || v === undefined || v === false) continue;
+      if (k === "class") node.className = v;
+      else node.setAttribute(k, v === true ? "" : v);
+    }
+    for (const c of children) node.append(c instanceof Node ? c : document.createTextNode(String(c)));
+    return node;
+  }
+  const show = (x, axis) => Number(x).toFixed(DIGITS[axis]);
+
+  // --- the waypoint list ----------------------------------------------------------------------
+
+  async function load() {
+    const fresh = await polishcell.api("GET", PATH);
+    render(fresh);
+  }
+
+  function render(fresh) {
+    path = fresh;
+    $("path-version").textContent = fresh.version;
+    $("path-name").textContent = fresh.name;
+    $("path-changed").hidden = true;
+    const n = fresh.waypoints.length;
+    $("waypoint-count").textContent = `${n} waypoint${n === 1 ? "" : "s"}`;
+    $("waypoints-empty").hidden = n > 0;
+    $("waypoints").tBodies[0].replaceChildren(...fresh.waypoints.map((w) => row(w, n)));
+  }
+
+  function row(w, n) {
+    const tr = el("tr", { "data-index": w.index });
+    tr.append(el("td", {}, w.index));
+    for (const axis of AXES) {
+      const input = el("input", {
+        class: "num", name: axis, inputmode: "decimal", autocomplete: "off",
+        "aria-label": `waypoint ${w.index} ${axis}`,
+      });
+      input.value = show(w[axis], axis);
+      input.dataset.shown = input.value;
+      input.dataset.original = String(w[axis]);
+      input.addEventListener("input", () => tr.classList.toggle("dirty", isDirty(tr)));
+      input.addEventListener("keydown", (e) => {
+        if (e.key === "Enter") { e.preventDefault(); save(tr, w.index); }
+        if (e.key === "Escape") render(path);
+      });
+      tr.append(el("td", {}, input, el("span", { class: "field-error", "data-error-for": axis })));
+    }
+    tr.append(el("td", { class: "source" }, w.source));
+    const button = (name, label, title, fn, disabled = false) => {
+      const b = el("button", { type: "button", title, class: `wp-${name}` }, label);
+      b.disabled = disabled;
+      b.addEventListener("click", fn);
+      return b;
+    };
+    tr.append(el("td", { class: "actions-cell" },
+      button("save", "Save", "save this waypoint", () => save(tr, w.index)),
+      button("up", "↑", "move one place earlier", () => move(w.index, -1), w.index === 0),
+      button("down", "↓", "move one place later", () => move(w.index, 1), w.index === n - 1),
+      button("delete", "✕", "delete this waypoint", () => remove(w.index)),
+    ));
+    return tr;
+  }
+
+  const isDirty = (tr) => [...tr.querySelectorAll("input")].some((i) => i.value !== i.dataset.shown);
+
+  // The pose as typed. A field left as shown keeps its stored value (the list rounds for
+  // reading); a field that is not a finite number goes as typed, and the API refuses it.
+  function pose(container, fallback) {
+    const body = {};
+    for (const input of container.querySelectorAll("input")) {
+      const t = input.value.trim();
+      if (fallback && input.value === input.dataset.shown) {
+        body[input.name] = Number(input.dataset.original);
+      } else {
+        const n = Number(t);
+        body[input.name] = t !== "" && Number.isFinite(n) ? n : t;
+      }
+    }
+    return body;
+  }
+
+  function clearErrors(container) {
+    container.querySelectorAll(".field-error").forEach((e) => { e.textContent = ""; });
+    container.querySelectorAll(".invalid").forEach((e) => e.classList.remove("invalid"));
+  }
+
+  function fieldErrors(container, err) {
+    clearErrors(container);
+    let shown = false;
+    for (const e of err?.problem?.errors || []) {
+      const name = e.loc?.[e.loc.length - 1];
+      const slot = container.querySelector(`[data-error-for="${name}"]`);
+      if (!slot) continue;
+      slot.textContent = e.msg;
+      container.querySelector(`input[name="${name}"]`)?.classList.add("invalid");
+      shown = true;
+    }
+    if (!shown) polishcell.toast(polishcell.explain(err), "error");
+  }
+
+  // One change with the version it is based on; then the list as the API has it now. A stale
+  // version (someone else changed the path) reloads the list and says so.
+  async function change(method, url, body, container) {
+    busy++;
+    try {
+      await polishcell.api(method, url, body, { headers: { "If-Match": `"${path.version}"` } });
+      await load();
+      return true;
+    } catch (err) {
+      if (err.status === 409) {
+        polishcell.toast(`${polishcell.explain(err)}: the list shows the path as it is now`, "error");
+        await load().catch(() => {});
+      } else if (container) {
+        fieldErrors(container, err);
+      } else {
+        polishcell.toast(polishcell.explain(err), "error");
+      }
+      return false;
+    } finally {
+      busy--;
+    }
+  }
+
+  function save(tr, index) {
+    const w = path.waypoints[index];
+    const body = { ...pose(tr, true), source: w.source };
+    return change("PUT", `${PATH}/waypoints/${index}`, body, tr);
+  }
+
+  function move(index, step) {
+    const order = path.waypoints.map((w) => w.index);
+    const j = index + step;
+    if (j < 0 || j >= order.length) return;
+    [order[index], order[j]] = [order[j], order[index]];
+    return change("POST", `${PATH}/waypoints/reorder`, { order });
+  }
+
+  function remove(index) {
+    return change("DELETE", `${PATH}/waypoints/${index}`);
+  }
+
+  $("add-waypoint").addEventListener("click", async () => {
+    const tr = $("new-waypoint");
+    const body = { ...pose(tr, false), source: "typed" };
+    if (await change("POST", `${PATH}/waypoints`, body, tr)) {
+      tr.querySelectorAll("input").forEach((i) => { i.value = ""; });
+      clearErrors(tr);
+    }
+  });
+
+  $("path-reload").addEventListener("click", () => load().catch(() => {}));
+
+  // --- CSV import ---------------------------------------------------------------------------
+
+  $("csv-file").addEventListener("change", async (event) => {
+    const input = event.currentTarget;
+    const file = input.files[0];
+    if (!file) return;
+    const box = $("csv-error");
+    box.hidden = true;
+    const n = path.waypoints.length;
+    if (n && !confirm(`Importing replaces the ${n} waypoints of this path. Go on?`)) {
+      input.value = "";
+      return;
+    }
+    busy++;
+    try {
+      // The API's CSV import takes the file as it is (text/csv), not JSON.
+      const response = await fetch(`${PATH}/waypoints.csv`, {
+        method: "PUT",
+        credentials: "same-origin",
+        headers: {
+          "Content-Type": "text/csv",
+          Accept: "application/json",
+          "If-Match": `"${path.version}"`,
+          "X-CSRF-Token": document.querySelector('meta[name="csrf-token"]').content,
+        },
+        body: await file.text(),
+      });
+      if (!response.ok) {
+        const type = response.headers.get("content-type") || "";
+        throw new polishcell.ApiError(response.status, type.includes("json") ? await response.json() : null);
+      }
+      const rows = await response.json();
+      polishcell.toast(`Imported ${rows.length} waypoints from ${file.name}`);
+      await load();
+    } catch (err) {
+      box.textContent = `${file.name}: ${polishcell.explain(err)}`;
+      box.hidden = false;
+      if (err.status === 409) await load().catch(() => {});
+    } finally {
+      busy--;
+      input.value = "";
+    }
+  });
+
+  // --- the robot: live pose, jog, freedrive, record -------------------------------------------
+
+  let mode = null;
+  polishcell.live((m) => {
+    if (m.type !== "snapshot") return;
+    const p = m.pose_act_mm_rad;
+    AXES.forEach((axis, i) => { $(`pose-${axis}`).textContent = p ? show(p[i], axis) : "–"; });
+    mode = m.mode;
+    $("robot-mode").textContent = m.phase ? `${m.mode} · ${m.phase}` : m.mode;
+    const fd = $("freedrive-toggle");
+    fd.setAttribute("aria-pressed", String(m.mode === "freedrive"));
+    fd.textContent = `Freedrive: ${m.mode === "freedrive" ? "on" : "off"}`;
+  });
+
+  // Hold to run: pointerdown starts the jog, a refresh every 100 ms keeps it going, and
+  // letting go (pointerup, leaving the button, the window losing focus) stops it. If all
+  // else fails the cell stops by itself 200 ms after the last refresh.
+  const jog = { wanted: false, timer: null, button: null };
+
+  function jogError(message) {
+    const box = $("jog-error");
+    box.textContent = message;
+    box.hidden = !message;
+  }
+
+  async function jogStart(button) {
+    if (jog.wanted) return;
+    const speed = Number($("jog-speed").value);
+    if (!(speed > 0) || speed > jogMax) {
+      jogError(`Speed: a number above 0 and at most ${jogMax} mm/s`);
+      return;
+    }
+    jogError("");
+    const v = [0, 0, 0];
+    v[Number(button.dataset.axis)] = Number(button.dataset.sign) * speed;
+    jog.wanted = true;
+    jog.button = button;
+    button.classList.add("held");
+    try {
+      await polishcell.api("POST", `${API}/cell/jog`, {
+        linear_mm_per_s: v, frame: $("jog-tool").checked ? "tool" : "base",
+      });
+    } catch (err) {
+      jogError(polishcell.explain(err));
+      jogEnd();
+      return;
+    }
+    if (!jog.wanted) { // let go while the start was on its way
+      polishcell.api("POST", `${API}/cell/jog/stop`).catch(() => {});
+      return;
+    }
+    jog.timer = setInterval(() => {
+      polishcell.api("POST", `${API}/cell/jog/refresh`).catch((err) => {
+        jogError(polishcell.explain(err));
+        jogEnd();
+      });
+    }, 100);
+  }
+
+  function jogEnd() {
+    if (!jog.wanted) return;
+    jog.wanted = false;
+    clearInterval(jog.timer);
+    jog.timer = null;
+    jog.button?.classList.remove("held");
+    jog.button = null;
+    polishcell.api("POST", `${API}/cell/jog/stop`).catch((err) => jogError(polishcell.explain(err)));
+  }
+
+  for (const button of document.querySelectorAll(".jog-button")) {
+    button.addEventListener("pointerdown", (e) => {
+      if (e.button !== 0) return;
+      e.preventDefault();
+      jogStart(button);
+    });
+    for (const type of ["pointerup", "pointerleave", "pointercancel", "blur"]) button.addEventListener(type, jogEnd);
+    button.addEventListener("contextmenu", (e) => e.preventDefault());
+    // From the keyboard: held Space or Enter on a focused button (its repeats are ignored).
+    button.addEventListener("keydown", (e) => {
+      if (e.key !== " " && e.key !== "Enter") return;
+      e.preventDefault();
+      if (!e.repeat) jogStart(button);
+    });
+    button.addEventListener("keyup", (e) => { if (e.key === " " || e.key === "Enter") jogEnd(); });
+  }
+  window.addEventListener("blur", jogEnd);
+  document.addEventListener("visibilitychange", () => { if (document.hidden) jogEnd(); });
+
+  $("freedrive-toggle").addEventListener("click", async () => {
+    const on = mode !== "freedrive";
+    try {
+      await polishcell.api("POST", `${API}/cell/freedrive`, { on });
+      polishcell.toast(`Freedrive ${on ? "on: guide the arm by hand" : "off"}`);
+    } catch (err) {
+      polishcell.toast(polishcell.explain(err), "error");
+    }
+  });
+
+  $("record-pose").addEventListener("click", async () => {
+    busy++;
+    try {
+      const w = await polishcell.api("POST", `${API}/cell/record`, { path_id: pathId });
+      polishcell.toast(`Recorded waypoint ${w.index}`);
+      await load();
+    } catch (err) {
+      polishcell.toast(polishcell.explain(err), "error");
+    } finally {
+      busy--;
+    }
+  });
+
+  // --- changes made elsewhere (the 3D view, another operator) ---------------------------------
+
+  async function poll() {
+    if (document.hidden || busy || !path) return;
+    let fresh;
+    try {
+      fresh = await polishcell.api("GET", PATH);
+    } catch (_) {
+      return; // the next poll tries again
+    }
+    if (busy || fresh.version === path.version) return;
+    const editing = [...$("waypoints").tBodies[0].rows].some(isDirty);
+    if (editing) $("path-changed").hidden = false; // do not throw away what is being typed
+    else render(fresh);
+  }
+  setInterval(poll, 2000);
+
+  load().catch((err) => polishcell.toast(polishcell.explain(err), "error"));
+})();
