@@ -9,9 +9,10 @@ again from the database for every item: a deactivated user is refused):
 - a click on the workpiece appends a waypoint (``source="clicked"``) with
   :func:`app.services.paths.append_waypoint`;
 - a released transform gizmo moves the selected waypoint with
-  :func:`app.services.paths.update_waypoint`, based on the path version the scene showed (a
-  path changed meanwhile by someone else is refused with a version conflict and the view
-  reloads);
+  :func:`app.services.paths.update_waypoint`, keeping its source (a hand-guided point moved
+  in 3D is still hand-guided; the audit row records the move), based on the path version the
+  scene showed (a path changed meanwhile by someone else is refused with a version conflict
+  and the view reloads);
 - opening a view, and every change seen since, reads the focus (workpiece, path, plan, job)
   through the services' read functions, which check the read role.
 
@@ -698,12 +699,20 @@ class SceneWorker:
         try:
             with session_scope(self._write_engine) as session:
                 actor = self._actor(session, viewer)
+                path_svc.get_path(session, actor, path_id, for_update=True)
+                # A moved waypoint keeps its source (how it was taught, as an edit in the
+                # teach page's table does); the audit row records the move.
+                source = session.scalar(
+                    select(Waypoint.source).where(
+                        Waypoint.path_id == path_id, Waypoint.index == item.index
+                    )
+                )
                 path_svc.update_waypoint(
                     session,
                     actor,
                     path_id,
                     item.index,
-                    path_svc.WaypointData(x, y, z, rx, ry, rz, source="clicked"),
+                    path_svc.WaypointData(x, y, z, rx, ry, rz, source=source or "clicked"),
                     expected_version=shown.path_version,
                 )
         except ServiceError as exc:

@@ -23,7 +23,10 @@ it through these routes:
 
 The page is sent with ``Content-Security-Policy: frame-ancestors 'self'; connect-src 'self'
 data: blob:``: only this app may frame it, and the client's ``?websocket=`` parameter cannot
-point it at another server.
+point it at another server. It carries one script of ours before viser's
+(:data:`SESSION_GUARD`): once the app closed the connection because the session ended, it
+stops viser's client from reconnecting every second (each attempt would be refused at the
+handshake, a console error) and tells the embedding page.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hashlib
+import json
 import logging
 from collections.abc import AsyncIterator
 from functools import cache
@@ -59,7 +63,14 @@ from app.services.jobs import READ_ROLES
 
 log = logging.getLogger("polishcell.scene")
 
-__all__ = ["REAUTH_S", "install_scene", "router", "viser_index_html"]
+__all__ = [
+    "REAUTH_S",
+    "SESSION_ENDED",
+    "SESSION_GUARD",
+    "install_scene",
+    "router",
+    "viser_index_html",
+]
 
 #: How often a scene connection re-checks its session (a logout ends it within this time).
 REAUTH_S = 10.0
@@ -68,10 +79,60 @@ BLOCKED_MESSAGES = frozenset({"ShareUrlRequest", "ShareUrlDisconnect"})
 _CSP = "frame-ancestors 'self'; connect-src 'self' data: blob:"
 
 
+#: The close reason of a scene connection whose session ended (logged out, expired, revoked):
+#: the page's guard (:data:`SESSION_GUARD`) stops viser's client reconnecting when it sees it.
+SESSION_ENDED = "session ended: log in again"
+
+#: Put before viser's own script in its page. viser's client reconnects every second while its
+#: frame has the focus, for ever; after a logout each attempt would be refused at the handshake
+#: (an HTTP 403, which Chromium logs as a console error). Its websocket lives in a web worker
+#: the page talks to with ``{type: "retry"}`` messages and that answers ``{type: "closed",
+#: closeReason}`` (viser's ``WebsocketInterface.tsx`` and ``WebsocketClientWorker.ts``): once
+#: a connection was closed with :data:`SESSION_ENDED`, the guard drops the retries and tells
+#: the embedding page ``{source: "polishcell-scene", type: "session-ended"}`` (same origin),
+#: which can send the operator to the login. tests/browser/test_scene_browser.py pins it.
+_GUARD_JS = """<script>
+"use strict";
+(() => {
+  const ENDED = "@ENDED@";
+  const Native = window.Worker;
+  if (typeof Native !== "function") return;
+  window.Worker = class extends Native {
+    constructor(...args) {
+      super(...args);
+      this.polishcellEnded = false;
+      this.addEventListener("message", (event) => {
+        const d = event.data;
+        if (this.polishcellEnded || !d || d.type !== "closed" || d.closeReason !== ENDED) return;
+        this.polishcellEnded = true;
+        window.polishcellSessionEnded = true;
+        try {
+          window.parent.postMessage(
+            { source: "polishcell-scene", type: "session-ended" }, location.origin);
+        } catch (_) { /* no parent to tell */ }
+      });
+    }
+    postMessage(message, transfer) {
+      if (this.polishcellEnded && message && message.type === "retry") return;
+      if (transfer === undefined) return super.postMessage(message);
+      return super.postMessage(message, transfer);
+    }
+  };
+})();
+</script>
+"""
+SESSION_GUARD = _GUARD_JS.replace('"@ENDED@"', json.dumps(SESSION_ENDED)).encode()
+
+
 @cache
 def viser_index_html() -> bytes:
-    """viser's built client, a single self-contained page."""
-    return (Path(viser.__file__).resolve().parent / "client" / "build" / "index.html").read_bytes()
+    """viser's built client, a single self-contained page, with :data:`SESSION_GUARD` before
+    its first script."""
+    page = (Path(viser.__file__).resolve().parent / "client" / "build" / "index.html").read_bytes()
+    at = page.find(b"<script")
+    if at < 0:
+        raise RuntimeError("viser's page has no script: cannot put the session guard before it")
+    return page[:at] + SESSION_GUARD + page[at:]
 
 
 @cache
@@ -244,7 +305,7 @@ async def _watch_session(websocket: WebSocket) -> str:
     while True:
         await asyncio.sleep(REAUTH_S)
         if await run_in_threadpool(_session_user, websocket) is None:
-            return "session revoked or expired"
+            return SESSION_ENDED
 
 
 async def _scene_socket(

@@ -10,11 +10,18 @@ the user's session (:mod:`app.scene.proxy`). Everything is drawn per client
   and small frames at the joints — posed by the closed-form inverse kinematics of the actual
   TCP pose (:mod:`core.ur_kinematics`, the solution nearest the previous frame's);
 - the live TCP frame and, during a job, a force arrow along the tool axis ending at the TCP
-  (length ∝ the measured force, colour from green to red with ``|F − F_desired|``);
+  (length ∝ the measured force, colour from green to red with ``|F − F_desired|``), in the
+  cell's view and in that job's view only (:func:`shows_force`);
 - the focus of that client (:class:`app.scene.edits.Focus`): the workpiece mesh at its pose,
   the waypoints as labelled frames, the planned path as a spline with orientation frames every
   N-th sample; for an operator or admin teaching a path, a click on the mesh adds a waypoint
   and a transform gizmo on the selected waypoint moves it.
+
+When a view first has something to show, its client's camera is pointed at it
+(:func:`framed_points`, :func:`frame_sphere`): at the centre of what is in focus, from above
+and in front (:data:`VIEW_DIRECTION`), as far as fits its bounding sphere in the client's
+field of view; so the view's centre is the focus's centre. No shadows and no environment map:
+the cell PC may render in software.
 
 The live part is updated by :class:`LiveUpdater`, a thread that reads the cell's latest
 snapshot (``CellRuntime.snapshot``: the service's copy of what the worker reported, never the
@@ -54,6 +61,7 @@ from viser import infra
 
 from app.scene.edits import (
     Click,
+    Focus,
     FocusData,
     Move,
     Open,
@@ -62,6 +70,7 @@ from app.scene.edits import (
     Viewer,
     WaypointView,
     WorkItem,
+    WorkpieceData,
 )
 from app.worker.commands import Snapshot
 from core.poses import (
@@ -94,13 +103,18 @@ __all__ = [
     "ArmModel",
     "ArmPose",
     "ClientView",
+    "Framing",
     "LiveFrame",
     "LiveUpdater",
     "LiveView",
     "SceneServer",
     "arm_parameters",
+    "bounding_sphere",
     "force_colour",
+    "frame_sphere",
+    "framed_points",
     "live_frame",
+    "shows_force",
 ]
 
 #: The live part is redrawn at most this often.
@@ -119,9 +133,6 @@ _TOOL_RGB = (235, 140, 30)
 _MESH_RGB = (170, 190, 215)
 _PATH_RGB = (30, 110, 230)
 _TAUGHT_RGB = (120, 120, 120)
-_GREEN = np.array([40.0, 190.0, 60.0])
-_YELLOW = np.array([240.0, 200.0, 0.0])
-_RED = np.array([220.0, 30.0, 30.0])
 _GREEN = np.array([40.0, 190.0, 60.0])
 _YELLOW = np.array([240.0, 200.0, 0.0])
 _RED = np.array([220.0, 30.0, 30.0])
@@ -195,6 +206,7 @@ class LiveFrame:
 
     t: float
     mode: str
+    job_id: int | None  # the job the cell runs (job mode), else None
     tcp_position: FloatArray  # (3,)
     tcp_wxyz: FloatArray  # (4,)
     arm: ArmPose | None
@@ -217,13 +229,31 @@ def live_frame(snapshot: Snapshot, arm: ArmModel) -> LiveFrame | None:
         tip = pose[:3]
         points = np.array([[tip - tool_z * force * FORCE_ARROW_M_PER_N, tip]])
         rgb = force_colour(force - float(snapshot.force_desired_n))
-    return LiveFrame(snapshot.t, snapshot.mode, pose[:3].copy(), wxyz, pose_arm, points, rgb)
+    job_id = snapshot.job_id if snapshot.mode == "job" else None
+    return LiveFrame(
+        snapshot.t, snapshot.mode, job_id, pose[:3].copy(), wxyz, pose_arm, points, rgb
+    )
+
+
+def shows_force(focus: Focus, frame: LiveFrame) -> bool:
+    """Whether a view of ``focus`` draws the force arrow of ``frame``: the cell's live view
+    (``/scene/``) during any job, a job's view during that job only; no other view (a path
+    being taught or previewed is not what the cell is polishing)."""
+    if frame.force_points is None:
+        return False
+    if focus.kind == "cell":
+        return True
+    return focus.kind == "job" and frame.job_id is not None and frame.job_id == focus.id
 
 
 class LiveView:
-    """One client's live handles: created once, then only moved."""
+    """One client's live handles: created once, then only moved. ``focus`` decides whether
+    the force arrow shows (:func:`shows_force`)."""
 
-    def __init__(self, scene: viser.SceneApi) -> None:
+    def __init__(self, scene: viser.SceneApi, focus: Focus | None = None) -> None:
+        self.focus = Focus() if focus is None else focus
+        #: The last frame shown (the job view's camera framing includes its TCP).
+        self.latest: LiveFrame | None = None
         colours = np.array([[_LINK_RGB] * 2] * 6 + [[_TOOL_RGB] * 2], dtype=np.uint8)
         self.links = scene.add_line_segments(
             "/cell/arm/links", np.zeros((7, 2, 3)), colours, thickness=0.05, visible=False
@@ -248,6 +278,7 @@ class LiveView:
         )
 
     def show(self, frame: LiveFrame) -> None:
+        self.latest = frame
         self.tcp.position = frame.tcp_position
         self.tcp.wxyz = frame.tcp_wxyz
         self.tcp.visible = True
@@ -258,10 +289,12 @@ class LiveView:
                 np.float32
             )
         self.links.visible = self.joints.visible = frame.arm is not None
-        if frame.force_points is not None:
+        force = shows_force(self.focus, frame)
+        if force and frame.force_points is not None:
             self.force.points = frame.force_points.astype(np.float32)
             self.force.colors = np.array([frame.force_rgb], dtype=np.uint8)
-        self.force.visible = frame.force_points is not None
+        if self.force.visible != force:
+            self.force.visible = force
 
 
 class LiveUpdater:
@@ -324,6 +357,126 @@ class LiveUpdater:
             thread.join(2.0)
 
 
+# --- the camera -------------------------------------------------------------------------------
+
+#: A focus is seen from this direction (unit, from what is looked at towards the camera, base
+#: frame): from the front of the cell (+x, the side the arm works on, where the operator
+#: stands across the table) turned 30° towards −y, and 45° above.
+VIEW_AZIMUTH_RAD = math.radians(-30.0)
+VIEW_ELEVATION_RAD = math.radians(45.0)
+VIEW_DIRECTION = np.array(
+    [
+        math.cos(VIEW_ELEVATION_RAD) * math.cos(VIEW_AZIMUTH_RAD),
+        math.cos(VIEW_ELEVATION_RAD) * math.sin(VIEW_AZIMUTH_RAD),
+        math.sin(VIEW_ELEVATION_RAD),
+    ]
+)
+#: The camera's up: the base frame's +z.
+VIEW_UP = np.array([0.0, 0.0, 1.0])
+#: Nothing is framed smaller than a sphere of this radius (m): one waypoint, a short stroke.
+MIN_FRAMED_RADIUS_M = 0.05
+#: The framed sphere is this much larger than the one that just holds the focus: a margin for
+#: the frames drawn at the ends of a path and for the operator's first click near an edge.
+FRAME_MARGIN = 1.15
+#: The vertical field of view until a client has reported its own (three.js's and viser's).
+DEFAULT_FOV_RAD = math.radians(75.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Framing:
+    """Where a view's camera goes: it looks at ``centre`` from :data:`VIEW_DIRECTION`, far
+    enough that the sphere of ``radius`` around it fills the narrower field of view."""
+
+    centre: FloatArray  # (3,), m
+    radius: float  # m
+    position: FloatArray  # (3,), m
+    up: FloatArray  # (3,)
+
+    @property
+    def look_at(self) -> FloatArray:
+        return self.centre
+
+    @property
+    def distance(self) -> float:
+        return float(np.linalg.norm(self.position - self.centre))
+
+
+def bounding_sphere(points: npt.ArrayLike) -> tuple[FloatArray, float] | None:
+    """The centre of the points' axis-aligned bounding box and the radius about it that holds
+    them all (at least :data:`MIN_FRAMED_RADIUS_M`); None without a finite point."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if len(p) == 0:
+        return None
+    centre = (p.min(axis=0) + p.max(axis=0)) / 2
+    radius = float(np.max(np.linalg.norm(p - centre, axis=1)))
+    return centre, max(radius, MIN_FRAMED_RADIUS_M)
+
+
+def _mesh_points(wp: WorkpieceData) -> FloatArray:
+    """The workpiece's vertices in the base frame (m)."""
+    T = wp.T_base_mesh
+    vertices = np.asarray(wp.mesh.vertices, dtype=np.float64)
+    return vertices @ T[:3, :3].T + T[:3, 3]
+
+
+def framed_points(data: FocusData, tcp_m: npt.ArrayLike | None = None) -> FloatArray | None:
+    """What a view of ``data`` frames when it opens (base frame, m), None for nothing:
+
+    - a workpiece, and a path being taught: the workpiece's mesh; a path without a workpiece
+      its waypoints (and its planned path);
+    - a plan: the planned path and its waypoints (the workpiece if there are none);
+    - a job: the same, and the TCP ``tcp_m`` when it is known;
+    - the cell: nothing (the server's initial camera).
+    """
+    kind = data.focus.kind
+    if kind == "cell":
+        return None
+    mesh = None if data.workpiece is None else _mesh_points(data.workpiece)
+    parts: list[FloatArray] = [
+        np.array([w.pose_mm_rad[:3] / MM_PER_M for w in data.waypoints]).reshape(-1, 3)
+    ]
+    if data.trajectory is not None:
+        parts.append(np.asarray(data.trajectory.p_m, dtype=np.float64).reshape(-1, 3))
+    if kind == "job" and tcp_m is not None:
+        parts.append(np.asarray(tcp_m, dtype=np.float64).reshape(-1, 3))
+    path = np.concatenate(parts)
+    if kind in ("workpiece", "path") and mesh is not None:
+        return mesh
+    if kind == "workpiece":
+        return None
+    if len(path):
+        return path
+    return mesh
+
+
+def frame_sphere(
+    centre: npt.ArrayLike, radius: float, fov_rad: float = DEFAULT_FOV_RAD, aspect: float = 1.0
+) -> Framing:
+    """The camera that fits the sphere (``centre``, ``radius``, widened by
+    :data:`FRAME_MARGIN`) in a vertical field of view ``fov_rad`` with the image's width /
+    height ``aspect``: it looks at the centre from :data:`VIEW_DIRECTION` at
+    ``FRAME_MARGIN · radius / sin(half the narrower field of view)``."""
+    c = np.asarray(centre, dtype=np.float64)
+    fov = fov_rad if math.isfinite(fov_rad) and 0.0 < fov_rad < math.pi else DEFAULT_FOV_RAD
+    horizontal = 2.0 * math.atan(math.tan(fov / 2.0) * aspect) if aspect > 0 else fov
+    half = min(fov, horizontal) / 2.0
+    distance = FRAME_MARGIN * radius / math.sin(half)
+    return Framing(c, radius, c + VIEW_DIRECTION * distance, VIEW_UP.copy())
+
+
+def _client_fov(camera: viser.CameraHandle) -> tuple[float, float]:
+    """The client's vertical field of view and aspect (defaults before its first report)."""
+    try:
+        fov = float(camera.fov)
+        aspect = float(camera.image_width) / float(camera.image_height)
+    except (AssertionError, ZeroDivisionError):
+        return DEFAULT_FOV_RAD, 1.0
+    if not (math.isfinite(aspect) and aspect > 0):
+        aspect = 1.0
+    return fov, aspect
+
+
 # --- one client's focus -----------------------------------------------------------------------
 
 
@@ -344,9 +497,17 @@ class ClientView:
         self._submit = submit
         scene = client.scene
         self._scene = scene
+        # No shadows and no environment map, a hemisphere light instead: the cell PC's
+        # browser may well render in software (no GPU), where the shadow maps and the
+        # environment map's prefiltering cost most of a frame.
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        scene.configure_environment_map(hdri=None)
+        scene.add_light_hemisphere(
+            "/cell/light", sky_color=(255, 255, 255), ground_color=(110, 110, 120), intensity=1.2
+        )
         scene.add_grid("/cell/floor", width=3.0, height=3.0, cell_size=0.1, section_size=0.5)
         scene.add_frame("/cell/base", axes_length=0.15, axes_radius=0.006)
-        self.live = LiveView(scene)
+        self.live = LiveView(scene, viewer.focus)
         self._info = client.gui.add_markdown(f"**{viewer.focus}**")
         self._mesh: viser.MeshHandle | None = None
         self._mesh_key: tuple[int, tuple[str, str]] | None = None
@@ -358,7 +519,8 @@ class ClientView:
         self.gizmo: viser.TransformControlsHandle | None = None
         self.selected: int | None = None
         self._drag_index: int | None = None
-        self._framed = False
+        #: The camera set when the view opened (None until there was something to frame).
+        self.framing: Framing | None = None
         if viewer.may_edit:
             self.gizmo = scene.add_transform_controls(
                 "/focus/gizmo", scale=0.15, depth_test=False, visible=False
@@ -409,8 +571,37 @@ class ClientView:
                 "Click the workpiece to add a waypoint; click a waypoint, then drag the gizmo"
                 " to move it."
             )
+        elif self.viewer.focus.kind == "path":
+            lines.append(
+                f"View only: you are signed in as {self.viewer.role}; operators and admins"
+                " teach paths."
+            )
         self._info.content = "\n\n".join(lines)
+        if self.framing is None:
+            self.frame(data)
         self.data = data
+
+    def frame(self, data: FocusData) -> Framing | None:
+        """Point this client's camera at what ``data`` is about (:func:`framed_points`),
+        once per view: the first drawing with something to frame sets it, later ones leave
+        the operator's camera alone."""
+        tcp = None if self.live.latest is None else self.live.latest.tcp_position
+        points = framed_points(data, tcp)
+        sphere = None if points is None else bounding_sphere(points)
+        if sphere is None:
+            return None
+        framing = frame_sphere(*sphere, *_client_fov(self.client.camera))
+        camera = self.client.camera
+        try:
+            camera.up_direction = framing.up
+            # Position first: viser's position setter carries the look-at point along.
+            camera.position = framing.position
+            camera.look_at = framing.look_at
+        except (AssertionError, ValueError):  # no camera state yet: the next drawing frames
+            log.debug("scene: client %d has no camera yet", self.client.client_id)
+            return None
+        self.framing = framing
+        return framing
 
     def _show_workpiece(self, data: FocusData) -> None:
         wp = data.workpiece
@@ -437,16 +628,10 @@ class ClientView:
                 wxyz=wxyz,
             )
             self._mesh_key = key
-            if self.viewer.may_edit:
+            if self.viewer.focus.kind == "path":
+                # Every role's click reaches the service: an operator's adds a waypoint, any
+                # other role is told in a notification why it does not.
                 self._mesh.on_click(self._on_mesh_click)
-        if not self._framed:
-            self._framed = True
-            lo, hi = (wp.T_base_mesh[:3, :3] @ b + position for b in wp.mesh.bounds)
-            centre = (lo + hi) / 2
-            size = max(float(np.linalg.norm(hi - lo)), 0.2)
-            # Position first: viser's position setter carries the look-at point along.
-            self.client.camera.position = centre + np.array([1.0, -1.0, 0.8]) * size
-            self.client.camera.look_at = centre
 
     def _show_waypoints(self, waypoints: tuple[WaypointView, ...]) -> None:
         self._shown_waypoints = waypoints

@@ -3,11 +3,13 @@ the services, the live updater and the drawn arm (app/scene, docs/scene.md)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -42,15 +44,22 @@ from app.scene.edits import (
     stamp_of,
     tool_frame,
 )
-from app.scene.proxy import _relayed, viser_index_html
+from app.scene.proxy import SESSION_ENDED, SESSION_GUARD, _relayed, viser_index_html
 from app.scene.server import (
     FORCE_ARROW_M_PER_N,
+    FRAME_MARGIN,
     MAX_HZ,
+    MIN_FRAMED_RADIUS_M,
+    VIEW_DIRECTION,
     ArmModel,
     LiveUpdater,
     LiveView,
+    bounding_sphere,
     force_colour,
+    frame_sphere,
+    framed_points,
     live_frame,
+    shows_force,
 )
 from app.security import create_user, user_by_name
 from app.services import jobs as job_svc
@@ -491,7 +500,7 @@ def test_a_released_gizmo_moves_the_waypoint_based_on_the_version_shown(
     moved = _waypoints(db, path_id)[1]
     assert np.allclose([moved.x, moved.y, moved.z], (470.0, 30.0, 120.0))
     assert np.allclose([moved.rx, moved.ry, moved.rz], (0.0, 0.0, 0.5))
-    assert moved.source == "clicked"
+    assert moved.source == "typed"  # it keeps its source (docs/scene.md)
     (audit,) = _audits(db, "path.waypoint.update")
     assert audit.before is not None and audit.before["x"] == 460.0
     assert host.shown_data[1].path_version == 2
@@ -664,3 +673,183 @@ def test_a_logout_ends_the_scene_connection(
         while (message := ws.receive())["type"] != "websocket.close":
             pass
         assert message["code"] == 1008
+        # The reason the page's guard recognises: viser's client then stops reconnecting.
+        assert message.get("reason") == SESSION_ENDED
+
+
+# --- the camera, the force arrow's views, a moved waypoint's source, the page's guard ----------
+
+
+def _focus_data(db: Engine, settings: Settings, focus_of: Callable[[int, int], Focus]) -> Any:
+    wp_id, path_id = _workpiece_and_path(db, settings, n_waypoints=3)
+    with session_scope(db) as s:
+        ada = user_by_name(s, "ada")
+        assert ada is not None
+        return load_focus(s, ada, focus_of(wp_id, path_id), MeshCache(settings.data_dir))
+
+
+def test_a_views_camera_looks_at_its_workpiece_from_above_in_front_and_fits_it(
+    db: Engine, settings: Settings
+) -> None:
+    for focus_of in (lambda wp, _p: Focus("workpiece", wp), lambda _wp, p: Focus("path", p)):
+        data = _focus_data(db, settings, focus_of)
+        points = framed_points(data)
+        assert points is not None and len(points) == 8  # the box's corners: the mesh
+        sphere = bounding_sphere(points)
+        assert sphere is not None
+        centre, radius = sphere
+        assert np.allclose(centre, (0.5, 0.0, 0.05))  # the box's centre, base frame
+        assert radius == pytest.approx(math.hypot(0.2, 0.2, 0.05))
+        fov, aspect = 1.0, 640 / 480
+        framing = frame_sphere(centre, radius, fov, aspect)
+        assert np.allclose(framing.look_at, centre) and np.allclose(framing.up, (0, 0, 1))
+        seen_from = (framing.position - centre) / framing.distance
+        assert np.allclose(seen_from, VIEW_DIRECTION)
+        assert seen_from[2] > 0.5 and seen_from[0] > 0.5  # above, and in front (+x)
+        # The sphere just fits the narrower (vertical) field of view, with the margin.
+        assert math.asin(FRAME_MARGIN * radius / framing.distance) == pytest.approx(fov / 2)
+        # What the view's centre shows: the ray through it hits the box's top face.
+        hit = cast_ray(
+            data.workpiece.mesh,
+            data.workpiece.T_base_mesh,
+            framing.position,
+            centre - framing.position,
+        )
+        assert hit is not None and np.allclose(hit.normal, (0.0, 0.0, 1.0))
+        assert hit.point[2] == pytest.approx(TOP_M)
+    # A portrait view: the horizontal field of view is the narrower one, the camera further.
+    tall = frame_sphere(centre, radius, 1.0, 0.5)
+    assert tall.distance > framing.distance
+    assert math.asin(FRAME_MARGIN * radius / tall.distance) == pytest.approx(
+        math.atan(math.tan(0.5) * 0.5)
+    )
+
+
+def test_a_plan_frames_its_path_a_job_adds_the_tcp_and_the_cell_keeps_its_camera(
+    db: Engine, settings: Settings
+) -> None:
+    plan = _focus_data(db, settings, lambda _wp, p: Focus("plan", p))
+    points = framed_points(plan)
+    assert points is not None and plan.trajectory is not None
+    # The path's waypoints and its planned samples, not the box: (400, 0) … (520, 40) mm.
+    assert np.allclose(points.min(axis=0), (0.4, 0.0, 0.1), atol=1e-6)
+    assert np.allclose(points.max(axis=0), (0.52, 0.04, 0.1), atol=1e-6)
+    # A job adds the TCP (here a plan's data relabelled as a job's).
+    job = dataclasses.replace(plan, focus=Focus("job", 7))
+    tcp = np.array([0.4, -0.1, 0.3])
+    with_tcp = framed_points(job, tcp)
+    assert with_tcp is not None and np.allclose(with_tcp[-1], tcp)
+    assert np.allclose(framed_points(job), points)  # no TCP known yet: the path alone
+    # A path without a workpiece: its waypoints; one waypoint: the smallest sphere.
+    bare = dataclasses.replace(plan, focus=Focus("path", 1), workpiece=None, trajectory=None)
+    alone = framed_points(bare)
+    assert alone is not None and len(alone) == 3
+    one = dataclasses.replace(bare, waypoints=bare.waypoints[:1])
+    sphere = bounding_sphere(framed_points(one))
+    assert sphere is not None and sphere[1] == MIN_FRAMED_RADIUS_M
+    # The cell, and a path with nothing in it yet: nothing to frame.
+    assert framed_points(FocusData(Focus(), "the cell")) is None
+    assert framed_points(dataclasses.replace(bare, waypoints=())) is None
+
+
+def test_the_view_sets_its_clients_camera_once_when_it_opens(
+    scene_client: TestClient, db: Engine, settings: Settings
+) -> None:
+    _wp_id, path_id = _workpiece_and_path(db, settings, n_waypoints=2)
+    scene: SceneServer = scene_client.app.state.scene  # type: ignore[attr-defined]
+    csrf = _login(scene_client)
+    with scene_client.websocket_connect(f"/scene/path/{path_id}", subprotocols=[PROTOCOL]) as ws:
+        ws.receive_bytes()
+        ((client_id, _viewer),) = scene.viewers().items()
+        ws.send_bytes(_camera_message())
+        view = _wait(lambda: scene.view(client_id), "the view")
+        framing = _wait(lambda: view.framing, "the camera framed")
+        assert np.allclose(framing.look_at, (0.5, 0.0, 0.05))  # the box's centre
+        assert np.allclose(view.client.camera.look_at, framing.look_at)
+        assert np.allclose(view.client.camera.position, framing.position)
+        # The client was told: the look-at point last, after the position.
+        sent: list[dict[str, Any]] = []
+        for _ in range(100):
+            sent += _decode_batch(ws.receive_bytes())
+            if any(m["type"] == "SetCameraLookAtMessage" for m in sent):
+                break
+        look = [m for m in sent if m["type"] == "SetCameraLookAtMessage"]
+        assert look and np.allclose(look[-1]["look_at"], framing.look_at)
+        assert not look[-1].get("initial")  # this client's camera, not the server's default
+        # A later change (a waypoint by the API) redraws the view but leaves the camera alone.
+        r = scene_client.post(
+            f"/api/v1/paths/{path_id}/waypoints",
+            json={"x": 600.0, "y": 50.0, "z": 100.0, "rx": math.pi, "ry": 0.0, "rz": 0.0},
+            headers={"X-CSRF-Token": csrf},
+        )
+        assert r.status_code == 201, r.text
+        _wait(lambda: len(view.waypoints) == 3, "the API's waypoint in the view")
+        assert view.framing is framing
+
+
+def _job_snapshot(job_id: int | None, **kwargs: Any) -> Any:
+    pose = [0.4, -0.1, 0.3, 0.0, math.pi, 0.0]
+    return dataclasses.replace(_snapshot(pose, **kwargs), job_id=job_id)
+
+
+def test_the_force_arrow_shows_in_the_cells_view_and_that_jobs_view_only(
+    bare_viser: viser.ViserServer,
+) -> None:
+    arm = ArmModel(UR10, TCP)
+    running = live_frame(_job_snapshot(7, mode="job", force=10.0, desired=10.0), arm)
+    assert running is not None and running.job_id == 7 and running.force_points is not None
+    assert shows_force(Focus(), running)
+    assert shows_force(Focus("job", 7), running)
+    assert not shows_force(Focus("job", 8), running)
+    for other in (Focus("path", 7), Focus("plan", 7), Focus("plan", 7, 2), Focus("workpiece", 7)):
+        assert not shows_force(other, running)
+    idle = live_frame(_job_snapshot(None), arm)
+    assert idle is not None and idle.job_id is None and not shows_force(Focus(), idle)
+    # The handles: the same arrow, visible only where it belongs (one view at a time: they
+    # share the scene's names here).
+    for focus, visible in ((Focus(), True), (Focus("job", 7), True), (Focus("path", 3), False)):
+        view = LiveView(bare_viser.scene, focus)
+        arrow = view.force
+        view.show(running)
+        assert arrow.visible is visible and view.latest is running
+        if visible:
+            assert np.allclose(arrow.points, running.force_points)
+        view.show(idle)
+        assert not arrow.visible and view.force is arrow
+
+
+def test_a_moved_hand_guided_waypoint_stays_hand_guided(db: Engine, settings: Settings) -> None:
+    wp_id, _ = _workpiece_and_path(db, settings)
+    with session_scope(db) as s:
+        ada = user_by_name(s, "ada")
+        assert ada is not None
+        taught = [
+            path_svc.WaypointData(400.0 + 60.0 * i, 0.0, 100.0, math.pi, 0.0, 0.0, source=src)
+            for i, src in enumerate(("hand_guided", "imported"))
+        ]
+        path = path_svc.create_path(s, ada, "taught by hand", workpiece_id=wp_id, waypoints=taught)
+        s.flush()
+        path_id = path.id
+    host = FakeHost({1: _viewer(db, "ada", path_id)})
+    worker = SceneWorker(db, settings.data_dir, host)
+    worker.reload(1)
+    worker.perform(Move(1, 0, (0.41, 0.01, 0.1), (0.0, 1.0, 0.0, 0.0)))
+    worker.perform(Move(1, 1, (0.47, 0.02, 0.1), (0.0, 1.0, 0.0, 0.0)))
+    assert host.notes == []
+    rows = _waypoints(db, path_id)
+    assert [w.source for w in rows] == ["hand_guided", "imported"]
+    assert np.allclose([rows[0].x, rows[0].y], (410.0, 10.0))
+    audits = _audits(db, "path.waypoint.update")
+    assert [a.after["source"] for a in audits if a.after] == ["hand_guided", "imported"]
+
+
+def test_the_page_is_visers_with_the_session_guard_before_its_script() -> None:
+    original = (Path(viser.__file__).parent / "client" / "build" / "index.html").read_bytes()
+    page = viser_index_html()
+    assert page.count(SESSION_GUARD) == 1
+    assert page.replace(SESSION_GUARD, b"") == original  # nothing else changed
+    assert page.index(SESSION_GUARD) < page.index(b"<script", page.index(SESSION_GUARD) + 1)
+    assert (
+        SESSION_ENDED.encode() in SESSION_GUARD
+        and b"<script" not in original[: page.index(SESSION_GUARD)]
+    )
