@@ -80,5 +80,14 @@ const polishcell = (() => {
     };
   }
 
+  // The embedded 3D scene says when the session behind it has ended (docs/scene.md).
+  window.addEventListener("message", (event) => {
+    if (event.origin !== location.origin) return;
+    const data = event.data || {};
+    if (data.source === "polishcell-scene" && data.type === "session-ended") {
+      location.assign(`/login?next=${encodeURIComponent(location.pathname + location.search)}`);
+    }
+  });
+
   return { api, ApiError, toast, explain, fmt, live };
 })();
