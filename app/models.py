@@ -403,3 +403,72 @@ class TelemetryChunk(Base):
     n: Mapped[int] = mapped_column(Integer)
     columns: Mapped[str] = mapped_column(Text)
     data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
+#: Roughness metrics and measuring stages (:mod:`core.roughness`); height maps have two stages.
+ROUGHNESS_METRICS = ("Ra", "Rz")
+ROUGHNESS_STAGES = ("before", "baseline", "after")
+HEIGHT_MAP_STAGES = ("before", "after")
+
+
+class RoughnessMeasurement(Base):
+    """One roughness sub-measurement of a job's part, µm (:mod:`app.services.reports`).
+
+    ``point`` is the measuring point's label and ``point_order`` its place in the table (the
+    order the points were given in); ``index`` is the sub-measurement, the same location and
+    scan in every stage of a point and metric (the pairing of the paired t-test).
+    """
+
+    __tablename__ = "roughness_measurements"
+    __table_args__ = (
+        UniqueConstraint("job_id", "point", "metric", "stage", "index"),
+        CheckConstraint(_in("metric", ROUGHNESS_METRICS), name="metric"),
+        CheckConstraint(_in("stage", ROUGHNESS_STAGES), name="stage"),
+        CheckConstraint('"index" >= 0', name="index"),
+        CheckConstraint("point_order >= 0", name="point_order"),
+        CheckConstraint("value_um >= 0", name="value_um"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"))
+    point: Mapped[str] = mapped_column(String(64))
+    point_order: Mapped[int] = mapped_column(Integer)
+    metric: Mapped[str] = mapped_column(String(8))
+    stage: Mapped[str] = mapped_column(String(16))
+    index: Mapped[int] = mapped_column(Integer)
+    value_um: Mapped[float] = mapped_column(Float)
+
+
+class JobHeightMap(Base):
+    """A height map of a job's part, before or after polishing (:mod:`app.roughness_csv`).
+
+    ``z`` is the ``ny × nx`` matrix of heights in mm as little-endian float64, row-major
+    (``z[j, i]`` at ``(x0 + i·dx, y0 + j·dy)``). ``time_s`` is the polishing time the MRR is
+    computed with, s, the same on both maps of a job; None: the job's polish-phase duration
+    from its telemetry.
+    """
+
+    __tablename__ = "height_maps"
+    __table_args__ = (
+        UniqueConstraint("job_id", "stage"),
+        CheckConstraint(_in("stage", HEIGHT_MAP_STAGES), name="stage"),
+        CheckConstraint("nx >= 2", name="nx"),
+        CheckConstraint("ny >= 2", name="ny"),
+        CheckConstraint("dx_mm > 0", name="dx_mm"),
+        CheckConstraint("dy_mm > 0", name="dy_mm"),
+        CheckConstraint("time_s IS NULL OR time_s > 0", name="time_s"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"))
+    stage: Mapped[str] = mapped_column(String(8))
+    filename: Mapped[str] = mapped_column(String(255), default="")
+    x0_mm: Mapped[float] = mapped_column(Float)
+    y0_mm: Mapped[float] = mapped_column(Float)
+    dx_mm: Mapped[float] = mapped_column(Float)
+    dy_mm: Mapped[float] = mapped_column(Float)
+    nx: Mapped[int] = mapped_column(Integer)
+    ny: Mapped[int] = mapped_column(Integer)
+    z: Mapped[bytes] = mapped_column(LargeBinary)
+    time_s: Mapped[float | None] = mapped_column(Float)
+    created_at: Mapped[datetime] = _created()

@@ -145,9 +145,7 @@ def settings(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, backend: str) -> S
         name = f"{make_url(url).database}_test"
         _recreate_database(url, name)
         target = make_url(url).set(database=name).render_as_string(hide_password=False)
-        return Settings(
-            data_dir=tmp_path / "data", database_url=target, worker=False, scene=False
-        )
+        return Settings(data_dir=tmp_path / "data", database_url=target, worker=False, scene=False)
     return Settings(data_dir=tmp_path / "data", worker=False, scene=False)
 
 

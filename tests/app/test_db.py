@@ -30,7 +30,7 @@ from app.models import (
 )
 from tests.app.conftest import empty_postgres, postgres_url
 
-HEAD = "0003"
+HEAD = "0004"
 
 
 def _url(tmp_path: Path) -> str:

@@ -1,0 +1,274 @@
+"""The report pages in Chromium: a job's report with its plots and metrics, roughness entry and
+its statistics, height maps and the removal, two jobs compared, the PDF.
+
+The jobs really run: a short stroke on the simulated cell (x 400 → 460 mm at y -100, z 290,
+tool down) with a recipe made through the API by the engineer (10 N, 30 mm/s, polishcell's
+controller). The cell is shared with the other browser tests: a start refused as busy (409)
+waits and tries again.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+from contextlib import closing
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, urlparse
+
+import pytest
+
+from tests.browser.conftest import Server, _session, login
+from tests.browser.conftest import shot as _shot
+
+API = "/api/v1"
+N_SUB = 9
+PLOTS = ("force", "position", "speed", "path3d")
+
+
+def _recipe(eng: Any) -> int:
+    r = eng.post(
+        f"{API}/recipes",
+        json={
+            "name": f"report stroke {time.monotonic_ns()}",
+            "version": {
+                "force_n": 10.0,
+                "v_max_mm_per_s": 30.0,
+                "t_acc_s": 0.3,
+                "t_dec_s": 0.3,
+                "abrasive_grit": 240,
+                "air_pressure_bar": 4.0,
+                "tool_speed_rpm": 6000.0,
+                "controller": "polishcell",
+                "controller_gains": {},
+                "ke_nominal_n_per_m": 5000.0,
+                "approach_speed_mm_per_s": 10.0,
+                "contact_threshold_n": 2.0,
+                "force_ramp_s": 0.3,
+                "retract_mm": 5.0,
+            },
+        },
+    )
+    assert r.status_code == 201, r.text
+    return int(r.json()["version"]["id"])
+
+
+def _run_job(op: Any, path_id: int, version_id: int) -> int:
+    r = op.post(f"{API}/jobs", json={"path_id": path_id, "recipe_version_id": version_id})
+    assert r.status_code == 201, r.text
+    job_id = int(r.json()["id"])
+    assert op.post(f"{API}/jobs/{job_id}/release").status_code == 200
+    deadline = time.monotonic() + 180
+    while True:  # the cell is shared: another test's job may be running
+        r = op.post(f"{API}/jobs/{job_id}/start")
+        if r.status_code == 200:
+            break
+        assert r.status_code in (409, 503), r.text
+        assert time.monotonic() < deadline, f"the cell stayed busy: {r.text}"
+        time.sleep(0.5)
+    deadline = time.monotonic() + 120
+    while True:
+        job = op.get(f"{API}/jobs/{job_id}").json()
+        if job["state"] not in ("ready", "running"):
+            break
+        assert time.monotonic() < deadline, f"job {job_id} did not finish: {job}"
+        time.sleep(0.2)
+    assert job["state"] == "done", job
+    # The metrics are stored once the writer has committed everything.
+    deadline = time.monotonic() + 30
+    while not (op.get(f"{API}/jobs/{job_id}").json()["metrics"] or {}).get("samples"):
+        assert time.monotonic() < deadline, "the job's metrics were not stored"
+        time.sleep(0.2)
+    return job_id
+
+
+@pytest.fixture(scope="module")
+def jobs(server: Server) -> Iterator[tuple[int, int]]:
+    """Two finished jobs on the simulated cell: the same stroke, the second 5 mm lower.
+
+    Set up through the API with logged-in sessions (closed afterwards), as the pages would."""
+    with closing(_session(server, "ada")) as op, closing(_session(server, "eng")) as eng:
+        version_id = _recipe(eng)
+        ids = []
+        for z in (290.0, 285.0):
+            waypoints = [
+                {"x": x, "y": -100.0, "z": z, "rx": 0.0, "ry": math.pi, "rz": 0.0}
+                for x in (400.0, 430.0, 460.0)
+            ]
+            r = op.post(f"{API}/paths", json={"name": "report stroke", "waypoints": waypoints})
+            assert r.status_code == 201, r.text
+            ids.append(_run_job(op, int(r.json()["id"]), version_id))
+        yield ids[0], ids[1]
+
+
+def _open(page: Any, username: str, path: str) -> None:
+    """Log in and land on ``path``. ``login`` waits for a URL ending in ``path``, which the
+    login page's own ``/login?next=<path>`` already matches: wait for the path itself."""
+    login(page, username, path)
+    page.wait_for_function("p => location.pathname + location.search === p", arg=path)
+
+
+def shot(page: Any, name: str) -> None:
+    """A screenshot from the top (the sticky header stays where it belongs)."""
+    page.evaluate("window.scrollTo(0, 0)")
+    _shot(page, name)
+
+
+def _images_loaded(page: Any, selector: str) -> int:
+    page.wait_for_function(
+        "sel => { const im = [...document.querySelectorAll(sel)];"
+        " return im.length > 0 && im.every(i => i.complete && i.naturalWidth > 0); }",
+        arg=selector,
+        timeout=30_000,
+    )
+    return int(page.eval_on_selector_all(selector, "im => im.length"))
+
+
+def test_the_report_shows_plots_and_metrics(page: Any, jobs: tuple[int, int]) -> None:
+    job_id, _ = jobs
+    _open(page, "ada", f"/reports/{job_id}")
+    assert page.inner_text("#report-title") == f"Report: job {job_id}"
+    assert page.inner_text("#report-state") == "done"
+    assert _images_loaded(page, ".plots img") == len(PLOTS)
+    for name in PLOTS:
+        width = page.eval_on_selector(f"#plot-{name}", "i => i.naturalWidth")
+        assert width > 300, (name, width)
+    # The metrics of notes §8, with numbers where the run defines them.
+    rms = page.inner_text('#metrics tr[data-metric="force_rms_error_n"] .value')
+    assert 0.0 < float(rms) < 2.0, rms
+    samples = page.inner_text('#metrics tr[data-metric="samples"] .value')
+    assert int(samples) > 1000
+    assert page.inner_text('#metrics tr[data-metric="path_rms_error_mm"] .value') != "–"
+    assert float(page.inner_text("#polish-time").split()[0]) > 1.0
+    assert page.get_attribute("#export-telemetry", "href") == f"{API}/jobs/{job_id}/telemetry"
+    shot(page, "report")
+
+
+def _values(k: int, metric: str, stage: str) -> list[str]:
+    """Nine sub-measurements of point k: roughness falls by about 75 % from before to after."""
+    mean = {"Ra": 50.0, "Rz": 100.0}[metric] * (1.0 if stage == "before" else 0.25)
+    spread = [(-1) ** i * (i % 4) * 0.05 for i in range(N_SUB)]
+    return [f"{mean * (1 + s) + 0.7 * k + 0.3 * i:.2f}" for i, s in enumerate(spread)]
+
+
+def test_roughness_entry_shows_the_statistics(
+    page: Any, jobs: tuple[int, int], server: Server
+) -> None:
+    job_id, _ = jobs
+    _open(page, "eng", f"/reports/{job_id}")
+    assert page.inner_text("#roughness-empty") == "No roughness data yet."
+    page.fill("#rough-n", str(N_SUB))
+    page.dispatch_event("#rough-n", "change")
+    page.click("#rough-add-point")
+    blocks = page.locator(".rough-point")
+    assert blocks.count() == 2
+    for k in range(2):
+        block = blocks.nth(k)
+        assert block.locator(".point-label").input_value() == f"MP{k + 1}"
+        for metric in ("Ra", "Rz"):
+            for stage in ("before", "after"):
+                cells = block.locator(f'tr[data-metric="{metric}"][data-stage="{stage}"] input.rv')
+                assert cells.count() == N_SUB
+                for i, value in enumerate(_values(k, metric, stage)):
+                    cells.nth(i).fill(value)
+    page.click("#rough-save")
+    page.wait_for_selector("#roughness-stats tbody tr")
+    rows = page.locator("#roughness-stats tbody tr")
+    assert rows.count() == 4
+    first = rows.nth(0)
+    assert first.get_attribute("data-point") == "MP1" and first.get_attribute("data-metric") == "Ra"
+    # Mean ± SD per stage, d and the (adjusted) p of the paired t-test.
+    before = first.locator(".before").inner_text()
+    assert "±" in before and before.startswith("5")
+    p_cells = first.locator("td.p")
+    assert p_cells.count() == 3  # p, p adjusted, and vs baseline (none here)
+    assert p_cells.nth(0).inner_text() == "<0.001"
+    assert float(p_cells.nth(0).get_attribute("title")) < 1e-3
+    assert float(p_cells.nth(1).get_attribute("title")) >= float(
+        p_cells.nth(0).get_attribute("title")
+    )
+    assert float(first.locator(".dz").inner_text()) > 1.5
+    assert "4 paired tests" in page.inner_text("#roughness-note")
+    shot(page, "report-roughness")
+    # Stored: the API answers the same nine values per stage.
+    with closing(_session(server, "root")) as admin:
+        stored = admin.get(f"{API}/reports/{job_id}/roughness").json()
+    assert [len(p["Ra"]["before"]) for p in stored["points"]] == [N_SUB, N_SUB]
+    assert stored["points"][1]["Rz"]["after"][0] == float(_values(1, "Rz", "after")[0])
+    # A reload shows the data in the editor and the table again.
+    page.reload()
+    page.wait_for_selector("#roughness-stats tbody tr")
+    assert page.locator(".rough-point").count() == 2
+    first_cell = page.locator(".rough-point").nth(1).locator("input.rv").first.input_value()
+    assert float(first_cell) == float(_values(1, "Ra", "before")[0])
+
+
+def _height_map(path: Path, depth_mm: float) -> Path:
+    lines = ["x_mm,y_mm,z_mm"]
+    for j in range(15):
+        for i in range(25):
+            x, y = 400.0 + 2.0 * i, -114.0 + 2.0 * j
+            dimple = depth_mm * math.exp(-((x - 424.0) ** 2) / 200.0 - ((y + 100.0) ** 2) / 40.0)
+            lines.append(f"{x:.1f},{y:.1f},{10.0 - dimple:.6f}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_height_maps_show_volume_and_mrr(page: Any, jobs: tuple[int, int], tmp_path: Path) -> None:
+    job_id, _ = jobs
+    _open(page, "ada", f"/reports/{job_id}")
+    assert page.is_visible("#removal-empty")
+    page.set_input_files("#map-before", str(_height_map(tmp_path / "before.csv", 0.0)))
+    page.set_input_files("#map-after", str(_height_map(tmp_path / "after.csv", 0.05)))
+    page.click("#maps-upload")
+    page.wait_for_selector("#removal-volume")
+    volume = page.inner_text("#removal-volume")
+    assert volume.endswith("mm³") and float(volume.split()[0]) > 1.0, volume
+    assert "the job's polish phase" in page.inner_text("#removal-time")
+    mrr = page.inner_text("#removal-mrr")
+    assert mrr.endswith("mm³/s") and float(mrr.split()[0]) > 0, mrr
+    # A time given replaces the polish phase's.
+    page.fill("#map-time", "60")
+    page.click("#maps-upload")
+    page.wait_for_function(
+        "() => document.getElementById('removal-time').textContent.includes('given')"
+    )
+    assert page.inner_text("#removal-time").startswith("60 s")
+    expected = float(volume.split()[0]) / 60.0
+    assert float(page.inner_text("#removal-mrr").split()[0]) == pytest.approx(expected, rel=2e-3)
+    shot(page, "report-removal")
+
+
+def test_compare_two_jobs(page: Any, jobs: tuple[int, int]) -> None:
+    a, b = jobs
+    _open(page, "ada", "/reports")
+    assert page.locator(f'#report-list tr[data-job="{a}"]').count() == 1
+    shot(page, "reports")
+    page.check(f'#report-list tr[data-job="{a}"] input[name="a"]')
+    page.check(f'#report-list tr[data-job="{b}"] input[name="b"]')
+    page.click("#compare-submit")
+    page.wait_for_selector("#compare-table")
+    query = parse_qs(urlparse(page.url).query)
+    assert (query["a"], query["b"]) == ([str(a)], [str(b)])
+    row = page.locator('#compare-table tr[data-name="samples"] td')
+    assert row.count() == 6
+    values = [row.nth(k).inner_text() for k in range(6)]
+    assert int(values[2]) > 1000 and int(values[3]) > 1000
+    assert int(values[4]) == int(values[3]) - int(values[2])
+    assert page.locator('#compare-table tr[data-name="force_rms_error_n"]').count() == 1
+    assert _images_loaded(page, "img.plot") == 2
+    shot(page, "report-compare")
+
+
+def test_the_pdf_downloads(page: Any, jobs: tuple[int, int]) -> None:
+    job_id, _ = jobs
+    _open(page, "ada", f"/reports/{job_id}")
+    href = page.get_attribute("#export-pdf", "href")
+    assert href == f"{API}/reports/{job_id}/report.pdf"
+    r = page.request.get(href)  # the page's own session cookie
+    assert r.status == 200
+    assert r.headers["content-type"] == "application/pdf"
+    assert r.body().startswith(b"%PDF")
+    csv_text = page.request.get(page.get_attribute("#export-csv", "href")).text()
+    assert csv_text.startswith("section,point,metric,stage,quantity,value,unit")
