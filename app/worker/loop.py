@@ -31,7 +31,6 @@ __all__ = [
     "Pacer",
     "PeriodStats",
     "VirtualClock",
-    "helper_priority",
     "normal_priority",
     "try_realtime",
 ]
@@ -69,35 +68,6 @@ def normal_priority() -> None:
         return
     with contextlib.suppress(OSError, ValueError):
         setscheduler(0, policy, os.sched_param(0))
-
-
-#: A helper of a real-time loop runs this many priority levels below it.
-HELPER_PRIORITY_BELOW = 10
-
-
-def helper_priority() -> None:
-    """For a thread the loop started (which inherited its policy): stay real-time, but
-    :data:`HELPER_PRIORITY_BELOW` levels below the loop; under the normal scheduler, nothing.
-
-    Why not the normal scheduler: the helper shares the loop's GIL. A normal thread holding
-    it can be preempted by any other process on a busy machine, and the real-time loop then
-    waits for the GIL until the normal scheduler runs the helper again (priority inversion:
-    bench_loop's overruns coincided with the API's requests, another process). A real-time
-    helper is preempted only by the loop, which it hands the GIL within the switch interval.
-    """
-    getscheduler = getattr(os, "sched_getscheduler", None)
-    policy = getattr(os, "SCHED_FIFO", None)
-    if getscheduler is None or policy is None:
-        return
-    try:
-        if getscheduler(0) != policy:
-            return
-        loop_priority = os.sched_getparam(0).sched_priority
-        os.sched_setscheduler(
-            0, policy, os.sched_param(max(loop_priority - HELPER_PRIORITY_BELOW, 1))
-        )
-    except (OSError, ValueError):
-        normal_priority()
 
 
 class VirtualClock:

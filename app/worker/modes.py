@@ -17,7 +17,7 @@ import numpy as np
 
 from app.worker.commands import JobPlan, Jog, StartJob
 from app.worker.limits import SafetyLimits
-from app.worker.loop import helper_priority
+from app.worker.loop import normal_priority
 from app.worker.telemetry import PHASE_CODES
 from core.control import CONTROLLERS, ForceController
 from core.job import PHASE_APPROACH, PHASE_DONE, PHASE_FAILED, PHASE_POLISH, JobSequencer
@@ -324,11 +324,10 @@ class JobPreparation:
         if in_thread:
             self._thread.start()
         else:
-            self._build(period_s, limits, in_thread=False)
+            self._build(period_s, limits)
 
-    def _build(self, period_s: float, limits: SafetyLimits, in_thread: bool = True) -> None:
-        if in_thread:
-            helper_priority()
+    def _build(self, period_s: float, limits: SafetyLimits) -> None:
+        normal_priority()
         try:
             self.run = JobRun(self.command, period_s, limits)
             depth = self.command.surface_depth_m

@@ -32,7 +32,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from app.worker.commands import Command, Event, ModeChanged, Shutdown, WorkerExited
-from app.worker.loop import helper_priority, try_realtime
 
 __all__ = ["WorkerSpec", "worker_main"]
 
@@ -85,25 +84,6 @@ def _exited(events: Any, reason: str) -> None:
         events.put(WorkerExited(reason, time.monotonic()), timeout=1.0)
 
 
-def _start_feeder(events: Any, loop_priority: int | None) -> None:
-    """Make the event queue's first put from a thread at the loop's helper priority.
-
-    A ``multiprocessing.Queue`` starts its feeder thread (which pickles and writes every
-    event) on the first put, and the feeder inherits that thread's policy: at the loop's own
-    priority it would compete with the loop; under the normal scheduler it could be preempted
-    while holding the GIL the loop needs (:func:`app.worker.loop.helper_priority`).
-    """
-
-    def first_put() -> None:
-        if loop_priority is not None and try_realtime(loop_priority):
-            helper_priority()
-        events.put(ModeChanged("idle", "worker started", time.monotonic()))
-
-    thread = threading.Thread(target=first_put, name="feeder-start")
-    thread.start()
-    thread.join()
-
-
 def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
     """The child process: build the cell, run the loop, return (exit code 0) when told to.
 
@@ -149,7 +129,10 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
         if engine is not None:
             engine.dispose()
         sys.exit(1)
-    _start_feeder(events, spec.realtime_priority)
+    # The event queue's feeder thread starts with its first put and inherits the policy of the
+    # thread that makes it: put once now, before the loop takes SCHED_FIFO, or the feeder runs
+    # at real-time priority beside the loop.
+    events.put(ModeChanged("idle", "worker started", time.monotonic()))
     log.info(
         "cell %s: %s robot at %g Hz, %s sensor (pid %d)",
         cell.name,

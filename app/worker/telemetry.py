@@ -31,7 +31,7 @@ import numpy.typing as npt
 from sqlalchemy import Engine, insert, select
 
 from app.models import TelemetryChunk
-from app.worker.loop import helper_priority
+from app.worker.loop import normal_priority
 from core.metrics import METRIC_NAMES, PHASES, Telemetry, all_metrics
 
 FloatArray = npt.NDArray[np.float64]
@@ -250,7 +250,7 @@ class TelemetryWriter:
     # -- the writer thread ------------------------------------------------------------------------
 
     def _run(self) -> None:
-        helper_priority()
+        normal_priority()
         pending: list[Sequence[float]] = []
         ready: list[tuple[int, list[Sequence[float]], int]] = []  # (seq, rows, attempts)
         seq = 0

@@ -160,34 +160,3 @@ def test_virtual_clock_moves_only_when_slept_or_advanced() -> None:
     vt.sleep(-1.0)
     vt.advance(0.5)
     assert vt.clock() == 5.75 and vt.sleeps == 2
-
-
-def test_a_helper_of_a_realtime_loop_stays_realtime_below_it() -> None:
-    import os
-    import threading
-
-    from app.worker.loop import HELPER_PRIORITY_BELOW, helper_priority, try_realtime
-
-    seen: dict[str, tuple[int, int]] = {}
-
-    def loop() -> None:
-        granted = try_realtime(30)
-        seen["granted"] = (int(granted), 0)
-
-        def helper() -> None:
-            helper_priority()
-            seen["helper"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-
-        t = threading.Thread(target=helper)
-        t.start()
-        t.join()
-        seen["loop"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-
-    t = threading.Thread(target=loop)
-    t.start()
-    t.join()
-    if seen["granted"][0]:
-        assert seen["loop"] == (os.SCHED_FIFO, 30)
-        assert seen["helper"] == (os.SCHED_FIFO, 30 - HELPER_PRIORITY_BELOW)
-    else:  # no CAP_SYS_NICE here: everything stays under the normal scheduler
-        assert seen["helper"][0] == os.SCHED_OTHER
