@@ -324,10 +324,11 @@ class JobPreparation:
         if in_thread:
             self._thread.start()
         else:
-            self._build(period_s, limits)
+            self._build(period_s, limits, in_thread=False)
 
-    def _build(self, period_s: float, limits: SafetyLimits) -> None:
-        normal_priority()
+    def _build(self, period_s: float, limits: SafetyLimits, in_thread: bool = True) -> None:
+        if in_thread:  # inline, this is the loop's own thread: its policy stays
+            normal_priority()
         try:
             self.run = JobRun(self.command, period_s, limits)
             depth = self.command.surface_depth_m
