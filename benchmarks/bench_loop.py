@@ -42,7 +42,29 @@ telemetry drops, worker RSS ≤ 200 MB (its peak ``VmHWM``). Everything else is 
 judged. The run exits 0 whatever the numbers; non-zero only if the run itself broke (the
 server or its worker did not start, the job did not end ``done``: its reason is printed).
 
-Measured: (to be filled in by the lead: machine, SCHED_FIFO granted or not, the table.)
+Measured (2 vCPU shared VM, SCHED_FIFO granted, nothing else running, one run each, 31,100
+ticks per run; ``.venv/bin/python benchmarks/bench_loop.py``):
+
+==========================================  =========  ======  ========  =======  =====
+code                                        p99 error  > 4 ms  max, ms   RSS, MB  drops
+==========================================  =========  ======  ========  =======  =====
+before the fixes below                      0.48 ms    21      27.9      189.5    0
+job surface and plan lists off the tick,    0.50 ms    26      45.4      126.9    0
+worker without scipy (main)
+the same, helpers real-time 10 below loop   0.69 ms    23      18.2      127.1    0
+the same, GIL switch interval 0.1 ms        0.41 ms    24      32.5      127.2    0
+the same, no cyclic GC during the job       0.68 ms    34      10.6      127.0    0
+==========================================  =========  ======  ========  =======  =====
+
+Met: zero telemetry drops, worker RSS ≤ 200 MB (127 MB since the worker stopped importing
+scipy), websocket snapshots at 29 Hz with no gaps, 50 API requests/s with no errors. Not met:
+no period over two periods (21–34 in 31,100 in every variant) and, in two runs of five, the
+p99 period error (0.41–0.69 ms). The variants differ by less than run-to-run noise, so main
+keeps the simplest (helpers under the normal scheduler, 0.5 ms switch interval). The machine
+itself stalls a spinning process for up to 2.2 ms with nothing else running (the probe above),
+and the loop shares two vCPUs with the API process (~45 % of one) and this benchmark (~16 %);
+most overruns fall while an API request is in flight. The job's own first tick is no longer a
+20–28 ms outlier (the simulated surface was built inside it).
 """
 
 from __future__ import annotations
