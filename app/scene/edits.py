@@ -38,7 +38,7 @@ import re
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, Protocol
 
@@ -59,6 +59,7 @@ from app.services.common import (
     PermissionDeniedError,
     ServiceError,
 )
+from core.bezier import CompositeBezier
 from core.planner import Trajectory
 from core.poses import MM_PER_M, matrix_from_rotvec, rotvec_from_matrix, rotvec_from_quat
 
@@ -218,6 +219,20 @@ class TrajectoryData:
     step: int
     length_m: float
     duration_s: float
+    #: The Bézier curve's control polygon (m): one rational curve's points, or a composite
+    #: curve's segments' points joined (the shared ends once).
+    control_m: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
+def control_polygon_m(traj: Trajectory) -> FloatArray:
+    """The control points of the plan's position curve, in order, shape (k, 3), m."""
+    curve = traj.path.fit.curve
+    if isinstance(curve, CompositeBezier):
+        parts = np.asarray(curve.bezier_segments(), dtype=np.float64)  # (N-1, 4, 3)
+        if parts.size == 0:
+            return np.zeros((0, 3))
+        return np.vstack([parts[0, :1], parts[:, 1:].reshape(-1, 3)])
+    return np.asarray(curve.control_points, dtype=np.float64).reshape(-1, 3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -283,6 +298,7 @@ def _trajectory(traj: Trajectory) -> TrajectoryData:
         step=step,
         length_m=float(traj.length_m),
         duration_s=float(traj.duration_s),
+        control_m=control_polygon_m(traj),
     )
 
 

@@ -132,6 +132,7 @@ _LINK_RGB = (150, 155, 165)
 _TOOL_RGB = (235, 140, 30)
 _MESH_RGB = (170, 190, 215)
 _PATH_RGB = (30, 110, 230)
+_CONTROL_RGB = (140, 140, 150)
 _TAUGHT_RGB = (120, 120, 120)
 _GREEN = np.array([40.0, 190.0, 60.0])
 _YELLOW = np.array([240.0, 200.0, 0.0])
@@ -515,6 +516,7 @@ class ClientView:
         self._shown_waypoints: tuple[WaypointView, ...] = ()
         self._labels: list[viser.LabelHandle] = []
         self.path: viser.SplineCatmullRomHandle | None = None
+        self.control: viser.LineSegmentsHandle | None = None
         self.orientations: viser.BatchedAxesHandle | None = None
         self.gizmo: viser.TransformControlsHandle | None = None
         self.selected: int | None = None
@@ -678,6 +680,21 @@ class ClientView:
         elif self.path is not None:
             self.path.remove()
             self.path = None
+        control = None if tr is None else tr.control_m
+        if control is not None and len(control) >= 2:
+            # The Bézier curve's control polygon (a plan's preview): thin, grey, straight.
+            segments = np.stack([control[:-1], control[1:]], axis=1).astype(np.float32)
+            if self.control is not None and len(self.control.points) == len(segments):
+                self.control.points = segments
+            else:
+                if self.control is not None:
+                    self.control.remove()
+                self.control = self._scene.add_line_segments(
+                    "/focus/control_polygon", segments, colors=_CONTROL_RGB, thickness=0.0015
+                )
+        elif self.control is not None:
+            self.control.remove()
+            self.control = None
         if tr is not None and len(tr.frame_p_m) > 0:
             wxyzs, positions = tr.frame_wxyz.astype(np.float32), tr.frame_p_m.astype(np.float32)
             if self.orientations is not None and len(self.orientations.batched_positions) == len(

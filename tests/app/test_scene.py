@@ -853,3 +853,20 @@ def test_the_page_is_visers_with_the_session_guard_before_its_script() -> None:
         SESSION_ENDED.encode() in SESSION_GUARD
         and b"<script" not in original[: page.index(SESSION_GUARD)]
     )
+
+
+def test_the_plan_view_carries_the_bezier_control_polygon() -> None:
+    """The preview shows the curve's control polygon: the control points, ends on the path."""
+    from app.scene.edits import _trajectory
+    from app.services.paths import plan_poses
+
+    poses = [
+        [400.0 + 40.0 * i, -100.0 + 10.0 * (i % 2), 290.0, 0.0, 3.14159, 0.0] for i in range(5)
+    ]
+    for fit in ("interpolate", "composite"):
+        traj = plan_poses(poses, v_max_mm_per_s=30.0, rate_hz=100.0, fit=fit)
+        control = _trajectory(traj).control_m
+        assert control.shape[1] == 3 and len(control) >= 5
+        # A Bézier curve starts and ends at its first and last control points.
+        assert control[0] == pytest.approx(traj.p_base_m[0], abs=1e-9)
+        assert control[-1] == pytest.approx(traj.p_base_m[-1], abs=1e-6)
