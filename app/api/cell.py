@@ -27,12 +27,12 @@ from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from app.api.cell_schemas import CellStatus, FreedriveBody, JogBody, RecordBody
-from app.api.deps import SESSION_ID, CurrentUser, SessionDep, require_roles
+from app.api.deps import CurrentUser, SessionDep, require_roles, websocket_session_user
 from app.api.path_schemas import WaypointPublic
 from app.api.problems import PROBLEM_JSON
 from app.db import session_scope
 from app.models import User
-from app.security import authenticate_token, authenticate_web_session, token_scopes
+from app.security import authenticate_token, token_scopes
 from app.services import cell as svc
 from app.services.jobs import READ_ROLES
 
@@ -148,14 +148,6 @@ def zero_sensor(runtime: Runtime, user: CurrentUser, session: SessionDep) -> Cel
 # --- the live feed ----------------------------------------------------------------------------
 
 
-def _same_origin(websocket: WebSocket) -> bool:
-    origin = websocket.headers.get("origin")
-    if origin is None:
-        return True  # not a browser: it cannot have borrowed a cookie
-    host = websocket.headers.get("host", "")
-    return origin.split("://", 1)[-1].rstrip("/") == host
-
-
 def _authenticate(websocket: WebSocket) -> User | None:
     """The user behind a websocket's credential (as :func:`app.api.deps.current_user`)."""
     engine = websocket.app.state.engine
@@ -170,13 +162,10 @@ def _authenticate(websocket: WebSocket) -> User | None:
                 return None
             user = found[0]
         else:
-            sid = websocket.session.get(SESSION_ID) if "session" in websocket.scope else None
-            if not isinstance(sid, str) or not sid or not _same_origin(websocket):
+            found_user = websocket_session_user(websocket, session)
+            if found_user is None:
                 return None
-            live = authenticate_web_session(session, sid)
-            if live is None:
-                return None
-            user = live[0]
+            user = found_user
         if user.role not in READ_ROLES:
             return None
         session.expunge(user)

@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Annotated, Any
 
 import fastapi.routing
-from fastapi import Depends, FastAPI, HTTPException, Request
+from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
 from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
@@ -98,6 +98,25 @@ def current_user(request: Request, session: SessionDep) -> User:
 
 
 CurrentUser = Annotated[User, Depends(current_user)]
+
+
+def websocket_session_user(websocket: WebSocket, session: Session) -> User | None:
+    """The user behind a websocket's session cookie, or None.
+
+    A browser sends cookies with a websocket handshake to any page's request, so the
+    ``Origin`` must be this host: a page on another site cannot borrow the cookie (a client
+    that is not a browser sends no Origin and has no cookie to borrow).
+    """
+    sid = websocket.session.get(SESSION_ID) if "session" in websocket.scope else None
+    if not isinstance(sid, str) or not sid:
+        return None
+    origin = websocket.headers.get("origin")
+    if origin is not None and origin.split("://", 1)[-1].rstrip("/") != websocket.headers.get(
+        "host", ""
+    ):
+        return None
+    live = authenticate_web_session(session, sid)
+    return None if live is None else live[0]
 
 
 def _mark(fn: Callable[..., Any], permission: object) -> Callable[..., Any]:

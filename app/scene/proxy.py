@@ -52,7 +52,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
-from app.api.deps import PERMISSION_ATTR, SESSION_ID, SessionDep
+from app.api.deps import PERMISSION_ATTR, SESSION_ID, SessionDep, websocket_session_user
 from app.config import Settings
 from app.db import session_scope
 from app.models import User
@@ -252,25 +252,12 @@ def _focus_page(
 # --- the websocket ----------------------------------------------------------------------------
 
 
-def _same_origin(websocket: WebSocket) -> bool:
-    """As ``/api/v1/cell/live``: a browser's ``Origin`` must be this host."""
-    origin = websocket.headers.get("origin")
-    if origin is None:
-        return True  # not a browser: it cannot have borrowed a cookie
-    host = websocket.headers.get("host", "")
-    return origin.split("://", 1)[-1].rstrip("/") == host
-
-
 def _session_user(websocket: WebSocket) -> tuple[int, str, str] | None:
     """``(id, username, role)`` behind the websocket's session cookie, or None."""
-    sid = websocket.session.get(SESSION_ID) if "session" in websocket.scope else None
-    if not isinstance(sid, str) or not sid or not _same_origin(websocket):
-        return None
     with session_scope(websocket.app.state.engine) as session:
-        live = authenticate_web_session(session, sid)
-        if live is None or live[0].role not in READ_ROLES:
+        user = websocket_session_user(websocket, session)
+        if user is None or user.role not in READ_ROLES:
             return None
-        user = live[0]
         return user.id, user.username, user.role
 
 
