@@ -89,6 +89,9 @@ def create_app(
         finally:
             runtime.close()
             engine.dispose()
+            # The freeze above took this app too: without this, an app that is done with
+            # (every test's) could never be collected, its cycles in the permanent generation.
+            gc.unfreeze()
 
     app = FastAPI(title="polishcell", version="0.1.0", lifespan=lifespan)
     app.state.settings = settings
