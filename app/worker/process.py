@@ -31,9 +31,9 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from app.worker.commands import Command, Event, ModeChanged, Shutdown, WorkerExited
+from app.worker.commands import Event, ModeChanged, Shutdown, WorkerExited
 
-__all__ = ["WorkerSpec", "worker_main"]
+__all__ = ["WorkerSpec", "drain", "worker_main"]
 
 log = logging.getLogger("polishcell.worker")
 
@@ -163,8 +163,3 @@ def drain(events: Any) -> list[Event]:
         except Exception:  # a message the dead child wrote half of
             log.exception("unreadable event from the worker")
             return out
-
-
-def put_command(commands: Any, command: Command) -> None:
-    """Put without waiting long: the queue is unbounded, so this only fails if it is closed."""
-    commands.put(command, timeout=1.0)
