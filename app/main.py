@@ -80,18 +80,12 @@ def create_app(
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         # Before the worker exists: a job left running by a previous service is interrupted.
         runtime.start()
-        # Everything imported and built so far lives as long as the process: out of the
-        # collector's sight it no longer makes each full collection a 100+ ms pause.
-        gc.collect()
-        gc.freeze()
+        _freeze_once()
         try:
             yield
         finally:
             runtime.close()
             engine.dispose()
-            # The freeze above took this app too: without this, an app that is done with
-            # (every test's) could never be collected, its cycles in the permanent generation.
-            gc.unfreeze()
 
     app = FastAPI(title="polishcell", version="0.1.0", lifespan=lifespan)
     app.state.settings = settings
@@ -154,7 +148,54 @@ def create_app(
 
     app.openapi = openapi  # type: ignore[method-assign]
 
+    _check_markers(app)
+    return app
+
+
+_frozen = False
+
+
+def _freeze_once() -> None:
+    """Move everything alive now out of the collector's sight, once per process.
+
+    What is imported and built at start-up lives as long as the process: frozen, it no longer
+    makes each full collection a 100+ ms pause. Once only, because the freeze takes the app
+    being started too: a process that builds many apps (the test suite) would otherwise leak
+    each of them (~3 MB), their cycles out of the collector's reach for good.
+    """
+    global _frozen
+    if not _frozen:
+        gc.collect()
+        gc.freeze()
+        _frozen = True
+
+
+#: Route fingerprints already checked: every app this process builds has the same routes
+#: unless a router changed, and the walk costs ~0.1 s an app (the test suite builds thousands).
+_MARKED: set[tuple[tuple[str, str, str], ...]] = set()
+
+
+def _fingerprint(routes: Any, prefix: str = "") -> list[tuple[str, str, str]]:
+    out: list[tuple[str, str, str]] = []
+    for route in routes:
+        inner = getattr(route, "router", None) or getattr(route, "original_router", None)
+        sub = getattr(inner, "routes", None) if inner is not None else None
+        if sub is not None:
+            out += _fingerprint(sub, prefix + str(getattr(route, "prefix", "")))
+        else:
+            endpoint = getattr(route, "endpoint", None)
+            name = f"{getattr(endpoint, '__module__', '')}.{getattr(endpoint, '__qualname__', '')}"
+            methods = ",".join(sorted(getattr(route, "methods", None) or ()))
+            out.append((prefix + str(getattr(route, "path", "")), methods, name))
+    return out
+
+
+def _check_markers(app: FastAPI) -> None:
+    """Refuse to build an app with a route that declares no permission (see app.api.deps)."""
+    key = tuple(_fingerprint(app.routes))
+    if key in _MARKED:
+        return
     missing = unmarked_routes(app)
     if missing:
         raise RuntimeError(f"routes without a permission marker: {', '.join(missing)}")
-    return app
+    _MARKED.add(key)
