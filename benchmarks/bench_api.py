@@ -61,10 +61,8 @@ import math
 import os
 import platform
 import random
-import resource
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -78,6 +76,7 @@ from pathlib import Path
 from typing import Any, cast
 
 import httptools
+from harness import free_port, polishcell, process_cpu_s, self_cpu_s, sweep_waypoints
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE1_CSV = ROOT / "tests" / "fixtures" / "paper-table1.csv"
@@ -109,7 +108,6 @@ DEFAULT_PLAN_RATE = 0.2
 DEFAULT_JITTER = 0.5
 DEFAULT_TIMEOUT_S = 10.0
 READY_TIMEOUT_S = 60.0
-CLIENT_CLI_TIMEOUT_S = 120.0
 #: Between scenarios: how long to wait for the server to be responsive again.
 SETTLE_LIMIT_S = 90.0
 USERNAME = "bench"
@@ -121,12 +119,6 @@ PASSWORD = "bench-password-not-secret"
 # --------------------------------------------------------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def server_env(data_dir: Path) -> dict[str, str]:
     """This environment without any POLISHCELL_* (a stray database URL would redirect us)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("POLISHCELL_")}
@@ -134,23 +126,6 @@ def server_env(data_dir: Path) -> dict[str, str]:
     env["POLISHCELL_ENVIRONMENT"] = "development"
     env["PYTHONUNBUFFERED"] = "1"
     return env
-
-
-def polishcell(args: list[str], env: dict[str, str], stdin: str | None = None) -> str:
-    """Run ``python -m app.cli ARGS`` (the ``polishcell`` console script) and return stdout."""
-    done = subprocess.run(
-        [sys.executable, "-m", "app.cli", *args],
-        cwd=ROOT,
-        env=env,
-        input=stdin,
-        capture_output=True,
-        text=True,
-        timeout=CLIENT_CLI_TIMEOUT_S,
-        check=False,
-    )
-    if done.returncode != 0:
-        raise RuntimeError(f"polishcell {' '.join(args)} failed: {done.stderr.strip()}")
-    return done.stdout
 
 
 @dataclass
@@ -252,15 +227,6 @@ def running_server() -> Iterator[Server]:
                 stop(proc)
 
 
-def process_cpu_s(pid: int) -> float | None:
-    """User + system CPU seconds of a process, from /proc (None where there is no /proc)."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 @dataclass(frozen=True)
 class Probe:
     share: float  # of one core, while spinning
@@ -300,32 +266,9 @@ def probe_text(p: Probe) -> str:
     )
 
 
-def self_cpu_s() -> float:
-    ru = resource.getrusage(resource.RUSAGE_SELF)
-    return ru.ru_utime + ru.ru_stime
-
-
 # --------------------------------------------------------------------------------------------
 # Seed data
 # --------------------------------------------------------------------------------------------
-
-
-def sweep_waypoints(n: int, offset_mm: float = 0.0) -> list[dict[str, float]]:
-    """A deterministic taught sweep: 500 mm along x over a gentle bow, tool pointing down."""
-    out = []
-    for i in range(n):
-        u = i / max(n - 1, 1)
-        out.append(
-            {
-                "x": round(-900.0 + 500.0 * u, 3),
-                "y": round(150.0 + offset_mm + 25.0 * math.sin(math.pi * u), 3),
-                "z": round(250.0 + 40.0 * math.sin(2.0 * math.pi * u), 3),
-                "rx": 0.0,
-                "ry": round(math.pi - 0.1 * math.cos(2.0 * math.pi * u), 6),
-                "rz": 0.0,
-            }
-        )
-    return out
 
 
 def table1_waypoints() -> list[dict[str, float]]:

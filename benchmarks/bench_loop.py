@@ -79,9 +79,7 @@ import math
 import os
 import platform
 import random
-import resource
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -96,6 +94,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+from harness import free_port, polishcell, process_cpu_s, self_cpu_s, sweep_waypoints
 from websockets.asyncio.client import connect as ws_connect
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,7 +106,6 @@ JITTER = 0.5
 REQUEST_TIMEOUT_S = 10.0
 READY_TIMEOUT_S = 60.0
 WORKER_TIMEOUT_S = 90.0
-CLI_TIMEOUT_S = 120.0
 RSS_EVERY_S = 0.5
 METRICS_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 30.0
@@ -142,12 +140,6 @@ TARGET_WORKER_RSS_MB = 200.0
 # --------------------------------------------------------------------------------------------
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def server_env(data_dir: Path, port: int) -> dict[str, str]:
     """This environment without any POLISHCELL_* (a stray database URL would redirect us)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("POLISHCELL_")}
@@ -161,23 +153,6 @@ def server_env(data_dir: Path, port: int) -> dict[str, str]:
         PYTHONUNBUFFERED="1",
     )
     return env
-
-
-def polishcell(args: list[str], env: dict[str, str], stdin: str | None = None) -> str:
-    """Run ``python -m app.cli ARGS`` (the ``polishcell`` console script) and return stdout."""
-    done = subprocess.run(
-        [sys.executable, "-m", "app.cli", *args],
-        cwd=ROOT,
-        env=env,
-        input=stdin,
-        capture_output=True,
-        text=True,
-        timeout=CLI_TIMEOUT_S,
-        check=False,
-    )
-    if done.returncode != 0:
-        raise RuntimeError(f"polishcell {' '.join(args)} failed: {done.stderr.strip()}")
-    return done.stdout
 
 
 #: Loopback only: no proxy from the environment.
@@ -389,15 +364,6 @@ def proc_status_kb(pid: int, key: str) -> int | None:
     return None
 
 
-def process_cpu_s(pid: int) -> float | None:
-    """User + system CPU seconds of a process (all its threads), from /proc."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def machine_cpu_s() -> tuple[float, float] | None:
     """(busy, stolen) CPU seconds of the whole machine (all CPUs) so far, from /proc/stat."""
     try:
@@ -502,32 +468,9 @@ def cpu_probe(seconds: float = PROBE_S) -> str:
     )
 
 
-def self_cpu_s() -> float:
-    ru = resource.getrusage(resource.RUSAGE_SELF)
-    return ru.ru_utime + ru.ru_stime
-
-
 # --------------------------------------------------------------------------------------------
 # Seed data, through the API
 # --------------------------------------------------------------------------------------------
-
-
-def sweep_waypoints(n: int, offset_mm: float = 0.0) -> list[dict[str, float]]:
-    """bench_api.py's deterministic taught sweep (read and written, never run)."""
-    out = []
-    for i in range(n):
-        u = i / max(n - 1, 1)
-        out.append(
-            {
-                "x": round(-900.0 + 500.0 * u, 3),
-                "y": round(150.0 + offset_mm + 25.0 * math.sin(math.pi * u), 3),
-                "z": round(250.0 + 40.0 * math.sin(2.0 * math.pi * u), 3),
-                "rx": 0.0,
-                "ry": round(math.pi - 0.1 * math.cos(2.0 * math.pi * u), 6),
-                "rz": 0.0,
-            }
-        )
-    return out
 
 
 def stroke_waypoints() -> list[dict[str, float]]:
