@@ -43,6 +43,27 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.browser)
 
 
+def sim_recipe_version(**overrides: Any) -> dict[str, Any]:
+    """A recipe version that finishes a short job on the simulated cell in seconds: 10 N at
+    30 mm/s, short ramps, polishcell's controller."""
+    return {
+        "force_n": 10.0,
+        "v_max_mm_per_s": 30.0,
+        "t_acc_s": 0.3,
+        "t_dec_s": 0.3,
+        "abrasive_grit": 240,
+        "air_pressure_bar": 4.0,
+        "tool_speed_rpm": 6000.0,
+        "controller": "polishcell",
+        "ke_nominal_n_per_m": 5000.0,
+        "approach_speed_mm_per_s": 10.0,
+        "contact_threshold_n": 2.0,
+        "force_ramp_s": 0.3,
+        "retract_mm": 5.0,
+        **overrides,
+    }
+
+
 def chromium_path() -> str:
     for name in ("chromium", "chromium-browser", "google-chrome"):
         found = shutil.which(name)

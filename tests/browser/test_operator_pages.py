@@ -23,7 +23,7 @@ import httpx2 as httpx
 import pytest
 
 from tests.browser import conftest
-from tests.browser.conftest import ROOT, ConsoleLog, Server, shot
+from tests.browser.conftest import ROOT, ConsoleLog, Server, shot, sim_recipe_version
 
 TABLE1 = ROOT / "tests" / "fixtures" / "paper-table1.csv"
 API = "/api/v1"
@@ -103,22 +103,7 @@ def _short_path(server: Server, tokens: Tokens) -> int:
 
 def _recipe(server: Server, tokens: Tokens, passes: int = 1) -> tuple[int, int]:
     """A recipe for the simulated cell, made by the engineer: (recipe id, version id)."""
-    version = {
-        "force_n": 10.0,
-        "v_max_mm_per_s": 30.0,
-        "t_acc_s": 0.3,
-        "t_dec_s": 0.3,
-        "abrasive_grit": 240,
-        "air_pressure_bar": 4.0,
-        "tool_speed_rpm": 6000.0,
-        "controller": "polishcell",
-        "ke_nominal_n_per_m": 5000.0,
-        "approach_speed_mm_per_s": 10.0,
-        "contact_threshold_n": 2.0,
-        "force_ramp_s": 0.3,
-        "retract_mm": 5.0,
-        "passes": passes,
-    }
+    version = sim_recipe_version(passes=passes)
     with _client(server, tokens, "eng") as c:
         r = c.post(f"{API}/recipes", json={"name": _name("sim finish"), "version": version})
         assert r.status_code == 201, r.text

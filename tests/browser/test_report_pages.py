@@ -19,7 +19,7 @@ from urllib.parse import parse_qs, urlparse
 
 import pytest
 
-from tests.browser.conftest import Server, _session, login
+from tests.browser.conftest import Server, _session, login, sim_recipe_version
 from tests.browser.conftest import shot as _shot
 
 API = "/api/v1"
@@ -32,22 +32,7 @@ def _recipe(eng: Any) -> int:
         f"{API}/recipes",
         json={
             "name": f"report stroke {time.monotonic_ns()}",
-            "version": {
-                "force_n": 10.0,
-                "v_max_mm_per_s": 30.0,
-                "t_acc_s": 0.3,
-                "t_dec_s": 0.3,
-                "abrasive_grit": 240,
-                "air_pressure_bar": 4.0,
-                "tool_speed_rpm": 6000.0,
-                "controller": "polishcell",
-                "controller_gains": {},
-                "ke_nominal_n_per_m": 5000.0,
-                "approach_speed_mm_per_s": 10.0,
-                "contact_threshold_n": 2.0,
-                "force_ramp_s": 0.3,
-                "retract_mm": 5.0,
-            },
+            "version": sim_recipe_version(controller_gains={}),
         },
     )
     assert r.status_code == 201, r.text

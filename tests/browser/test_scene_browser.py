@@ -24,8 +24,9 @@ import httpx2 as httpx
 import numpy as np
 import pytest
 
+from core.poses import matrix_from_rotvec
 from tests.browser import conftest
-from tests.browser.conftest import PASSWORD, USERS, ConsoleLog, Server, shot
+from tests.browser.conftest import PASSWORD, USERS, ConsoleLog, Server, shot, sim_recipe_version
 
 API = "/api/v1"
 Tokens = dict[str, dict[str, str]]
@@ -219,38 +220,13 @@ def test_the_teach_view_frames_the_box_and_a_click_adds_a_clicked_waypoint_on_it
     assert abs(added["x"] - BOX_POSE["x"]) < BOX_MM[0] / 2
     assert abs(added["y"] - BOX_POSE["y"]) < BOX_MM[1] / 2
     # The tool's z axis into the surface (the top face's normal is +z).
-    R = _matrix_from_rotvec(added["rx"], added["ry"], added["rz"])
+    R = matrix_from_rotvec([added["rx"], added["ry"], added["rz"]])
     assert float(R[:, 2] @ np.array([0.0, 0.0, 1.0])) < -0.9
-
-
-def _matrix_from_rotvec(rx: float, ry: float, rz: float) -> np.ndarray:
-    """Rodrigues' formula, independent of the app's own conversion."""
-    v = np.array([rx, ry, rz])
-    angle = float(np.linalg.norm(v))
-    if angle < 1e-12:
-        return np.eye(3)
-    k = v / angle
-    K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * (K @ K)
 
 
 def _recipe_version(server: Server, tokens: Tokens) -> int:
     """A recipe for the simulated cell, made by the engineer: its version's id."""
-    version = {
-        "force_n": 10.0,
-        "v_max_mm_per_s": 30.0,
-        "t_acc_s": 0.3,
-        "t_dec_s": 0.3,
-        "abrasive_grit": 240,
-        "air_pressure_bar": 4.0,
-        "tool_speed_rpm": 6000.0,
-        "controller": "polishcell",
-        "ke_nominal_n_per_m": 5000.0,
-        "approach_speed_mm_per_s": 10.0,
-        "contact_threshold_n": 2.0,
-        "force_ramp_s": 0.3,
-        "retract_mm": 5.0,
-    }
+    version = sim_recipe_version()
     with _client(server, tokens, "eng") as c:
         r = c.post(f"{API}/recipes", json={"name": _name("scene finish"), "version": version})
         assert r.status_code == 201, r.text
