@@ -76,7 +76,14 @@ from pathlib import Path
 from typing import Any, cast
 
 import httptools
-from harness import free_port, polishcell, process_cpu_s, self_cpu_s, sweep_waypoints
+from harness import (
+    free_port,
+    polishcell,
+    process_cpu_s,
+    self_cpu_s,
+    sweep_waypoints,
+    wait_ready,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLE1_CSV = ROOT / "tests" / "fixtures" / "paper-table1.csv"
@@ -107,7 +114,6 @@ DEFAULT_RATE = 4.0
 DEFAULT_PLAN_RATE = 0.2
 DEFAULT_JITTER = 0.5
 DEFAULT_TIMEOUT_S = 10.0
-READY_TIMEOUT_S = 60.0
 #: Between scenarios: how long to wait for the server to be responsive again.
 SETTLE_LIMIT_S = 90.0
 USERNAME = "bench"
@@ -154,21 +160,6 @@ def http_json(
             return resp.status, json.loads(resp.read() or b"null")
     except urllib.error.HTTPError as exc:
         return exc.code, exc.read().decode(errors="replace")
-
-
-def wait_ready(base_url: str, proc: subprocess.Popen[bytes], log_path: Path) -> None:
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(
-                f"polishcell serve exited with {proc.returncode}:\n{log_path.read_text()[-2000:]}"
-            )
-        with contextlib.suppress(OSError, ValueError):
-            status, _ = http_json("GET", f"{base_url}/readyz", timeout=2.0)
-            if status == 200:
-                return
-        time.sleep(0.1)
-    raise RuntimeError(f"/readyz not ready after {READY_TIMEOUT_S:g} s")
 
 
 def stop(proc: subprocess.Popen[bytes]) -> None:

@@ -94,7 +94,14 @@ from typing import Any
 
 import httpx
 import numpy as np
-from harness import free_port, polishcell, process_cpu_s, self_cpu_s, sweep_waypoints
+from harness import (
+    free_port,
+    polishcell,
+    process_cpu_s,
+    self_cpu_s,
+    sweep_waypoints,
+    wait_ready,
+)
 from websockets.asyncio.client import connect as ws_connect
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -104,7 +111,6 @@ DEFAULT_SECONDS = 60.0
 DEFAULT_RPS = 50.0
 JITTER = 0.5
 REQUEST_TIMEOUT_S = 10.0
-READY_TIMEOUT_S = 60.0
 WORKER_TIMEOUT_S = 90.0
 RSS_EVERY_S = 0.5
 METRICS_TIMEOUT_S = 30.0
@@ -203,21 +209,6 @@ class Server:
             return self.log_path.read_text(errors="replace")[-chars:]
         except OSError:
             return "(no server log)"
-
-
-def wait_ready(base_url: str, proc: subprocess.Popen[bytes], log_path: Path) -> None:
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(
-                f"polishcell serve exited with {proc.returncode}:\n{log_path.read_text()[-2000:]}"
-            )
-        with contextlib.suppress(OSError, ValueError):
-            status, _ = http("GET", f"{base_url}/readyz", timeout=2.0)
-            if status == 200:
-                return
-        time.sleep(0.1)
-    raise RuntimeError(f"/readyz not ready after {READY_TIMEOUT_S:g} s")
 
 
 def wait_worker(server: Server) -> dict[str, Any]:

@@ -6,17 +6,22 @@ from the repository root, so its own directory is on ``sys.path``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import resource
 import socket
 import subprocess
 import sys
+import time
+import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 #: A CLI call (user create, token create, db upgrade) that takes longer has hung.
 CLI_TIMEOUT_S = 120.0
+#: ``polishcell serve`` migrates, starts its worker and its scene before /readyz answers.
+READY_TIMEOUT_S = 60.0
 
 
 def free_port() -> int:
@@ -40,6 +45,25 @@ def polishcell(args: list[str], env: dict[str, str], stdin: str | None = None) -
     if done.returncode != 0:
         raise RuntimeError(f"polishcell {' '.join(args)} failed: {done.stderr.strip()}")
     return done.stdout
+
+
+def wait_ready(base_url: str, proc: subprocess.Popen[bytes], log_path: Path) -> None:
+    """Until ``/readyz`` answers 200; RuntimeError (with the log's tail) if serve exits or
+    takes longer than :data:`READY_TIMEOUT_S`."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(
+                f"polishcell serve exited with {proc.returncode}:\n{log_path.read_text()[-2000:]}"
+            )
+        with (
+            contextlib.suppress(OSError, ValueError),
+            urllib.request.urlopen(f"{base_url}/readyz", timeout=2.0) as r,
+        ):
+            if r.status == 200:
+                return
+        time.sleep(0.1)
+    raise RuntimeError(f"/readyz not ready after {READY_TIMEOUT_S:g} s")
 
 
 def process_cpu_s(pid: int) -> float | None:
