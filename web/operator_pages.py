@@ -14,12 +14,13 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, Response
 
 from app.api.deps import SessionDep
 from app.api.params import MAX_ID, PathId
 from app.api.recipe_schemas import VersionCreate
+from app.api.routing import api_router
 from app.models import JOB_STATES, RecipeVersion
 from app.services import jobs as job_svc
 from app.services import paths as path_svc
@@ -30,7 +31,7 @@ from core.control import DEFAULT_GAINS, GAIN_NAMES
 from core.poses import MM_PER_M
 from web.pages import ALL, TEACH_ROLES, PageContext, page, render
 
-router = APIRouter(include_in_schema=False)
+router = api_router(include_in_schema=False)
 
 Anyone = Annotated[PageContext, page(*ALL)]
 Teacher = Annotated[PageContext, page(*TEACH_ROLES)]

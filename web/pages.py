@@ -16,13 +16,14 @@ from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import quote
 
-from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import PERMISSION_ATTR, SESSION_ID, SessionDep, public
 from app.api.problems import _http_exception
+from app.api.routing import api_router
 from app.models import ROLES, User
 from app.security import authenticate_token, authenticate_web_session
 
@@ -30,7 +31,7 @@ WEB_DIR = Path(__file__).resolve().parent
 TEMPLATES = Jinja2Templates(directory=str(WEB_DIR / "templates"))
 STATIC_DIR = WEB_DIR / "static"
 
-router = APIRouter(include_in_schema=False)
+router = api_router(include_in_schema=False)
 
 ALL = ROLES
 #: Who may use which page; the API behind each page checks again.

@@ -18,18 +18,19 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, Request
+from fastapi import HTTPException, Query, Request
 from fastapi import Path as PathParam
 from fastapi.responses import HTMLResponse, Response
 
 from app.api.deps import SessionDep
 from app.api.reports import Comparison, Report
+from app.api.routing import api_router
 from app.services import reports as svc
 from app.services.common import NotFoundError
 from app.services.jobs import MAX_ID
 from web.pages import Viewer, render
 
-router = APIRouter(include_in_schema=False)
+router = api_router(include_in_schema=False)
 
 PAGE_SIZE = 50
 JobId = Annotated[int, PathParam(ge=1, le=MAX_ID)]

@@ -6,9 +6,10 @@ its random id. ``mes`` accounts are machines: they authenticate with API tokens 
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Request, Response
+from fastapi import HTTPException, Request, Response
 
 from app.api.deps import SESSION_ID, CurrentUser, SessionDep, authenticated, public
+from app.api.routing import api_router
 from app.api.schemas import LoginIn, LoginOut, MeOut, UserOut
 from app.models import WebSession, utcnow
 from app.security import (
@@ -20,7 +21,7 @@ from app.security import (
     verify_password,
 )
 
-router = APIRouter(prefix="/auth", tags=["auth"])
+router = api_router(prefix="/auth", tags=["auth"])
 
 TOKEN_ONLY_ROLES = ("mes",)
 

@@ -22,7 +22,7 @@ import json
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, Request, Response, WebSocket
+from fastapi import Depends, Request, Response, WebSocket
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
@@ -30,13 +30,14 @@ from app.api.cell_schemas import CellStatus, FreedriveBody, JogBody, RecordBody
 from app.api.deps import CurrentUser, SessionDep, require_roles, websocket_session_user
 from app.api.path_schemas import WaypointPublic
 from app.api.problems import PROBLEM_JSON
+from app.api.routing import api_router
 from app.db import session_scope
 from app.models import User
 from app.security import authenticate_token, token_scopes
 from app.services import cell as svc
 from app.services.jobs import READ_ROLES
 
-router = APIRouter(prefix="/cell", tags=["cell"])
+router = api_router(prefix="/cell", tags=["cell"])
 
 READ = require_roles(*READ_ROLES)
 # Read scope: whoever may watch the cell may stop it (stopping is always safe), the MES too.

@@ -11,15 +11,16 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Header, Response
+from fastapi import Header, Response
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.recipe_schemas import LimitsPublic, LimitsUpdate
+from app.api.routing import api_router
 from app.api.versioning import required_version
 from app.models import CellLimits
 from app.services import cell_limits as svc
 
-router = APIRouter(prefix="/limits", tags=["limits"])
+router = api_router(prefix="/limits", tags=["limits"])
 
 READ = require_roles(*svc.READ_ROLES)
 WRITE = require_roles(*svc.WRITE_ROLES)

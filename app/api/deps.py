@@ -14,17 +14,21 @@ hold the route's scope (:mod:`app.scopes`).
 
 from __future__ import annotations
 
+import functools
 import hmac
-from collections.abc import Callable, Iterable, Iterator
+import inspect
+from collections.abc import AsyncIterator, Callable, Iterable, Iterator
+from contextvars import ContextVar
 from typing import Annotated, Any
 
 import fastapi.routing
 from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
+from fastapi.concurrency import run_in_threadpool
 from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
 
-from app.db import WRITE_OPTION, session_scope
+from app.db import WRITE_OPTION, SessionLocal
 from app.models import ROLES, User
 from app.scopes import route_scope
 from app.security import (
@@ -43,7 +47,48 @@ SESSION_ID = "sid"
 _BEARER = {"WWW-Authenticate": "Bearer"}
 
 
-def get_session(request: Request) -> Iterator[Session]:
+class RequestDb:
+    """The request's database session and who finishes it.
+
+    FastAPI runs each sync dependency and the sync endpoint in a threadpool step of its own,
+    and a step costs a thread switch and a GIL hand-off each way (0.4-0.5 ms of CPU here,
+    more under load). So the session is made on the event loop (no I/O: it connects on first
+    use) and finished in the endpoint's own step by :func:`finishing`; only a request whose
+    endpoint did not run to its end (an error, an async endpoint) pays a step for it here.
+    """
+
+    __slots__ = ("done", "request", "session")
+
+    def __init__(self, session: Session, request: Request) -> None:
+        self.session = session
+        self.request = request
+        self.done = False
+
+    def finish(self, ok: bool) -> None:
+        """Commit (``ok``) or roll back, close, then write the credential's last-use time."""
+        if self.done:
+            return
+        self.done = True
+        try:
+            if ok:
+                self.session.commit()
+            else:
+                self.session.rollback()
+        except BaseException:
+            self.session.rollback()
+            raise
+        finally:
+            self.session.close()
+        if ok:
+            touch_later(self.request.app.state.engine, self.request)
+
+
+#: The current request's :class:`RequestDb` (each request runs in a task, so a context, of its
+#: own; the threadpool runs a step in a copy of it, so the endpoint's step sees it too).
+_request_db: ContextVar[RequestDb | None] = ContextVar("polishcell_request_db", default=None)
+
+
+async def get_session(request: Request) -> AsyncIterator[Session]:
     """A session on the app's engine: committed when the endpoint returns, else rolled back.
 
     A mutating request's transaction is a write transaction from its start (on SQLite:
@@ -52,9 +97,40 @@ def get_session(request: Request) -> Iterator[Session]:
     engine = request.app.state.engine
     if request.method not in SAFE_METHODS:
         engine = engine.execution_options(**{WRITE_OPTION: True})
-    with session_scope(engine) as session:
-        yield session
-    touch_later(request.app.state.engine, request)
+    db = RequestDb(SessionLocal(bind=engine), request)
+    _request_db.set(db)
+    try:
+        yield db.session
+    except BaseException:
+        if not db.done:
+            await run_in_threadpool(db.finish, False)
+        raise
+    finally:
+        _request_db.set(None)
+    if not db.done:
+        await run_in_threadpool(db.finish, True)
+
+
+def finishing(endpoint: Callable[..., Any]) -> Callable[..., Any]:
+    """A sync ``endpoint`` as an async one that runs it and finishes the request's session in
+    one threadpool step (see :class:`RequestDb`). Being async also spares the step FastAPI
+    takes to validate a sync endpoint's return value against its response model. An async
+    endpoint is returned as it is."""
+    if inspect.iscoroutinefunction(endpoint) or not inspect.isfunction(endpoint):
+        return endpoint
+
+    def call_and_finish(args: tuple[Any, ...], kwargs: dict[str, Any]) -> Any:
+        result = endpoint(*args, **kwargs)
+        db = _request_db.get()
+        if db is not None:
+            db.finish(True)
+        return result
+
+    @functools.wraps(endpoint)
+    async def run(*args: Any, **kwargs: Any) -> Any:
+        return await run_in_threadpool(call_and_finish, args, kwargs)
+
+    return run
 
 
 # scope="function": the commit happens before the response is sent, not after.

@@ -5,12 +5,13 @@ from __future__ import annotations
 from typing import Any
 
 from alembic.runtime.migration import MigrationContext
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import HTTPException, Request
 from sqlalchemy.exc import SQLAlchemyError
 
 from app.api.deps import public
+from app.api.routing import api_router
 
-router = APIRouter(tags=["health"])
+router = api_router(tags=["health"])
 
 
 @router.get("/healthz", dependencies=[public()])

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Body, Header, HTTPException, Request, Response
+from fastapi import Body, Header, HTTPException, Request, Response
 from fastapi import Path as PathParam
 from fastapi.responses import JSONResponse
 
@@ -30,11 +30,12 @@ from app.api.path_schemas import (
     WaypointReorder,
     WaypointUpdate,
 )
+from app.api.routing import api_router
 from app.api.versioning import if_match_version, required_version
 from app.models import TaughtPath
 from app.services import paths as svc
 
-router = APIRouter(prefix="/paths", tags=["paths"])
+router = api_router(prefix="/paths", tags=["paths"])
 
 READ = require_roles(*svc.READ_ROLES)
 WRITE = require_roles(*svc.WRITE_ROLES)

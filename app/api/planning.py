@@ -12,7 +12,7 @@ import math
 from typing import Annotated
 
 import numpy as np
-from fastapi import APIRouter, Query, Response
+from fastapi import Query, Response
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.params import PathId
@@ -23,13 +23,14 @@ from app.api.path_schemas import (
     PlanWarningPublic,
     StabilitySummary,
 )
+from app.api.routing import api_router
 from app.models import RecipeVersion
 from app.pose_csv import TRAJECTORY_COLUMNS, trajectory_table_mm
 from app.services import paths as svc
 from app.services import recipes
 from core.poses import MM_PER_M
 
-router = APIRouter(prefix="/paths", tags=["planning"])
+router = api_router(prefix="/paths", tags=["planning"])
 
 # Planning changes nothing: a POST for its body, but a read for token scopes.
 READ = require_roles(*svc.READ_ROLES, scope="paths:read")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, HTTPException, Request, Response
+from fastapi import Body, HTTPException, Request, Response
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.pagination import Limit, Offset, Page
@@ -34,10 +34,11 @@ from app.api.recipe_schemas import (
     VersionSummary,
     VersionUpdate,
 )
+from app.api.routing import api_router
 from app.models import Recipe, RecipeVersion
 from app.services import recipes as svc
 
-router = APIRouter(prefix="/recipes", tags=["recipes"])
+router = api_router(prefix="/recipes", tags=["recipes"])
 
 READ = require_roles(*svc.READ_ROLES)
 WRITE = require_roles(*svc.WRITE_ROLES)

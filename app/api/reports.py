@@ -20,7 +20,7 @@ import email.message
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Body, Form, HTTPException, Query, Request, Response, UploadFile
+from fastapi import Body, Form, HTTPException, Query, Request, Response, UploadFile
 from fastapi import Path as PathParam
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
@@ -29,11 +29,12 @@ from app.api.cell import Runtime
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.job_schemas import JobState, problem_response
 from app.api.params import PathId
+from app.api.routing import api_router
 from app.services import reports as svc
 from app.services.common import InvalidInputError
 from app.services.jobs import MAX_ID
 
-router = APIRouter(prefix="/reports", tags=["reports"])
+router = api_router(prefix="/reports", tags=["reports"])
 
 READ = require_roles(*svc.READ_ROLES)
 WRITE = require_roles(*svc.WRITE_ROLES)

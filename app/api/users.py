@@ -10,12 +10,13 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Request, Response
+from fastapi import Path, Request, Response
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.pagination import Limit, Offset, Page
+from app.api.routing import api_router
 from app.api.schemas import TokenCreate, TokenCreated, TokenOut, UserCreate, UserOut, UserUpdate
 from app.models import ApiToken, User
 from app.security import (
@@ -32,7 +33,7 @@ from app.security import (
 from app.services.common import ConflictError, InvalidInputError, NotFoundError, page
 from app.services.common import audit as audit_change
 
-router = APIRouter(prefix="/users", tags=["users"])
+router = api_router(prefix="/users", tags=["users"])
 ADMIN = require_roles("admin")
 UserId = Annotated[int, Path(ge=1, le=2**31 - 1)]
 

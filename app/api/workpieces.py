@@ -16,11 +16,11 @@ from urllib.parse import quote
 from fastapi import APIRouter, Form, Header, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
-from fastapi.routing import APIRoute
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.pagination import Limit, Offset, Page
+from app.api.routing import Route
 from app.api.versioning import required_version
 from app.api.workpiece_schemas import (
     WorkpieceCreate,
@@ -33,7 +33,7 @@ from app.models import Workpiece
 from app.services import workpieces as svc
 
 
-class _Route(APIRoute):
+class _Route(Route):
     """A body the parser cannot split (broken multipart) is bad input like any other: 422."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:

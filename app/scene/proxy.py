@@ -45,7 +45,7 @@ from urllib.parse import quote
 import msgspec
 import viser
 import websockets
-from fastapi import APIRouter, Depends, FastAPI, HTTPException, Request, WebSocket
+from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect, WebSocketState
@@ -53,6 +53,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.typing import Subprotocol
 
 from app.api.deps import PERMISSION_ATTR, SESSION_ID, SessionDep, websocket_session_user
+from app.api.routing import api_router
 from app.config import Settings
 from app.db import session_scope
 from app.models import User
@@ -204,7 +205,7 @@ async def _lifespan(app: FastAPI) -> AsyncIterator[None]:
         await run_in_threadpool(scene.stop)
 
 
-router = APIRouter(include_in_schema=False, lifespan=_lifespan)
+router = api_router(include_in_schema=False, lifespan=_lifespan)
 
 
 @router.get("/scene/")

@@ -1,0 +1,110 @@
+"""The request's session is finished in the endpoint's own threadpool step (app.api.deps).
+
+FastAPI would run the session's set-up, the user, the endpoint and the session's tear-down as
+four threadpool steps; a step costs a thread switch and a GIL hand-off each way. These tests
+count the steps a request takes and check that what it wrote is committed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import anyio.to_thread
+import fastapi.routing
+import pytest
+from fastapi import FastAPI
+from fastapi.dependencies.models import Dependant
+from fastapi.routing import APIRoute
+from fastapi.testclient import TestClient
+from sqlalchemy import Engine, func, select
+
+from app.api.deps import get_session
+from app.api.routing import Route
+from app.db import session_scope
+from app.main import API_PREFIX, create_app
+from app.models import Waypoint
+from tests.app.api_helpers import problem
+
+PATHS = f"{API_PREFIX}/paths"
+WP = {"x": 1.0, "y": 2.0, "z": 3.0, "rx": 0.0, "ry": 0.0, "rz": 0.1}
+
+
+def _routes(app: FastAPI) -> Iterator[APIRoute]:
+    for ctx in fastapi.routing.iter_route_contexts(app.routes):
+        route = getattr(ctx, "original_route", ctx)
+        if isinstance(route, APIRoute):
+            yield route
+
+
+def _uses_session(dependant: Dependant) -> bool:
+    return any(d.call is get_session or _uses_session(d) for d in dependant.dependencies)
+
+
+def test_every_route_with_a_session_is_a_finishing_route(settings: Any) -> None:
+    app = create_app(settings)
+    with_session = [r for r in _routes(app) if _uses_session(r.dependant)]
+    assert len(with_session) > 50  # the walk found the API and the pages
+    slow = [f"{sorted(r.methods)} {r.path}" for r in with_session if not isinstance(r, Route)]
+    assert slow == []
+
+
+@pytest.fixture
+def steps(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """The names of the functions run in the threadpool, in order (a route's endpoint step
+    is called "endpoint")."""
+    seen: list[str] = []
+    real = anyio.to_thread.run_sync
+
+    async def counting(func: Any, *args: Any, **kwargs: Any) -> Any:
+        target = getattr(func, "func", func)  # starlette wraps it in a partial
+        name = getattr(target, "__qualname__", repr(target))
+        seen.append("endpoint" if name.startswith("finishing.") else name)
+        return await real(func, *args, **kwargs)
+
+    monkeypatch.setattr(anyio.to_thread, "run_sync", counting)
+    return seen
+
+
+def test_a_read_takes_two_steps_the_user_and_the_endpoint(
+    client: TestClient, h: dict[str, dict[str, str]], steps: list[str]
+) -> None:
+    r = client.post(PATHS, json={"name": "p", "waypoints": [WP] * 3}, headers=h["operator"])
+    assert r.status_code == 201, r.text
+    steps.clear()
+    r = client.get(f"{PATHS}/{r.json()['id']}", headers=h["operator"])
+    assert r.status_code == 200 and len(r.json()["waypoints"]) == 3
+    # the user, then the endpoint with the session's commit; no tear-down step
+    assert steps == ["current_user", "endpoint"]
+
+
+def test_a_write_takes_two_steps_and_is_committed(
+    client: TestClient, h: dict[str, dict[str, str]], db: Engine, steps: list[str]
+) -> None:
+    r = client.post(PATHS, json={"name": "p"}, headers=h["operator"])
+    path_id = r.json()["id"]
+    steps.clear()
+    r = client.post(f"{PATHS}/{path_id}/waypoints", json=WP, headers=h["operator"])
+    assert r.status_code == 201, r.text
+    assert steps == ["current_user", "endpoint"]
+    with session_scope(db) as s:
+        n = s.scalar(select(func.count()).where(Waypoint.path_id == path_id))
+    assert n == 1
+
+
+def test_a_failed_request_rolls_back_in_a_step_of_its_own(
+    client: TestClient, h: dict[str, dict[str, str]], db: Engine, steps: list[str]
+) -> None:
+    r = client.post(PATHS, json={"name": "p"}, headers=h["operator"])
+    path_id, version = r.json()["id"], r.json()["version"]
+    steps.clear()
+    # a stale version: the service refuses after it has read the path
+    r = client.patch(
+        f"{PATHS}/{path_id}",
+        json={"name": "renamed"},
+        headers={**h["operator"], "If-Match": f'"{version + 7}"'},
+    )
+    problem(r, 409)
+    assert steps == ["current_user", "endpoint", "RequestDb.finish"]
+    r = client.get(f"{PATHS}/{path_id}", headers=h["operator"])
+    assert r.json()["name"] == "p"
