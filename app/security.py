@@ -21,7 +21,7 @@ from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 from sqlalchemy import func, select, update
 from sqlalchemy.exc import OperationalError
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, contains_eager
 
 from app.models import ROLES, ApiToken, AuditLog, User, WebSession, utcnow
 from app.scopes import ROLE_SCOPES, ScopeError, check_scopes
@@ -227,7 +227,13 @@ def authenticate_token(
     about the token itself); the final comparison is constant-time anyway.
     """
     digest = hash_token(token)
-    row = session.scalars(select(ApiToken).where(ApiToken.token_hash == digest)).one_or_none()
+    # One query for the token and its user: every bearer request starts here.
+    row = session.scalars(
+        select(ApiToken)
+        .join(ApiToken.user)
+        .options(contains_eager(ApiToken.user))
+        .where(ApiToken.token_hash == digest)
+    ).one_or_none()
     if row is None or not hmac.compare_digest(row.token_hash, digest):
         return None
     at = now or utcnow()
@@ -302,12 +308,19 @@ def authenticate_web_session(
 ) -> tuple[User, WebSession] | None:
     """The active user and session row for a cookie's session id, or None (revoked, expired)."""
     digest = hash_token(sid)
-    row = session.scalars(select(WebSession).where(WebSession.session_hash == digest)).one_or_none()
+    # One query for the session and its user: every browser request starts here.
+    found = session.execute(
+        select(WebSession, User)
+        .join(User, User.id == WebSession.user_id)
+        .where(WebSession.session_hash == digest)
+    ).one_or_none()
     at = now or utcnow()
-    if row is None or row.revoked_at is not None or row.expires_at <= at:
+    if found is None:
         return None
-    user = session.get(User, row.user_id)
-    if user is None or not user.active:
+    row, user = found
+    if row.revoked_at is not None or row.expires_at <= at:
+        return None
+    if not user.active:
         return None
     return user, row
 
