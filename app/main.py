@@ -32,6 +32,7 @@ from app.api import (
     users,
     workpieces,
 )
+from app.api.body_cache import BodyCache
 from app.api.body_limit import BodyLimitMiddleware
 from app.api.concurrency import MAX_IN_FLIGHT, ConcurrencyLimitMiddleware
 from app.api.deps import unmarked_routes
@@ -91,6 +92,7 @@ def create_app(
     app.state.settings = settings
     app.state.engine = engine
     app.state.cell = runtime
+    app.state.bodies = BodyCache()
     # The 3D scene (viser on loopback), served through the app behind the session.
     from app.scene import install_scene
 

@@ -15,6 +15,7 @@ from fastapi import Body, Header, HTTPException, Request, Response
 from fastapi import Path as PathParam
 from fastapi.responses import JSONResponse
 
+from app.api.body_cache import BodyCache
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.pagination import Limit, Offset
 from app.api.params import PathId
@@ -99,14 +100,22 @@ def list_paths(
 
 
 @router.get("/{path_id}", dependencies=[READ], response_model=PathPublic)
-def get_path(path_id: PathId, user: CurrentUser, session: SessionDep) -> Response:
+def get_path(path_id: PathId, request: Request, user: CurrentUser, session: SessionDep) -> Response:
     """A path with its waypoints; the ETag is its version."""
     path = svc.get_path(session, user, path_id)
-    # Built from rows and sent as is: the same body as PathPublic (a test compares them),
-    # without validating a hundred waypoints that came out of the database a moment ago.
-    body = PathSummary.model_validate(path).model_dump(mode="json")
-    body["waypoints"] = svc.waypoint_dicts(session, path)
-    return JSONResponse(body, headers={"ETag": f'"{path.version}"'})
+    summary = PathSummary.model_validate(path).model_dump(mode="json")
+    # Everything the body is made of besides the waypoints, which change only with the
+    # version (app.api.body_cache).
+    key = ("path", *summary.values())
+    cache: BodyCache = request.app.state.bodies
+    body = cache.get(key)
+    if body is None:
+        # Built from rows and sent as is: the same body as PathPublic (a test compares
+        # them), without validating a hundred waypoints that came out of the database.
+        summary["waypoints"] = svc.waypoint_dicts(session, path)
+        body = bytes(JSONResponse(summary).body)
+        cache.put(key, body)
+    return Response(body, media_type="application/json", headers={"ETag": f'"{path.version}"'})
 
 
 @router.patch("/{path_id}", dependencies=[WRITE])
