@@ -300,7 +300,9 @@ class LiveView:
 
 class LiveUpdater:
     """The thread that redraws the live part from the runtime's snapshot, at most ``max_hz``
-    (≤ :data:`MAX_HZ`) times a second and only when there is a new snapshot."""
+    (≤ :data:`MAX_HZ`) times a second, only when there is a new snapshot and only while
+    ``wanted()`` (someone has a scene open: the arm's inverse kinematics 30 times a second
+    for nobody cost the service several per cent of a core)."""
 
     def __init__(
         self,
@@ -309,10 +311,12 @@ class LiveUpdater:
         publish: Callable[[LiveFrame], None],
         *,
         max_hz: float = MAX_HZ,
+        wanted: Callable[[], bool] = lambda: True,
     ) -> None:
         self._read = read
         self._arm = arm
         self._publish = publish
+        self._wanted = wanted
         self.period_s = 1.0 / min(max_hz, MAX_HZ)
         self.updates = 0
         self.latest: LiveFrame | None = None
@@ -321,7 +325,9 @@ class LiveUpdater:
         self._thread: threading.Thread | None = None
 
     def tick(self) -> bool:
-        """Publish the latest snapshot if it is new; whether it did."""
+        """Publish the latest snapshot if it is new and wanted; whether it did."""
+        if not self._wanted():
+            return False
         snapshot = self._read()
         if snapshot is None or snapshot is self._last:
             return False
@@ -333,6 +339,13 @@ class LiveUpdater:
         self._publish(frame)
         self.updates += 1
         return True
+
+    def frame_now(self) -> LiveFrame | None:
+        """The live part as of the latest snapshot, for a scene that has just opened."""
+        snapshot = self._read()
+        if snapshot is None or snapshot is self._last:
+            return self.latest
+        return live_frame(snapshot, self._arm)
 
     def _run(self) -> None:
         due = time.monotonic()
@@ -750,7 +763,13 @@ class SceneServer:
         self._port = port
         self.arm = ArmModel(arm_parameters(runtime.cell), runtime.cell.tcp)
         self.worker = SceneWorker(engine, data_dir, self, poll_s=poll_s)
-        self.updater = LiveUpdater(lambda: runtime.snapshot, self.arm, self._publish, max_hz=max_hz)
+        self.updater = LiveUpdater(
+            lambda: runtime.snapshot,
+            self.arm,
+            self._publish,
+            max_hz=max_hz,
+            wanted=lambda: bool(self._views),
+        )
         self._viser: viser.ViserServer | None = None
         self._lock = threading.Lock()
         self._tickets: dict[str, Viewer] = {}
@@ -889,8 +908,9 @@ class SceneServer:
             if client is None or viewer is None:
                 return
             view = ClientView(client, viewer, self.worker.submit)
-            if self.updater.latest is not None:
-                view.live.show(self.updater.latest)
+            frame = self.updater.frame_now()
+            if frame is not None:
+                view.live.show(frame)
             with self._lock:
                 if client_id not in self._clients:
                     return  # disconnected meanwhile

@@ -618,6 +618,15 @@ def test_the_updater_moves_the_same_tcp_handle_at_most_30_times_a_second(
     same = _snapshot(POSE)
     quiet = LiveUpdater(lambda: same, ArmModel(UR10, TCP), view.show)
     assert quiet.tick() and not quiet.tick() and quiet.updates == 1
+    # Nobody watching: nothing is read or drawn; a scene that opens gets the pose of now.
+    watching = [False]
+    idle = LiveUpdater(read, ArmModel(UR10, TCP), view.show, wanted=lambda: watching[0])
+    reads = len(latest)
+    assert not idle.tick() and idle.updates == 0 and len(latest) == reads
+    now = idle.frame_now()
+    assert now is not None and now.tcp_position[0] == pytest.approx(0.4 + 0.001 * reads)
+    watching[0] = True
+    assert idle.tick() and idle.updates == 1
 
 
 def test_the_force_arrow_shows_the_measured_force_coloured_by_its_error() -> None:
