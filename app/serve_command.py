@@ -20,6 +20,7 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 from app import db_command
 from app.config import Settings
 from app.db import make_engine, session_scope
+from app.malloc_tuning import tune_malloc
 from app.plan_command import UsageError
 from app.security import count_users, create_user
 
@@ -96,5 +97,6 @@ def run(args: argparse.Namespace) -> int:
 
     settings = settings_from({"host": args.host, "port": args.port, "data_dir": args.data_dir})
     prepare(settings).dispose()
+    tune_malloc()
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port)
     return 0
