@@ -3,8 +3,8 @@
 By default glibc serves an allocation over 128 KiB with a fresh ``mmap`` and gives it back
 on ``free`` (the threshold adapts, but the heap is trimmed again soon after). A plan of Table 1
 at 500 Hz allocates and frees hundreds of arrays of 15,001 rows, so every plan took ~1,500 page
-faults, 1.3-2.4 ms of kernel time on top of ~12 ms of its own (``benchmarks`` and
-``tests/app/test_malloc_tuning.py`` measure it). Fixing the mmap threshold and the trim
+faults, 1.3-2.4 ms of kernel time on top of ~12 ms of its own
+(``tests/app/test_malloc_tuning.py`` counts them). Fixing the mmap threshold and the trim
 threshold at 32 MiB keeps those arrays in the heap between requests: no faults, and the peak
 resident size of a plan run did not change (66 MB either way).
 
@@ -31,11 +31,11 @@ def tune_malloc(threshold_bytes: int = THRESHOLD_BYTES) -> bool:
         return False
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-        gnu_get_libc_version = libc.gnu_get_libc_version  # glibc only
-    except (OSError, AttributeError):
+    except OSError:
         return False
-    del gnu_get_libc_version
+    if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
+        return False  # not glibc: its parameters would mean something else, if anything
+    mallopt = libc.mallopt
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int
     return bool(

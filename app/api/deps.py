@@ -133,7 +133,8 @@ def finishing(endpoint: Callable[..., Any]) -> Callable[..., Any]:
     return run
 
 
-# scope="function": the commit happens before the response is sent, not after.
+# scope="function": a session its endpoint did not finish is finished before the response is
+# sent, not after.
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
