@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import set_committed_value
 from sqlalchemy.orm.exc import StaleDataError
 
 from app.models import (
@@ -198,6 +199,16 @@ def _set_waypoints(session: Session, path: TaughtPath, rows: Sequence[WaypointDa
     _touch(session, path)
 
 
+def _keep_path(row: Waypoint, path: TaughtPath) -> Waypoint:
+    """``row`` with ``row.path`` set, without a query and without loading the collection.
+
+    The session's identity map holds a clean path only weakly: once the service returns, the
+    path is gone from it and the endpoint's ``row.path`` (for the ETag) was one more SELECT.
+    """
+    set_committed_value(row, "path", path)
+    return row
+
+
 def _at(path: TaughtPath, index: int) -> Waypoint:
     if 0 <= index < len(path.waypoints):
         w = path.waypoints[index]
@@ -348,7 +359,7 @@ def append_waypoint(
         None,
         {**_pose(row), "version": path.version},
     )
-    return row
+    return _keep_path(row, path)
 
 
 def update_waypoint(
@@ -377,7 +388,7 @@ def update_waypoint(
         before,
         {**_pose(row), "version": path.version},
     )
-    return row
+    return _keep_path(row, path)
 
 
 def delete_waypoint(

@@ -17,7 +17,7 @@ from fastapi import FastAPI
 from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
-from sqlalchemy import Engine, func, select
+from sqlalchemy import Engine, event, func, select
 
 from app.api.deps import get_session
 from app.api.routing import Route
@@ -108,3 +108,28 @@ def test_a_failed_request_rolls_back_in_a_step_of_its_own(
     assert steps == ["current_user", "endpoint", "RequestDb.finish"]
     r = client.get(f"{PATHS}/{path_id}", headers=h["operator"])
     assert r.json()["name"] == "p"
+
+
+def test_changing_one_waypoint_reads_its_path_once(
+    client: TestClient, h: dict[str, dict[str, str]], db: Engine
+) -> None:
+    """The ETag's version comes from the path the service already read, not a second SELECT
+    (the identity map holds a clean path only weakly)."""
+    app_engine: Engine = client.app.state.engine  # type: ignore[attr-defined]
+    r = client.post(PATHS, json={"name": "p", "waypoints": [WP]}, headers=h["operator"])
+    url = f"{PATHS}/{r.json()['id']}/waypoints"
+    statements: list[str] = []
+
+    def seen(_conn: Any, _cursor: Any, statement: str, *_args: Any) -> None:
+        statements.append(" ".join(statement.split()))
+
+    event.listen(app_engine, "before_cursor_execute", seen)
+    try:
+        appended = client.post(url, json=WP, headers=h["operator"])
+        changed = client.put(f"{url}/0", json=WP, headers=h["operator"])
+    finally:
+        event.remove(app_engine, "before_cursor_execute", seen)
+    assert appended.status_code == 201 and changed.status_code == 200
+    assert changed.headers["etag"] == f'"{int(appended.headers["etag"].strip(chr(34))) + 1}"'
+    path_reads = [s for s in statements if s.startswith("SELECT paths.id")]
+    assert len(path_reads) == 2, path_reads  # one for each request
