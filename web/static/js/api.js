@@ -89,5 +89,20 @@ const polishcell = (() => {
     }
   });
 
-  return { api, ApiError, toast, explain, fmt, live };
+  // An element with attributes (null, undefined and false ones left out; "text" sets its
+  // text) and children (strings become text nodes): the pages build their DOM with it.
+  function el(tag, attrs = {}, ...children) {
+    const node = document.createElement(tag);
+    for (const [k, v] of Object.entries(attrs)) {
+      if (v === null || v === undefined || v === false) continue;
+      if (k === "class") node.className = v;
+      else if (k === "text") node.textContent = v;
+      else node.setAttribute(k, v === true ? "" : v);
+    }
+    for (const c of children) node.append(c instanceof Node ? c : document.createTextNode(String(c)));
+    return node;
+  }
+  const when = (iso) => (iso ? new Date(iso).toLocaleString() : "–");
+
+  return { api, ApiError, toast, explain, fmt, live, el, when };
 })();

@@ -11,18 +11,9 @@
   const JOB = `${API}/jobs/${jobId}`;
   const ENDED = new Set(["done", "stopped", "failed", "interrupted", "cancelled"]);
 
-  function el(tag, attrs = {}, ...children) {
-    const node = document.createElement(tag);
-    for (const [k, v] of Object.entries(attrs)) {
-      if (v === null || v === undefined || v === false) continue;
-      if (k === "class") node.className = v;
-      else node.setAttribute(k, v === true ? "" : v);
-    }
-    for (const c of children) node.append(c instanceof Node ? c : document.createTextNode(String(c)));
-    return node;
-  }
+  const el = polishcell.el;
   const fmt = polishcell.fmt;
-  const when = (iso) => (iso ? new Date(iso).toLocaleString() : "–");
+  const when = polishcell.when;
 
   const chart = polishcell.lineChart($("force-chart"), {
     series: [

@@ -5,17 +5,8 @@
   const API = "/api/v1";
   const LIMIT = 50;
 
-  function el(tag, attrs = {}, ...children) {
-    const node = document.createElement(tag);
-    for (const [k, v] of Object.entries(attrs)) {
-      if (v === null || v === undefined || v === false) continue;
-      if (k === "class") node.className = v;
-      else node.setAttribute(k, v === true ? "" : v);
-    }
-    for (const c of children) node.append(c instanceof Node ? c : document.createTextNode(String(c)));
-    return node;
-  }
-  const when = (iso) => (iso ? new Date(iso).toLocaleString() : "–");
+  const el = polishcell.el;
+  const when = polishcell.when;
 
   const filter = $("state-filter");
   const params = new URLSearchParams(location.search);

@@ -12,16 +12,7 @@
   const STAGES = ["before", "baseline", "after"];
   const MAX_N = 1000;
 
-  function el(tag, attrs = {}, ...children) {
-    const node = document.createElement(tag);
-    for (const [key, value] of Object.entries(attrs)) {
-      if (key === "class") node.className = value;
-      else if (key === "text") node.textContent = value;
-      else node.setAttribute(key, value);
-    }
-    for (const child of children) node.append(child);
-    return node;
-  }
+  const el = polishcell.el;
 
   // Significant digits without trailing zeros: 60 s, not 60.00 s.
   const num = (x, digits = 3) =>

@@ -17,16 +17,7 @@
   let path = null; // the path as last read: {version, waypoints, ...}
   let busy = 0; // changes in flight: the poll waits for them
 
-  function el(tag, attrs = {}, ...children) {
-    const node = document.createElement(tag);
-    for (const [k, v] of Object.entries(attrs)) {
-      if (v === null || v === undefined || v === false) continue;
-      if (k === "class") node.className = v;
-      else node.setAttribute(k, v === true ? "" : v);
-    }
-    for (const c of children) node.append(c instanceof Node ? c : document.createTextNode(String(c)));
-    return node;
-  }
+  const el = polishcell.el;
   const show = (x, axis) => Number(x).toFixed(DIGITS[axis]);
 
   // --- the waypoint list ----------------------------------------------------------------------

@@ -5,18 +5,8 @@
   const $ = (id) => document.getElementById(id);
   const API = "/api/v1";
 
-  function el(tag, attrs = {}, ...children) {
-    const node = document.createElement(tag);
-    for (const [k, v] of Object.entries(attrs)) {
-      if (v === null || v === undefined || v === false) continue;
-      if (k === "class") node.className = v;
-      else if (k === "text") node.textContent = v;
-      else node.setAttribute(k, v === true ? "" : v);
-    }
-    for (const c of children) node.append(c instanceof Node ? c : document.createTextNode(String(c)));
-    return node;
-  }
-  const when = (iso) => (iso ? new Date(iso).toLocaleString() : "–");
+  const el = polishcell.el;
+  const when = polishcell.when;
 
   // A list page of a limit/offset API: prev/next buttons and "a–b of n".
   function pager(container, total, offset, limit, go) {
