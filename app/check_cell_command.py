@@ -195,7 +195,6 @@ def _loop(
     t0 = time.monotonic()
     deadline = t0 + seconds
     next_t = t0
-    compensable = spec.sensor.kind != "ur-tcp"
     while (now := time.monotonic()) < deadline:
         if robot_open:
             try:
@@ -208,20 +207,10 @@ def _loop(
                 robot_open = False
             if watch.state is not None:
                 _judge_state(watch.state, robot_faults)
-        pose = None if watch.state is None else watch.state.pose_base_tcp
-        pose_ok = pose is not None and bool(np.all(np.isfinite(pose)))
         if sensor_open:
             if isinstance(sensor, NetFtSensor):
                 sensor.check(now)
-            sample = sensor.latest()
-            if sample is not None and sample.sequence != watch.last_sequence:
-                watch.last_sequence = sample.sequence
-                watch.readings += 1
-                watch.wrench_sum += sample.wrench_n
-                if compensable and pose is not None and pose_ok:
-                    R = spec.R_base_sensor(pose)
-                    watch.compensated_sum += compensate(sample.wrench_n, R, spec.payload)
-                    watch.compensated_readings += 1
+            _take_reading(spec, sensor, watch)
         if robot_open:
             try:
                 robot.wait_cycle()
@@ -239,7 +228,27 @@ def _loop(
         elif now - next_t > _RESYNC_CYCLES * period:
             # Far behind (the machine stalled): resynchronise instead of catching up in a burst.
             next_t = now
+    if sensor_open:
+        # The last cycle's reading (a simulated cell makes it in wait_cycle): without it a
+        # window that only had time for one cycle counted a sample but averaged none.
+        _take_reading(spec, sensor, watch)
     return time.monotonic() - t0, robot_open
+
+
+def _take_reading(spec: CellSpec, sensor: ForceSensor, watch: _Watch) -> None:
+    """Add the sensor's latest sample to ``watch`` if it is a new one, compensated at the
+    arm's last pose when the sensor is one the payload is compensated for."""
+    sample = sensor.latest()
+    if sample is None or sample.sequence == watch.last_sequence:
+        return
+    watch.last_sequence = sample.sequence
+    watch.readings += 1
+    watch.wrench_sum += sample.wrench_n
+    pose = None if watch.state is None else watch.state.pose_base_tcp
+    if spec.sensor.kind != "ur-tcp" and pose is not None and bool(np.all(np.isfinite(pose))):
+        R = spec.R_base_sensor(pose)
+        watch.compensated_sum += compensate(sample.wrench_n, R, spec.payload)
+        watch.compensated_readings += 1
 
 
 def _report(

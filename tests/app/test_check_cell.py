@@ -7,6 +7,7 @@ import json
 import math
 import socket
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +70,29 @@ def test_the_sim_cell_reports_ok(
     assert robot["pose_mm_rad"][:3] == pytest.approx([400.0, -100.0, 300.0])
     # The sim's payload is the configured one, so compensation leaves noise only.
     assert report["sensor"]["compensated_mean"][2] == pytest.approx(0.0, abs=0.5)
+
+
+def test_a_window_with_time_for_one_cycle_still_averages_its_reading(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A machine that stalls for the whole window runs one cycle; the reading that cycle
+    produced (a simulated cell makes it in wait_cycle) is counted, not left out of the mean."""
+    spec = load_cell_config(text=load_text("sim"))
+    cell, sensor = build_devices(spec, realtime=False)
+    assert isinstance(cell, SimCell)
+    real_wait = cell.wait_cycle
+
+    def stalled_wait() -> None:
+        real_wait()
+        time.sleep(0.06)  # longer than the whole window
+
+    monkeypatch.setattr(cell, "wait_cycle", stalled_wait)
+    report = check_cell_command.run_check(spec, 0.05, devices=(cell, sensor))
+    assert report["robot"]["cycles"] == 1
+    assert report["samples"] == 1
+    assert report["sensor"]["compensated_mean"] is not None
+    assert report["sensor"]["compensated_mean"][2] == pytest.approx(0.0, abs=0.5)
+    assert report["ok"] is True
 
 
 def test_check_cell_never_moves_the_arm() -> None:
