@@ -35,6 +35,7 @@ from app.api import (
 from app.api.body_cache import BodyCache
 from app.api.body_limit import BodyLimitMiddleware
 from app.api.concurrency import MAX_IN_FLIGHT, ConcurrencyLimitMiddleware
+from app.api.credential_cache import CredentialCache
 from app.api.deps import unmarked_routes
 from app.config import Settings, get_settings
 from app.db import make_engine
@@ -93,6 +94,7 @@ def create_app(
     app.state.engine = engine
     app.state.cell = runtime
     app.state.bodies = BodyCache()
+    app.state.credentials = CredentialCache()
     # The 3D scene (viser on loopback), served through the app behind the session.
     from app.scene import install_scene
 

@@ -37,6 +37,9 @@ SESSION_LIFETIME = timedelta(hours=12)  # one shift
 # read would serialise readers behind SQLite's single writer for a timestamp nobody needs to
 # the second.
 TOUCH_INTERVAL = timedelta(seconds=60)
+#: ``execution_options`` key of a statement that writes only last-use times: it changes no
+#: credential, so it does not end the cached ones (``app.api.credential_cache``).
+TOUCH_ONLY = "polishcell_touch_only"
 
 _hasher = PasswordHasher()
 log = logging.getLogger("polishcell.security")
@@ -250,19 +253,11 @@ def touch_due(last: datetime | None, now: datetime | None = None) -> bool:
     return last is None or (now or utcnow()) - last >= TOUCH_INTERVAL
 
 
-def note_touch(request: Any, row: ApiToken | WebSession) -> None:
-    """Remember that ``row``'s last-use time is due; :func:`touch_later` writes it."""
-    if touch_due(row.last_used_at if isinstance(row, ApiToken) else row.last_seen_at):
-        touches = getattr(request.state, "touches", None)
-        if touches is None:
-            touches = request.state.touches = []
-        touches.append((type(row), row.id))
-
-
 def touch_later(engine: Any, request: Any) -> None:
-    """Write the last-use times :func:`note_touch` noted, in a transaction of their own and on
-    a best-effort basis: a timestamp must never fail (or lock) the request that used the
-    credential, so a read stays a read and a busy database just skips this touch."""
+    """Write the last-use times noted in ``request.state.touches`` (``(model, id)`` pairs), in
+    a transaction of their own and on a best-effort basis: a timestamp must never fail (or
+    lock) the request that used the credential, so a read stays a read and a busy database
+    just skips this touch."""
     touches = getattr(request.state, "touches", None)
     if not touches:
         return
@@ -272,7 +267,10 @@ def touch_later(engine: Any, request: Any) -> None:
         with Session(engine) as session, session.begin():
             for model, row_id in touches:
                 column = model.last_used_at if model is ApiToken else model.last_seen_at
-                session.execute(update(model).where(model.id == row_id).values({column: at}))
+                session.execute(
+                    update(model).where(model.id == row_id).values({column: at}),
+                    execution_options={TOUCH_ONLY: True},
+                )
     except OperationalError as exc:
         log.info("last-use touch skipped: %s", exc.orig)
 

@@ -3,9 +3,10 @@
 A request authenticates with a bearer API token (``Authorization: Bearer …``) or with the
 session cookie set at login. The cookie (signed) carries only a random session id; the session
 itself is a database row (:class:`app.models.WebSession`), so logging out, a password change or
-deactivating the user revokes every copy of the cookie. A mutating request authenticated by the
-cookie must carry the session's CSRF token in ``X-CSRF-Token``; bearer requests are exempt, a
-browser never adds that header on its own.
+deactivating the user revokes every copy of the cookie. A credential that authenticated is
+remembered for a few seconds (:mod:`app.api.credential_cache`); any such change ends that at
+once. A mutating request authenticated by the cookie must carry the session's CSRF token in
+``X-CSRF-Token``; bearer requests are exempt, a browser never adds that header on its own.
 
 Every route declares its permission with :func:`public` or :func:`require_roles`; the app
 refuses to start with a route that has neither (:func:`unmarked_routes`). A token must also
@@ -28,14 +29,15 @@ from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
 
+from app.api import credential_cache
+from app.api.credential_cache import Credential, CredentialCache
 from app.db import WRITE_OPTION, SessionLocal
 from app.models import ROLES, User
 from app.scopes import route_scope
 from app.security import (
     authenticate_token,
     authenticate_web_session,
-    note_touch,
-    token_scopes,
+    hash_token,
     touch_later,
 )
 
@@ -142,36 +144,61 @@ def _unauthorized(detail: str) -> HTTPException:
     return HTTPException(401, detail, headers=_BEARER)
 
 
-def current_user(request: Request, session: SessionDep) -> User:
-    """The authenticated user (bearer token first, then the session cookie), else 401."""
+def _read_token(session: Session, token: str) -> Credential | None:
+    before = credential_cache.generation()
+    found = authenticate_token(session, token)
+    return None if found is None else credential_cache.from_token(*found, before)
+
+
+def _read_web_session(session: Session, sid: str) -> Credential | None:
+    before = credential_cache.generation()
+    found = authenticate_web_session(session, sid)
+    return None if found is None else credential_cache.from_web_session(*found, before)
+
+
+async def current_user(request: Request, session: SessionDep) -> User:
+    """The authenticated user (bearer token first, then the session cookie), else 401.
+
+    A credential that authenticated a moment ago comes from ``app.state.credentials``
+    (:mod:`app.api.credential_cache`) with no query and no threadpool step; any other is read
+    in one step. The user is the request session's own copy (``merge(load=False)``: no query).
+    """
+    cache: CredentialCache = request.app.state.credentials
     header = request.headers.get("authorization")
     if header is not None:
         scheme, _, token = header.partition(" ")
-        if scheme.lower() != "bearer" or not token.strip():
+        token = token.strip()
+        if scheme.lower() != "bearer" or not token:
             raise _unauthorized("Authorization must be 'Bearer <token>'")
-        found = authenticate_token(session, token.strip())
+        key = ("token", hash_token(token))
+        found = cache.get(key)
         if found is None:
-            raise _unauthorized("invalid, expired or revoked API token")
+            found = await run_in_threadpool(_read_token, session, token)
+            if found is None:
+                raise _unauthorized("invalid, expired or revoked API token")
+            cache.put(key, found)
         request.state.auth = "token"
-        request.state.token_scopes = token_scopes(found[1])
-        note_touch(request, found[1])
-        return found[0]
-    sid = request.session.get(SESSION_ID)
-    if not isinstance(sid, str) or not sid:
-        raise _unauthorized("not authenticated")
-    live = authenticate_web_session(session, sid)
-    if live is None:
-        request.session.clear()
-        raise _unauthorized("session expired or revoked: log in again")
-    user, web_session = live
-    if request.method not in SAFE_METHODS:
-        sent = request.headers.get(CSRF_HEADER, "")
-        if not hmac.compare_digest(web_session.csrf_token.encode(), sent.encode()):
-            raise HTTPException(403, f"missing or wrong {CSRF_HEADER} header")
-    request.state.auth = "session"
-    request.state.web_session_id = web_session.id
-    note_touch(request, web_session)
-    return user
+        request.state.token_scopes = found.scopes
+    else:
+        sid = request.session.get(SESSION_ID)
+        if not isinstance(sid, str) or not sid:
+            raise _unauthorized("not authenticated")
+        key = ("session", hash_token(sid))
+        found = cache.get(key)
+        if found is None:
+            found = await run_in_threadpool(_read_web_session, session, sid)
+            if found is None:
+                request.session.clear()
+                raise _unauthorized("session expired or revoked: log in again")
+            cache.put(key, found)
+        if request.method not in SAFE_METHODS:
+            sent = request.headers.get(CSRF_HEADER, "")
+            if not hmac.compare_digest((found.csrf_token or "").encode(), sent.encode()):
+                raise HTTPException(403, f"missing or wrong {CSRF_HEADER} header")
+        request.state.auth = "session"
+        request.state.web_session_id = found.row_id
+    found.note_touch(request)
+    return session.merge(found.user, load=False)
 
 
 CurrentUser = Annotated[User, Depends(current_user)]

@@ -2,7 +2,8 @@
 
 FastAPI would run the session's set-up, the user, the endpoint and the session's tear-down as
 four threadpool steps; a step costs a thread switch and a GIL hand-off each way. These tests
-count the steps a request takes and check that what it wrote is committed.
+count the steps a request takes and check that what it wrote is committed. A credential seen
+a moment before costs no step (app.api.credential_cache).
 """
 
 from __future__ import annotations
@@ -66,7 +67,18 @@ def steps(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     return seen
 
 
-def test_a_read_takes_two_steps_the_user_and_the_endpoint(
+def test_a_new_credential_takes_a_step_of_its_own_then_none(
+    client: TestClient, h: dict[str, dict[str, str]], steps: list[str]
+) -> None:
+    r = client.get(PATHS, headers=h["engineer"])
+    assert r.status_code == 200
+    r = client.get(PATHS, headers=h["engineer"])
+    assert r.status_code == 200
+    # the token's read, the endpoint; then the cached credential and the endpoint alone
+    assert steps == ["_read_token", "endpoint", "endpoint"]
+
+
+def test_a_read_takes_one_step(
     client: TestClient, h: dict[str, dict[str, str]], steps: list[str]
 ) -> None:
     r = client.post(PATHS, json={"name": "p", "waypoints": [WP] * 3}, headers=h["operator"])
@@ -74,11 +86,11 @@ def test_a_read_takes_two_steps_the_user_and_the_endpoint(
     steps.clear()
     r = client.get(f"{PATHS}/{r.json()['id']}", headers=h["operator"])
     assert r.status_code == 200 and len(r.json()["waypoints"]) == 3
-    # the user, then the endpoint with the session's commit; no tear-down step
-    assert steps == ["current_user", "endpoint"]
+    # the endpoint with the session's commit; no user step (cached), no tear-down step
+    assert steps == ["endpoint"]
 
 
-def test_a_write_takes_two_steps_and_is_committed(
+def test_a_write_takes_one_step_and_is_committed(
     client: TestClient, h: dict[str, dict[str, str]], db: Engine, steps: list[str]
 ) -> None:
     r = client.post(PATHS, json={"name": "p"}, headers=h["operator"])
@@ -86,7 +98,7 @@ def test_a_write_takes_two_steps_and_is_committed(
     steps.clear()
     r = client.post(f"{PATHS}/{path_id}/waypoints", json=WP, headers=h["operator"])
     assert r.status_code == 201, r.text
-    assert steps == ["current_user", "endpoint"]
+    assert steps == ["endpoint"]
     with session_scope(db) as s:
         n = s.scalar(select(func.count()).where(Waypoint.path_id == path_id))
     assert n == 1
@@ -105,7 +117,7 @@ def test_a_failed_request_rolls_back_in_a_step_of_its_own(
         headers={**h["operator"], "If-Match": f'"{version + 7}"'},
     )
     problem(r, 409)
-    assert steps == ["current_user", "endpoint", "RequestDb.finish"]
+    assert steps == ["endpoint", "RequestDb.finish"]
     r = client.get(f"{PATHS}/{path_id}", headers=h["operator"])
     assert r.json()["name"] == "p"
 
