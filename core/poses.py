@@ -63,6 +63,8 @@ MM_PER_M = 1000.0
 #: omitted term is x⁶/5040 < 3e-22 here, far below double precision, while the direct quotient
 #: is still accurate just above it.
 _TAYLOR_THRESHOLD = 1e-3
+#: Below this |x, y, z| of a quaternion next to -1, θ/2 / |x, y, z| would overflow.
+_TINY_SIN = 1e-300
 
 #: Below this 4-D angle between the quaternions (rad) slerp falls back to normalised lerp; the
 #: two differ by O(Ω³), which is below rounding here.
@@ -122,6 +124,16 @@ def check_quaternion(q: npt.ArrayLike, unit: bool = True) -> FloatArray:
         If the shape is not (..., 4), a value is not finite, or (when ``unit``) a quaternion
         has zero norm.
     """
+    if unit:
+        qq = np.asarray(q, dtype=np.float64)
+        if qq.ndim >= 1 and qq.shape[-1] == 4:
+            sq = np.einsum("...i,...i->...", qq, qq)[..., np.newaxis]
+            # Every squared norm well inside the float range means no zero row and no NaN or
+            # inf (either makes its row's square NaN or inf): one pass checks and normalises.
+            # Anything else takes the full checks below, for their error or the careful norm.
+            if np.all((sq > 1e-280) & (sq < 1e280)):
+                fast: FloatArray = qq / np.sqrt(sq)
+                return fast
     qq = _check_last_dim(q, 4, "quaternion", "(..., 4)")
     if not unit:
         return qq
@@ -282,7 +294,11 @@ def quat_log(q: npt.ArrayLike) -> FloatArray:
         ``quat_exp(quat_log(q)) == q``. The sign of ``q`` is kept, so ``w < 0`` gives
         ``θ/2 > π/2``. For ``q = [-1, 0, 0, 0]`` the axis is undefined and x is chosen.
     """
-    qq = check_quaternion(q)
+    return _log_unit(check_quaternion(q))[0]
+
+
+def _log_unit(qq: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """:func:`quat_log` of checked unit quaternions, and ``|xyz|`` (zero only at ``±1``)."""
     w = qq[..., 0]
     xyz = qq[..., 1:]
     s = _norm3(xyz)
@@ -290,14 +306,23 @@ def quat_log(q: npt.ArrayLike) -> FloatArray:
     # For unit q, s = sin(half); away from zero the measured s is the better denominator, and
     # s == 0 there only at the single point -1, handled below.
     ratio = np.where(
-        half < _TAYLOR_THRESHOLD, _x_over_sin_taylor(half), half / np.where(s > 0.0, s, 1.0)
+        half < _TAYLOR_THRESHOLD,
+        _x_over_sin_taylor(half),
+        half / np.where(s > _TINY_SIN, s, 1.0),
     )
     v: FloatArray = xyz * ratio[..., np.newaxis]
+    near_minus_one = (s > 0.0) & (s <= _TINY_SIN) & (half >= _TAYLOR_THRESHOLD)
+    if near_minus_one.any():
+        # Within a subnormal of -1 half/s overflows: take the axis from x, y, z scaled up first.
+        a = xyz[near_minus_one]
+        a = a / np.max(np.abs(a), axis=-1, keepdims=True)
+        a /= np.linalg.norm(a, axis=-1, keepdims=True)
+        v[near_minus_one] = a * half[near_minus_one][:, np.newaxis]
     minus_one = (s == 0.0) & (w < 0.0)
     if minus_one.any():
         # exp(π·axis) = -1 for every unit axis; any fixed choice keeps exp(log q) == q.
         v[minus_one] = [np.pi, 0.0, 0.0]
-    return v
+    return v, s
 
 
 def quat_from_rotvec(r: npt.ArrayLike) -> FloatArray:
@@ -329,7 +354,7 @@ def rotvec_from_quat(q: npt.ArrayLike, canonical: bool = True) -> FloatArray:
     canonical : bool
         Flip ``q`` to ``w ≥ 0`` first so that ``θ ∈ [0, π]``, the UR pendant's convention.
         With ``False`` the sign of ``q`` is kept and ``θ ∈ [0, 2π)`` (up to rounding right
-        next to ``-1``, where θ may round to 2π): a hemisphere-continuous
+        next to ``-1``, where θ may round to 2π or an ulp past it): a hemisphere-continuous
         quaternion sequence (see :func:`quat_hemisphere_continuous`) then gives a continuous
         rotation vector through θ = π, where the canonical form jumps from ``π·n`` to ``-π·n``.
 
@@ -341,9 +366,10 @@ def rotvec_from_quat(q: npt.ArrayLike, canonical: bool = True) -> FloatArray:
     qq = check_quaternion(q)
     if canonical:
         qq = np.where(qq[..., :1] < 0.0, -qq, qq)
-    r: FloatArray = 2.0 * quat_log(qq)
-    # θ = 2π lies outside [0, 2π); the rotation is the identity.
-    r[np.all(qq[..., 1:] == 0.0, axis=-1)] = 0.0
+    v, s = _log_unit(qq)
+    r: FloatArray = 2.0 * v
+    # θ = 2π lies outside [0, 2π); the rotation is the identity (x, y, z all zero: s == 0).
+    r[s == 0.0] = 0.0
     return r
 
 

@@ -265,8 +265,9 @@ def test_rotvec_from_quat_matches_scipy(q: np.ndarray) -> None:
 def test_rotvec_from_quat_non_canonical_keeps_the_sign(q: np.ndarray) -> None:
     r = rotvec_from_quat(q, canonical=False)
     theta = np.linalg.norm(r)
-    # 2π itself only where q is within rounding of -1.
-    assert 0.0 <= theta < 2.0 * np.pi or (theta == 2.0 * np.pi and q[0] == -1.0)
+    # 2π (or an ulp past it) only where q is within rounding of -1: there x, y, z are tiny
+    # and θ = 2|xyz|·(θ/2)/|xyz| rounds either way.
+    assert 0.0 <= theta < 2.0 * np.pi or (theta <= 2.0 * np.pi * (1 + 2 * EPS) and q[0] == -1.0)
     r_canonical = rotvec_from_quat(q)
     if np.all(q[1:] == 0.0):
         # ±1: θ = 0, or θ = 2π which lies outside [0, 2π); both are the identity.
@@ -901,3 +902,39 @@ def test_ur_pose_batches_and_broadcasting() -> None:
     assert ur_pose_mm_from_pq(p, q[0, 0]).shape == (2, 5, 6)
     with pytest.raises(ValueError, match=r"broadcast.*\(2, 5, 3\).*\(3, 4\)"):
         ur_pose_mm_from_pq(p, q[0, :3])
+
+
+@pytest.mark.parametrize("tiny", [5e-324, 1e-310, 1e-301])
+def test_log_next_to_minus_one_with_subnormal_xyz_is_finite(tiny: float) -> None:
+    """θ/2 / |x, y, z| overflows there; the axis must come out unit and θ/2 = π."""
+    q = np.array([-1.0, tiny, tiny, 0.0])
+    with np.errstate(over="raise", divide="raise", invalid="raise"):
+        v = quat_log(q)
+        r = rotvec_from_quat(q, canonical=False)
+    assert np.isfinite(v).all() and np.isfinite(r).all()
+    assert abs(np.linalg.norm(v) - np.pi) <= 4 * EPS
+    assert abs(np.linalg.norm(r) - 2.0 * np.pi) <= 8 * EPS
+    assert_allclose(quat_exp(v), q, atol=1e-15)
+
+
+def test_check_quaternion_one_pass_and_careful_paths_agree() -> None:
+    """Rows in range take one pass; one row out of range sends all through the careful norm:
+    each row comes out the same either way."""
+    rng = np.random.default_rng(7)
+    q = rng.normal(size=(50, 4))
+    expected = q / np.linalg.norm(q, axis=1, keepdims=True)
+    assert_array_equal(check_quaternion(q), check_quaternion(q.tolist()))
+    assert_allclose(check_quaternion(q), expected, rtol=2 * EPS)
+    mixed = np.vstack([q, [[1e200, 0.0, 0.0, 1e200]], [[0.0, 1e-200, 0.0, 0.0]]])
+    out = check_quaternion(mixed)
+    assert_allclose(out[:50], expected, rtol=4 * EPS)
+    assert_allclose(out[50:], [[0.5**0.5, 0, 0, 0.5**0.5], [0, 1, 0, 0]], rtol=4 * EPS)
+    for bad in (np.nan, np.inf):
+        broken = q.copy()
+        broken[13, 2] = bad
+        with pytest.raises(ValueError, match=r"finite.*index \(13, 2\)"):
+            check_quaternion(broken)
+    zero = q.copy()
+    zero[21] = 0.0
+    with pytest.raises(ValueError, match=r"non-zero norm.*index \(21,\)"):
+        check_quaternion(zero)
