@@ -37,7 +37,7 @@ from sqlalchemy import event, inspect
 from sqlalchemy.orm import ORMExecuteState, Session, make_transient_to_detached, object_session
 
 from app.models import ApiToken, User, WebSession, utcnow
-from app.security import TOUCH_ONLY, touch_due
+from app.security import TOUCH_ONLY, token_scopes, touch_due
 
 #: How long an entry may be used without asking the database again, in seconds.
 TTL_S = 5.0
@@ -112,7 +112,7 @@ def from_token(user: User, row: ApiToken, generation_before: int) -> Credential:
         ApiToken,
         row.id,
         detached_copy(user),
-        frozenset(row.scopes.split()),
+        token_scopes(row),
         None,
         row.expires_at,
         row.last_used_at,

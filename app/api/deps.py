@@ -156,6 +156,22 @@ def _read_web_session(session: Session, sid: str) -> Credential | None:
     return None if found is None else credential_cache.from_web_session(*found, before)
 
 
+async def _cached(
+    cache: CredentialCache,
+    key: tuple[str, str],
+    read: Callable[[Session, str], Credential | None],
+    session: Session,
+    secret: str,
+) -> Credential | None:
+    """The cached credential under ``key``, else ``read`` in a threadpool step (and kept)."""
+    found = cache.get(key)
+    if found is None:
+        found = await run_in_threadpool(read, session, secret)
+        if found is not None:
+            cache.put(key, found)
+    return found
+
+
 async def current_user(request: Request, session: SessionDep) -> User:
     """The authenticated user (bearer token first, then the session cookie), else 401.
 
@@ -170,27 +186,19 @@ async def current_user(request: Request, session: SessionDep) -> User:
         token = token.strip()
         if scheme.lower() != "bearer" or not token:
             raise _unauthorized("Authorization must be 'Bearer <token>'")
-        key = ("token", hash_token(token))
-        found = cache.get(key)
+        found = await _cached(cache, ("token", hash_token(token)), _read_token, session, token)
         if found is None:
-            found = await run_in_threadpool(_read_token, session, token)
-            if found is None:
-                raise _unauthorized("invalid, expired or revoked API token")
-            cache.put(key, found)
+            raise _unauthorized("invalid, expired or revoked API token")
         request.state.auth = "token"
         request.state.token_scopes = found.scopes
     else:
         sid = request.session.get(SESSION_ID)
         if not isinstance(sid, str) or not sid:
             raise _unauthorized("not authenticated")
-        key = ("session", hash_token(sid))
-        found = cache.get(key)
+        found = await _cached(cache, ("session", hash_token(sid)), _read_web_session, session, sid)
         if found is None:
-            found = await run_in_threadpool(_read_web_session, session, sid)
-            if found is None:
-                request.session.clear()
-                raise _unauthorized("session expired or revoked: log in again")
-            cache.put(key, found)
+            request.session.clear()
+            raise _unauthorized("session expired or revoked: log in again")
         if request.method not in SAFE_METHODS:
             sent = request.headers.get(CSRF_HEADER, "")
             if not hmac.compare_digest((found.csrf_token or "").encode(), sent.encode()):
