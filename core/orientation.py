@@ -44,6 +44,9 @@ from core.poses import (
 
 FloatArray = npt.NDArray[np.float64]
 
+#: Below this 4-D angle (rad) slerp's weights are lerp's (see :func:`_slerp_by_angle`).
+_LERP_BELOW = 1e-6
+
 
 def _relative_log(q0: FloatArray, q1: FloatArray) -> FloatArray:
     """``log(q0⁻¹ q1)``, shape (..., 3), for unit quaternions."""
@@ -95,9 +98,11 @@ class SquadSpline:
         return cls(s, qq, a, b)
 
     @cached_property
-    def _span_angles(self) -> tuple[FloatArray, FloatArray]:
-        """4-D angles of each span's outer (q_i, q_i+1) and inner (a_i, b_i) pair."""
-        return _angle4(self.q[:-1], self.q[1:]), _angle4(self.a, self.b)
+    def _span_angles(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """4-D angles of each span's outer (q_i, q_i+1) and inner (a_i, b_i) pair, and the
+        slerp factor ``1/sin θ`` of each (:func:`_inv_sin`), once per span not per sample."""
+        theta_q, theta_ab = _angle4(self.q[:-1], self.q[1:]), _angle4(self.a, self.b)
+        return theta_q, theta_ab, _inv_sin(theta_q), _inv_sin(theta_ab)
 
     def span_index(self, s_m: FloatArray) -> tuple[npt.NDArray[np.intp], FloatArray]:
         """Span of each arc length and the local parameter τ ∈ [0, 1] in it."""
@@ -114,11 +119,11 @@ class SquadSpline:
         """
         ss = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
         i, tau = self.span_index(ss)
-        theta_q, theta_ab = self._span_angles
+        theta_q, theta_ab, inv_q, inv_ab = self._span_angles
         # Work on (4, m) arrays: numpy is several times faster on long rows than on (m, 4).
         q_t, a_t, b_t = self._columns
-        outer = _slerp_by_angle(q_t[:, i], q_t[:, i + 1], theta_q[i], tau)
-        inner = _slerp_by_angle(a_t[:, i], b_t[:, i], theta_ab[i], tau)
+        outer = _slerp_by_angle(q_t[:, i], q_t[:, i + 1], theta_q[i], tau, inv_q[i])
+        inner = _slerp_by_angle(a_t[:, i], b_t[:, i], theta_ab[i], tau, inv_ab[i])
         out = _slerp_by_angle(outer, inner, _angle4(outer, inner, 0), 2.0 * tau * (1.0 - tau))
         return np.ascontiguousarray(out.T)
 
@@ -155,17 +160,32 @@ def _angle4(q0: FloatArray, q1: FloatArray, axis: int = -1) -> FloatArray:
     )
 
 
-def _slerp_by_angle(q0: FloatArray, q1: FloatArray, theta: FloatArray, t: FloatArray) -> FloatArray:
+def _inv_sin(theta: FloatArray) -> FloatArray:
+    """``1/sin θ`` for :func:`_slerp_by_angle` (1 where θ < 1e-6, where it is not used)."""
+    return np.asarray(1.0 / np.sin(np.where(theta < _LERP_BELOW, 1.0, theta)), dtype=np.float64)
+
+
+def _slerp_by_angle(
+    q0: FloatArray,
+    q1: FloatArray,
+    theta: FloatArray,
+    t: FloatArray,
+    inv_sin: FloatArray | None = None,
+) -> FloatArray:
     """Slerp of quaternion columns (4, m) with the 4-D angle θ (m,) given.
 
     ``sin((1-t)θ)/sin θ · q0 + sin(tθ)/sin θ · q1``. Below θ = 1e-6 the weights are those of
     lerp, 1-t and t, which agree with slerp's to O(θ²) ~ 1e-12. SQUAD's pairs are neighbours on
     a hemisphere-continuous sequence, so θ stays well below π and sin θ away from zero.
+    ``inv_sin`` is :func:`_inv_sin` of θ when the caller has it already.
     """
-    small = theta < 1e-6
-    inv = 1.0 / np.sin(np.where(small, 1.0, theta))
-    w0 = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) * inv)
-    w1 = np.where(small, t, np.sin(t * theta) * inv)
+    inv = _inv_sin(theta) if inv_sin is None else inv_sin
+    w0 = np.sin((1.0 - t) * theta) * inv
+    w1 = np.sin(t * theta) * inv
+    small = theta < _LERP_BELOW
+    if small.any():
+        w0 = np.where(small, 1.0 - t, w0)
+        w1 = np.where(small, t, w1)
     return np.asarray(w0 * q0 + w1 * q1, dtype=np.float64)
 
 

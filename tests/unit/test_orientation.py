@@ -127,3 +127,21 @@ def test_bad_knots_are_refused() -> None:
         ori.SquadSpline.fit([0.0, 1.0, 1.0], q)
     with pytest.raises(ValueError, match="n ≥ 2"):
         ori.SquadSpline.fit([0.0], q[:1])
+
+
+@pytest.mark.parametrize("step_rad", [0.0, 1e-9, 1e-7, 1e-5])
+def test_spans_below_the_lerp_angle_stay_unit_and_smooth(step_rad: float) -> None:
+    """A held orientation (θ = 0) or a tiny turn takes lerp's weights in some slerps and
+    slerp's in others: the result still passes the knots, stays unit and has no jump."""
+    q0 = poses.quat_from_rotvec([0.3, -0.2, 2.9])
+    turn = poses.quat_from_rotvec([step_rad, 0.0, 0.0])
+    q = np.array([q0, q0, poses.quat_multiply(q0, turn), q0])
+    s = np.array([0.0, 0.1, 0.25, 0.4])
+    sp = ori.SquadSpline.fit(s, q)
+    dense = np.linspace(0.0, 0.4, 4001)
+    got = sp.evaluate(dense)
+    assert np.isfinite(got).all()
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->i", sp.evaluate(s), q)), 1.0, atol=1e-12)
+    jumps = poses.quat_angle_between(got[:-1], got[1:])
+    assert jumps.max() <= max(4 * step_rad * (dense[1] - dense[0]) / 0.1, 1e-7)
