@@ -127,12 +127,10 @@ def check_quaternion(q: npt.ArrayLike, unit: bool = True) -> FloatArray:
     if unit:
         qq = np.asarray(q, dtype=np.float64)
         if qq.ndim >= 1 and qq.shape[-1] == 4:
-            sq = np.einsum("...i,...i->...", qq, qq)[..., np.newaxis]
-            # Every squared norm well inside the float range means no zero row and no NaN or
-            # inf (either makes its row's square NaN or inf): one pass checks and normalises.
-            # Anything else takes the full checks below, for their error or the careful norm.
-            if np.all((sq > 1e-280) & (sq < 1e280)):
-                fast: FloatArray = qq / np.sqrt(sq)
+            # One pass checks and normalises the common case; anything else takes the full
+            # checks below, for their error or the careful norm.
+            fast = _unit_rows_in_range(qq)
+            if fast is not None:
                 return fast
     qq = _check_last_dim(q, 4, "quaternion", "(..., 4)")
     if not unit:
@@ -150,12 +148,22 @@ def _first_zero_row(a: FloatArray) -> tuple[int, ...] | None:
     return _first(zero) if zero.any() else None
 
 
+def _unit_rows_in_range(a: FloatArray) -> FloatArray | None:
+    """Each row divided by its norm, in one pass, when every squared norm is well inside the
+    float range; else None. In range means no row is zero and no value is NaN or inf (either
+    makes its row's square NaN or inf), so this also checks what it normalises."""
+    sq = np.einsum("...i,...i->...", a, a)[..., np.newaxis]
+    if np.all((sq > 1e-280) & (sq < 1e280)):
+        out: FloatArray = a / np.sqrt(sq)
+        return out
+    return None
+
+
 def _normalise_rows(a: FloatArray) -> FloatArray:
     """Divide each non-zero row by its norm."""
-    sq = np.einsum("...i,...i->...", a, a)[..., np.newaxis]
     # The common case, norms comfortably inside the float range, costs one pass.
-    if np.all((sq > 1e-280) & (sq < 1e280)):
-        fast: FloatArray = a / np.sqrt(sq)
+    fast = _unit_rows_in_range(a)
+    if fast is not None:
         return fast
     # Dividing by the largest component first keeps the squares in range: without it a row of
     # 1e200 would have norm inf and normalise to zero, and a row of 1e-200 norm 0.
