@@ -29,6 +29,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
@@ -107,30 +108,34 @@ def detached_copy(user: User) -> User:
     return copy
 
 
-def from_token(user: User, row: ApiToken, generation_before: int) -> Credential:
+def read_credential(
+    authenticate: Callable[[Session, str], tuple[User, ApiToken] | tuple[User, WebSession] | None],
+    session: Session,
+    secret: str,
+) -> Credential | None:
+    """``authenticate(session, secret)`` as a :class:`Credential` (None: refused).
+
+    The generation is taken *before* the read: a change committed while it runs makes the
+    entry stale at once (:meth:`CredentialCache.put` drops it, :meth:`~Credential.usable` too).
+    """
+    before = _generation
+    found = authenticate(session, secret)
+    if found is None:
+        return None
+    user, row = found
+    if isinstance(row, ApiToken):
+        scopes, csrf, last = token_scopes(row), None, row.last_used_at
+    else:
+        scopes, csrf, last = frozenset(), row.csrf_token, row.last_seen_at
     return Credential(
-        ApiToken,
+        type(row),
         row.id,
         detached_copy(user),
-        token_scopes(row),
-        None,
+        scopes,
+        csrf,
         row.expires_at,
-        row.last_used_at,
-        generation_before,
-        time.monotonic() + TTL_S,
-    )
-
-
-def from_web_session(user: User, row: WebSession, generation_before: int) -> Credential:
-    return Credential(
-        WebSession,
-        row.id,
-        detached_copy(user),
-        frozenset(),
-        row.csrf_token,
-        row.expires_at,
-        row.last_seen_at,
-        generation_before,
+        last,
+        before,
         time.monotonic() + TTL_S,
     )
 

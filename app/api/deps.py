@@ -29,8 +29,7 @@ from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
 
-from app.api import credential_cache
-from app.api.credential_cache import Credential, CredentialCache
+from app.api.credential_cache import Credential, CredentialCache, read_credential
 from app.db import WRITE_OPTION, SessionLocal
 from app.models import ROLES, User
 from app.scopes import route_scope
@@ -144,29 +143,18 @@ def _unauthorized(detail: str) -> HTTPException:
     return HTTPException(401, detail, headers=_BEARER)
 
 
-def _read_token(session: Session, token: str) -> Credential | None:
-    before = credential_cache.generation()
-    found = authenticate_token(session, token)
-    return None if found is None else credential_cache.from_token(*found, before)
-
-
-def _read_web_session(session: Session, sid: str) -> Credential | None:
-    before = credential_cache.generation()
-    found = authenticate_web_session(session, sid)
-    return None if found is None else credential_cache.from_web_session(*found, before)
-
-
 async def _cached(
     cache: CredentialCache,
     key: tuple[str, str],
-    read: Callable[[Session, str], Credential | None],
+    authenticate: Callable[[Session, str], Any],
     session: Session,
     secret: str,
 ) -> Credential | None:
-    """The cached credential under ``key``, else ``read`` in a threadpool step (and kept)."""
+    """The cached credential under ``key``, else ``authenticate`` in a threadpool step (and
+    kept)."""
     found = cache.get(key)
     if found is None:
-        found = await run_in_threadpool(read, session, secret)
+        found = await run_in_threadpool(read_credential, authenticate, session, secret)
         if found is not None:
             cache.put(key, found)
     return found
@@ -186,7 +174,9 @@ async def current_user(request: Request, session: SessionDep) -> User:
         token = token.strip()
         if scheme.lower() != "bearer" or not token:
             raise _unauthorized("Authorization must be 'Bearer <token>'")
-        found = await _cached(cache, ("token", hash_token(token)), _read_token, session, token)
+        found = await _cached(
+            cache, ("token", hash_token(token)), authenticate_token, session, token
+        )
         if found is None:
             raise _unauthorized("invalid, expired or revoked API token")
         request.state.auth = "token"
@@ -195,7 +185,9 @@ async def current_user(request: Request, session: SessionDep) -> User:
         sid = request.session.get(SESSION_ID)
         if not isinstance(sid, str) or not sid:
             raise _unauthorized("not authenticated")
-        found = await _cached(cache, ("session", hash_token(sid)), _read_web_session, session, sid)
+        found = await _cached(
+            cache, ("session", hash_token(sid)), authenticate_web_session, session, sid
+        )
         if found is None:
             request.session.clear()
             raise _unauthorized("session expired or revoked: log in again")

@@ -75,7 +75,7 @@ def test_a_new_credential_takes_a_step_of_its_own_then_none(
     r = client.get(PATHS, headers=h["engineer"])
     assert r.status_code == 200
     # the token's read, the endpoint; then the cached credential and the endpoint alone
-    assert steps == ["_read_token", "endpoint", "endpoint"]
+    assert steps == ["read_credential", "endpoint", "endpoint"]
 
 
 def test_a_read_takes_one_step(
