@@ -96,12 +96,20 @@ def test_a_window_with_time_for_one_cycle_still_averages_its_reading(
 
 
 def test_check_cell_never_moves_the_arm() -> None:
+    # No sensor noise: the 0.1 s window is wall-clock, and a loaded machine leaves it a few
+    # cycles whose mean of 0.5 N noise can miss by more than 0.3 N; the weight and its
+    # compensation are what this checks.
     spec = load_cell_config(
-        text=load_text("sim").replace(
+        text=load_text("sim")
+        .replace(
             "initial_pose_mm_rad = [400.0, -100.0, 300.0, 0.0, 3.141592653589793, 0.0]",
             "initial_pose_mm_rad = [400.0, -100.0, 300.0, 0.0, 3.0, 0.0]",
         )
+        .replace("noise_n = 0.5 ", "noise_n = 0.0 ")
+        .replace("torque_noise_nm = 0.005 ", "torque_noise_nm = 0.0 ")
     )
+    assert spec.sensor.sim is not None
+    assert spec.sensor.sim.noise_n == 0.0 and spec.sensor.sim.torque_noise_nm == 0.0
     cell, sensor = build_devices(spec, realtime=False)
     assert isinstance(cell, SimCell)
     report = check_cell_command.run_check(spec, 0.1, devices=(cell, sensor))
