@@ -21,7 +21,9 @@ What it does:
   (``GET /api/v1/paths/{id}``, 100 waypoints), ``write`` (``POST
   /api/v1/paths/{id}/waypoints``), ``plan`` (``POST /api/v1/paths/{id}/plan`` with
   bench_plan.py's "Table 1, 500 Hz, 30 s" case: duration 30 s, ramps 2 s, 500 Hz, fit
-  ``interpolate``, timing ``accurate``: 15,001 samples). Before the next scenario it waits
+  ``interpolate``, timing ``accurate``: 15,001 samples; the endpoint returns the plan's
+  summary, :func:`core.planner.plan_summary`, which samples speed and angular speed but no
+  poses). Before the next scenario it waits
   until the server answers ``/readyz`` promptly again, and says so if that took long.
 
 Load model. The default is *open* (paced): every client owns one keep-alive connection and sends

@@ -24,6 +24,10 @@ Timing: ``time.perf_counter``, one warm-up, then the two sides alternate for ``-
 each (GC off while timing); median and min are reported. The ratio is
 ``reference median / polishcell median``: above 1 polishcell is faster.
 
+A third table times :func:`core.planner.plan_summary` (what ``POST /paths/{id}/plan``
+returns: every number and warning of the trajectory, without its poses) beside
+``plan_trajectory`` on each case's accurate row, alternating the two the same way.
+
 Accuracy (computed once, outside the timing): the cruise-phase speed error, i.e. the
 finite-difference speed ``|Δp|/Δt`` of the sampled positions for ``t1 < t < t2`` against the
 planned ``v_max``, as max |error| and RMS in percent, for polishcell with both timing laws
@@ -60,6 +64,8 @@ from core.planner import (  # noqa: E402
     PlannerInput,
     PlannerOptions,
     Trajectory,
+    TrajectorySummary,
+    plan_summary,
     plan_trajectory,
     time_grid,
 )
@@ -147,8 +153,19 @@ class Motion:
 
 def polishcell_plan(poses_mm: FloatArray, motion: Motion, options: PlannerOptions) -> Trajectory:
     """polishcell from UR poses to samples."""
+    return plan_trajectory(planner_input(poses_mm, motion, options))
+
+
+def polishcell_summary(
+    poses_mm: FloatArray, motion: Motion, options: PlannerOptions
+) -> TrajectorySummary:
+    """polishcell's summary of the same plan, without its poses (what the API's plan returns)."""
+    return plan_summary(planner_input(poses_mm, motion, options))
+
+
+def planner_input(poses_mm: FloatArray, motion: Motion, options: PlannerOptions) -> PlannerInput:
     p, q = pq_from_ur_pose_mm(poses_mm)
-    inp = PlannerInput(
+    return PlannerInput(
         p_base_m=p,
         q_base_tcp=q,
         v_max_m_per_s=motion.v_max_m_per_s,
@@ -158,7 +175,6 @@ def polishcell_plan(poses_mm: FloatArray, motion: Motion, options: PlannerOption
         rate_hz=motion.rate_hz,
         options=options,
     )
-    return plan_trajectory(inp)
 
 
 @dataclass(frozen=True)
@@ -409,6 +425,7 @@ def main(argv: list[str] | None = None) -> None:
     perf_rows: list[str] = []
     acc_rows: list[str] = []
     summary: list[str] = []
+    summary_rows: list[str] = []
     all_not_slower = True
     for case in cases():
         ref_fn = partial(reference_plan, case.poses_mm, case.motion, case.smoothing_m2)
@@ -449,6 +466,14 @@ def main(argv: list[str] | None = None) -> None:
                 f"| {ratio:.2f} | {ratio_min:.2f} | {goal_text} "
                 f"| {('PASS' if not_slower else 'FAIL') if like_for_like else 'n/a (info)'} |"
             )
+            if like_for_like:
+                sum_fn = partial(polishcell_summary, case.poses_mm, case.motion, opts)
+                s_timing, f_timing = time_pair(sum_fn, pc_fn, args.repeats)
+                summary_rows.append(
+                    f"| {case.name} | {ms(s_timing.median_s)} ({ms(s_timing.min_s)}) "
+                    f"| {ms(f_timing.median_s)} ({ms(f_timing.min_s)}) "
+                    f"| {f_timing.median_s / s_timing.median_s:.2f} |"
+                )
             err = cruise_speed_error(traj.t_s, traj.p_base_m, traj.profile)
             codes = sorted({w.code for w in traj.warnings})
             acc_rows.append(
@@ -480,6 +505,16 @@ def main(argv: list[str] | None = None) -> None:
         + " (the composite row uses the Table 1 reference). Ratio > 1: polishcell is faster. "
         "Each row's reference is re-timed alongside it. The reference inverts a dense "
         "arc-length table like the accurate law; quintic rows are for information.",
+        "",
+        "## The summary without poses (`plan_summary`, what `POST /paths/{id}/plan` returns)",
+        "",
+        "| Case (timing accurate) | plan_summary median (min) ms "
+        "| plan_trajectory median (min) ms | ratio (median) |",
+        "|---|---|---|---|",
+        *summary_rows,
+        "",
+        "The same numbers and warnings (tests/unit/test_planner.py checks them equal); the "
+        "summary leaves out the positions, orientations, rotation vectors and tool axes.",
         "",
         "## Cruise-phase speed error (finite-difference |Δp|/Δt vs planned v_max, t1 < t < t2)",
         "",

@@ -16,6 +16,7 @@ Everything here is SI: metres, seconds, radians; quaternions wxyz in the robot b
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Literal
@@ -45,7 +46,7 @@ from core.poses import (
     rotvec_from_quat,
     tool_axis_from_quat,
 )
-from core.profile import HexicProfile, ProfileInput, positive_number_error
+from core.profile import HexicProfile, ProfileInput, ProfileSample, positive_number_error
 from core.timing import QuinticTiming, TimingLaw, TimingMethod, build_timing
 
 FloatArray = npt.NDArray[np.float64]
@@ -289,15 +290,21 @@ class PlannedPath:
         quintic law lands elsewhere, and pose, orientation and angular speed must follow the
         position, not the request.
         """
+        u, s_geom, ratio = self.locate(s_m)
+        p = self.fit.curve.evaluate(u)
+        return u, p, self.orientation.evaluate(s_geom), s_geom, ratio
+
+    def locate(self, s_m: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Where requested arc lengths ``s_m`` (m,) land: ``u, s_geom, ds_geom_ds``, as in
+        :meth:`sample_with_arc`, without evaluating a pose."""
         s = np.atleast_1d(np.asarray(s_m, dtype=np.float64))
         u = self.timing.u_from_s(s)
-        p = self.fit.curve.evaluate(u)
         if isinstance(self.timing, QuinticTiming):
             s_geom = self.table.s_from_u(u)
             ratio = self.fit.curve.speed(u) * self.timing.du_ds(s)
         else:
             s_geom, ratio = s, np.ones_like(s)
-        return u, p, self.orientation.evaluate(s_geom), s_geom, ratio
+        return u, s_geom, ratio
 
 
 def _distance_to_polyline(
@@ -551,12 +558,9 @@ def time_grid(duration_s: float, rate_hz: float) -> FloatArray:
 
 def sample_trajectory(path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLike) -> Trajectory:
     """Sample a planned path moving with ``profile`` at times ``t_s`` (shape (m,), any grid)."""
-    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
-    if t.ndim != 1 or not np.isfinite(t).all():
-        raise ValueError(f"t_s must be a finite 1-d array, got shape {t.shape}")
-    prof = profile.evaluate(t)
-    u, p, q, s_geom, ratio = path.sample_with_arc(prof.s_m)
-    omega = path.angular_rate(s_geom) * np.abs(ratio * prof.v_m_per_s)
+    t, prof, u, s_geom, omega = _motion(path, profile, t_s)
+    p = path.fit.curve.evaluate(u)
+    q = path.orientation.evaluate(s_geom)
     traj = Trajectory(
         t_s=t,
         p_base_m=p,
@@ -567,30 +571,120 @@ def sample_trajectory(path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLi
         a_m_per_s2=prof.a_m_per_s2,
         u=u,
         tool_axis_base=tool_axis_from_quat(q),
-        omega_rad_per_s=np.asarray(omega, dtype=np.float64),
+        omega_rad_per_s=omega,
         path=path,
         profile=profile,
         warnings=path.warnings,
     )
     # Nothing non-finite may leave the planner: its samples become robot commands.
-    for name in ("p_base_m", "q_base_tcp", "rotvec_base_tcp", "s_m", "v_m_per_s", "u"):
-        if not np.isfinite(getattr(traj, name)).all():
+    _check_finite(
+        (name, getattr(traj, name))
+        for name in ("p_base_m", "q_base_tcp", "rotvec_base_tcp", "s_m", "v_m_per_s", "u")
+    )
+    return replace(traj, warnings=path.warnings + tuple(_motion_warnings(path, t, omega)))
+
+
+@dataclass(frozen=True)
+class TrajectorySummary:
+    """What a :class:`Trajectory` reports about itself, without its poses.
+
+    Attributes
+    ----------
+    path, profile : the planned geometry and speed profile
+    n_samples : int, samples on the time grid
+    peak_speed_m_per_s : float, largest planned path speed over the samples (0 if none)
+    peak_angular_speed_rad_per_s : float, largest tool angular speed over the samples
+    warnings : tuple of PlanWarning, the same as the trajectory's
+    """
+
+    path: PlannedPath
+    profile: HexicProfile
+    n_samples: int
+    peak_speed_m_per_s: float
+    peak_angular_speed_rad_per_s: float
+    warnings: tuple[PlanWarning, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return self.profile.duration_s
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m
+
+    @property
+    def fit_max_deviation_m(self) -> float:
+        return self.path.fit.max_deviation
+
+
+def summarize_trajectory(
+    path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLike
+) -> TrajectorySummary:
+    """:func:`sample_trajectory`'s numbers and warnings, without evaluating a pose.
+
+    For a plan that is reported, not run (the API's plan summary, a recipe's check, a job's
+    draft): the positions, orientations and rotation vectors of every sample are half of a
+    plan's time and none of its summary. Speed, angular speed and warnings are computed on the
+    same samples as :func:`sample_trajectory` does, so they are equal to its, bit for bit.
+    What it cannot check is that every pose is finite; it checks the curve at the taught
+    points, its length and the orientation spline's quaternions instead, and a run samples
+    the poses, with the full check, before it moves.
+    """
+    t, prof, u, _, omega = _motion(path, profile, t_s)
+    _check_finite(
+        (
+            ("p_base_m", path.fit.curve.evaluate(path.fit.u_data)),
+            ("p_base_m", np.asarray(path.length_m)),
+            ("q_base_tcp", path.orientation.q),
+            ("q_base_tcp", path.orientation.a),
+            ("q_base_tcp", path.orientation.b),
+            ("s_m", prof.s_m),
+            ("v_m_per_s", prof.v_m_per_s),
+            ("u", u),
+        )
+    )
+    n = int(t.shape[0])
+    return TrajectorySummary(
+        path=path,
+        profile=profile,
+        n_samples=n,
+        peak_speed_m_per_s=float(np.max(prof.v_m_per_s)) if n else 0.0,
+        peak_angular_speed_rad_per_s=float(np.max(omega)) if n else 0.0,
+        warnings=path.warnings + tuple(_motion_warnings(path, t, omega)),
+    )
+
+
+def _motion(
+    path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLike
+) -> tuple[FloatArray, ProfileSample, FloatArray, FloatArray, FloatArray]:
+    """Times, the profile there, and where the samples land: ``t, prof, u, s_geom, omega``."""
+    t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise ValueError(f"t_s must be a finite 1-d array, got shape {t.shape}")
+    prof = profile.evaluate(t)
+    u, s_geom, ratio = path.locate(prof.s_m)
+    omega = path.angular_rate(s_geom) * np.abs(ratio * prof.v_m_per_s)
+    return t, prof, u, s_geom, np.asarray(omega, dtype=np.float64)
+
+
+def _check_finite(named: Iterable[tuple[str, FloatArray]]) -> None:
+    for name, values in named:
+        if not np.isfinite(values).all():
             raise PlanningError([f"{name}: the planner produced a non-finite sample"])
-    return replace(traj, warnings=path.warnings + tuple(_motion_warnings(traj)))
 
 
-def _motion_warnings(traj: Trajectory) -> list[PlanWarning]:
-    limit = traj.path.options.angular_speed_warn_rad_per_s
-    if traj.n_samples == 0:
+def _motion_warnings(path: PlannedPath, t_s: FloatArray, omega: FloatArray) -> list[PlanWarning]:
+    limit = path.options.angular_speed_warn_rad_per_s
+    if omega.shape[0] == 0:
         return []
-    k = int(np.argmax(traj.omega_rad_per_s))
-    peak = float(traj.omega_rad_per_s[k])
+    k = int(np.argmax(omega))
+    peak = float(omega[k])
     if peak <= limit:
         return []
     return [
         PlanWarning(
             "angular_speed",
-            f"peak tool angular speed {peak:.2f} rad/s at t = {traj.t_s[k]:.2f} s exceeds "
+            f"peak tool angular speed {peak:.2f} rad/s at t = {t_s[k]:.2f} s exceeds "
             f"{limit:.2f} rad/s: slow down or smooth the taught orientations",
             peak,
         )
@@ -605,6 +699,23 @@ def plan_trajectory(inp: PlannerInput, t_s: npt.ArrayLike | None = None) -> Traj
     PlanningError
         Invalid input or an infeasible profile; ``errors`` names each field and reason.
     """
+    return sample_trajectory(*_plan_for_grid(inp, t_s))
+
+
+def plan_summary(inp: PlannerInput, t_s: npt.ArrayLike | None = None) -> TrajectorySummary:
+    """:func:`plan_trajectory`'s summary (:func:`summarize_trajectory`), without its poses.
+
+    Raises
+    ------
+    PlanningError
+        As :func:`plan_trajectory` does for the same input.
+    """
+    return summarize_trajectory(*_plan_for_grid(inp, t_s))
+
+
+def _plan_for_grid(
+    inp: PlannerInput, t_s: npt.ArrayLike | None
+) -> tuple[PlannedPath, HexicProfile, npt.ArrayLike]:
     errors = inp.validate()
     if errors:
         raise PlanningError(errors)
@@ -631,4 +742,4 @@ def plan_trajectory(inp: PlannerInput, t_s: npt.ArrayLike | None = None) -> Traj
                 ]
             )
         t_s = time_grid(profile.duration_s, inp.rate_hz)
-    return sample_trajectory(path, profile, t_s)
+    return path, profile, t_s

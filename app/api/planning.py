@@ -3,6 +3,9 @@
 Reading roles may plan (nothing is stored, nothing audited). The endpoints are synchronous:
 FastAPI runs them in its threadpool, so the CPU work does not block the event loop. A path the
 planner refuses is a 422 problem naming the field (``v_max_mm_per_s``, ``waypoints``, …).
+The plan itself is a summary (:func:`core.planner.plan_summary`): the same numbers and warnings
+as the sampled trajectory, in about half its time, since no pose is evaluated; the CSV samples
+every pose.
 """
 
 from __future__ import annotations
@@ -43,12 +46,12 @@ _FMT = ["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2
 def plan(path_id: PathId, body: PlanParams, user: CurrentUser, session: SessionDep) -> PlanSummary:
     """Plan the path: length, duration, samples, fit deviation and warnings; with a recipe
     version also its stability check, and whatever would stop a job running it as warnings."""
-    traj = svc.plan(session, user, path_id, **body.model_dump())
+    traj = svc.summarize(session, user, path_id, **body.model_dump())
     recipe_warnings: list[PlanWarningPublic] = []
     stability = None
     if body.recipe_version_id is not None:
         version = session.get(RecipeVersion, body.recipe_version_id)
-        assert version is not None  # svc.plan refused an unknown one
+        assert version is not None  # svc.summarize refused an unknown one
         report = recipes.version_report(session, version)
         s = report.stability
         if s is not None:

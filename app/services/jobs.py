@@ -60,7 +60,7 @@ from app.services.common import (
     require,
 )
 from app.services.recipes import lock_version, runnable_errors
-from core.planner import Trajectory
+from core.planner import TrajectorySummary
 from core.poses import MM_PER_M
 
 READ_ROLES = ("operator", "engineer", "admin", "mes")
@@ -259,7 +259,7 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _summary(traj: Trajectory) -> dict[str, Any]:
+def _summary(traj: TrajectorySummary) -> dict[str, Any]:
     return {
         "length_mm": _finite(traj.length_m * MM_PER_M),
         "duration_s": _finite(traj.duration_s),
@@ -510,7 +510,7 @@ def create_job(
     path = _runnable_path(session, request.path_id)
     version = _runnable_version(session, request.recipe_version_id)
     options = asdict(request.plan)
-    traj = paths.plan(session, actor, path.id, recipe_version_id=version.id, **options)
+    traj = paths.summarize(session, actor, path.id, recipe_version_id=version.id, **options)
     snapshot = [[w.x, w.y, w.z, w.rx, w.ry, w.rz] for w in path.waypoints]
     now = utcnow()
     try:

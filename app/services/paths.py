@@ -47,7 +47,15 @@ from app.services.common import (
     page,
     require,
 )
-from core.planner import PlannerInput, PlannerOptions, PlanningError, Trajectory, plan_trajectory
+from core.planner import (
+    PlannerInput,
+    PlannerOptions,
+    PlanningError,
+    Trajectory,
+    TrajectorySummary,
+    plan_summary,
+    plan_trajectory,
+)
 from core.poses import MM_PER_M, pq_from_ur_pose_mm
 
 READ_ROLES = ("operator", "engineer", "admin", "mes")
@@ -507,7 +515,24 @@ def _api_errors(errors: list[str]) -> InvalidInputError:
     return InvalidInputError(out)
 
 
-def plan(
+def plan(session: Session, actor: User, path_id: int, **options: Any) -> Trajectory:
+    """Plan the path's waypoints as ``polishcell plan`` does; raises :class:`InvalidInputError`.
+
+    ``options`` are :func:`planning_input`'s. CPU-bound (tens of ms for a handful of points):
+    call it off the event loop.
+    """
+    poses, kw = planning_input(session, actor, path_id, **options)
+    return plan_poses(poses, **kw)
+
+
+def summarize(session: Session, actor: User, path_id: int, **options: Any) -> TrajectorySummary:
+    """What :func:`plan` reports about the path (:func:`core.planner.plan_summary`): the same
+    numbers and warnings in about half the time, for a plan that is shown, not run."""
+    poses, kw = planning_input(session, actor, path_id, **options)
+    return summarize_poses(poses, **kw)
+
+
+def planning_input(
     session: Session,
     actor: User,
     path_id: int,
@@ -522,8 +547,8 @@ def plan(
     degree: int | None = None,
     timing: str = "accurate",
     spin: str = "fixed",
-) -> Trajectory:
-    """Plan the path's waypoints as ``polishcell plan`` does; raises :class:`InvalidInputError`.
+) -> tuple[npt.NDArray[np.float64], dict[str, Any]]:
+    """The path's poses (n, 6) in mm/rad and the keyword arguments of :func:`plan_poses`.
 
     With neither ``v_max_mm_per_s`` nor ``duration_s`` the speed is 50 mm/s, the ramps default
     to 1 s; a ``recipe_version_id`` supplies all four instead. Read-only: no audit row.
@@ -560,21 +585,43 @@ def plan(
             )
         v_max_mm_per_s, duration_s = recipe.v_max_mm_per_s, recipe.duration_s
         t_acc_s, t_dec_s = recipe.t_acc_s, recipe.t_dec_s
-    return plan_poses(
-        poses,
-        v_max_mm_per_s=v_max_mm_per_s,
-        duration_s=duration_s,
-        t_acc_s=t_acc_s,
-        t_dec_s=t_dec_s,
-        rate_hz=rate_hz,
-        fit=fit,
-        degree=degree,
-        timing=timing,
-        spin=spin,
-    )
+    return poses, {
+        "v_max_mm_per_s": v_max_mm_per_s,
+        "duration_s": duration_s,
+        "t_acc_s": t_acc_s,
+        "t_dec_s": t_dec_s,
+        "rate_hz": rate_hz,
+        "fit": fit,
+        "degree": degree,
+        "timing": timing,
+        "spin": spin,
+    }
 
 
-def plan_poses(
+def plan_poses(poses_mm_rad: npt.ArrayLike, **options: Any) -> Trajectory:
+    """Plan waypoints given as an ``(n, 6)`` array of UR poses (mm, rad), base frame.
+
+    What :func:`plan` does once it has read a path; a job's start plans its snapshot with it.
+    ``options`` are :func:`planner_input`'s. Raises :class:`InvalidInputError` for what the
+    planner refuses.
+    """
+    inp = planner_input(poses_mm_rad, **options)
+    try:
+        return plan_trajectory(inp)
+    except PlanningError as exc:
+        raise _api_errors(exc.errors) from None
+
+
+def summarize_poses(poses_mm_rad: npt.ArrayLike, **options: Any) -> TrajectorySummary:
+    """:func:`plan_poses`'s summary without its poses (:func:`core.planner.plan_summary`)."""
+    inp = planner_input(poses_mm_rad, **options)
+    try:
+        return plan_summary(inp)
+    except PlanningError as exc:
+        raise _api_errors(exc.errors) from None
+
+
+def planner_input(
     poses_mm_rad: npt.ArrayLike,
     *,
     v_max_mm_per_s: float | None = None,
@@ -586,12 +633,9 @@ def plan_poses(
     degree: int | None = None,
     timing: str = "accurate",
     spin: str = "fixed",
-) -> Trajectory:
-    """Plan waypoints given as an ``(n, 6)`` array of UR poses (mm, rad), base frame.
-
-    What :func:`plan` does once it has read a path; a job's start plans its snapshot with it.
-    Raises :class:`InvalidInputError` for what the planner refuses.
-    """
+) -> PlannerInput:
+    """The planner's input (SI) for waypoints given as UR poses (n, 6), mm and rad, base
+    frame: 50 mm/s when neither speed nor duration is given, ramps of 1 s by default."""
     poses = np.asarray(poses_mm_rad, dtype=np.float64).reshape(-1, 6)
     if v_max_mm_per_s is None and duration_s is None:
         v_max_mm_per_s = DEFAULT_VMAX_MM_PER_S
@@ -602,7 +646,7 @@ def plan_poses(
         timing=timing,  # type: ignore[arg-type]
         spin=spin,  # type: ignore[arg-type]
     )
-    inp = PlannerInput(
+    return PlannerInput(
         p_base_m=p_m,
         q_base_tcp=q,
         v_max_m_per_s=None if v_max_mm_per_s is None else v_max_mm_per_s / MM_PER_M,
@@ -612,7 +656,3 @@ def plan_poses(
         rate_hz=rate_hz,
         options=options,
     )
-    try:
-        return plan_trajectory(inp)
-    except PlanningError as exc:
-        raise _api_errors(exc.errors) from None

@@ -666,7 +666,7 @@ def _plan(
 ) -> None:
     try:
         if version_id is not None:
-            traj = paths.plan(
+            traj = paths.summarize(
                 session,
                 actor,
                 path_id,
@@ -674,7 +674,7 @@ def _plan(
                 rate_hz=limits.control_rate_hz,
             )
         else:
-            traj = paths.plan(
+            traj = paths.summarize(
                 session,
                 actor,
                 path_id,
@@ -690,7 +690,7 @@ def _plan(
             for loc, message in exc.errors
         )
         return
-    peak = float(np.max(traj.v_m_per_s)) * MM_PER_M if traj.n_samples else 0.0
+    peak = traj.peak_speed_m_per_s * MM_PER_M
     notices = tuple(Notice(("path_id",), w.code, w.message) for w in traj.warnings)
     report.plan = PlanResult(
         points=int(traj.path.knots_s_m.shape[0]),

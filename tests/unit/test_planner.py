@@ -18,6 +18,8 @@ from core.planner import (
     PlanningError,
     PlanWarning,
     Trajectory,
+    TrajectorySummary,
+    plan_summary,
     plan_trajectory,
     time_grid,
 )
@@ -659,3 +661,79 @@ def test_straight_paths_do_not_warn_of_tight_curvature() -> None:
     q = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
     traj = plan_trajectory(PlannerInput(p, q, v_max_m_per_s=0.05))
     assert "tight_curvature" not in {w.code for w in traj.warnings}
+
+
+# --- the summary without poses ----------------------------------------------------------------
+
+
+def assert_summary_is_the_trajectorys(summary: TrajectorySummary, traj: Trajectory) -> None:
+    """Every number and warning a summary reports, exactly as the full trajectory's."""
+    assert summary.n_samples == traj.n_samples
+    assert summary.duration_s == traj.duration_s
+    assert summary.length_m == traj.length_m
+    assert summary.fit_max_deviation_m == traj.fit_max_deviation_m
+    assert summary.peak_angular_speed_rad_per_s == traj.peak_angular_speed_rad_per_s
+    assert summary.peak_speed_m_per_s == float(np.max(traj.v_m_per_s))
+    assert summary.warnings == traj.warnings
+    np.testing.assert_array_equal(summary.path.knots_s_m, traj.path.knots_s_m)
+
+
+@tables
+@pytest.mark.parametrize("fit", ("composite", "interpolate", "approximate"))
+@pytest.mark.parametrize("timing", ("accurate", "quintic"))
+def test_summary_reports_what_the_trajectory_does(name: str, fit: str, timing: str) -> None:
+    opts = PlannerOptions(fit=fit, timing=timing)  # type: ignore[arg-type]
+    inp = paper_input(name, options=opts, v_max_m_per_s=None, duration_s=6.0)
+    assert_summary_is_the_trajectorys(plan_summary(inp), plan_trajectory(inp))
+
+
+def test_summary_carries_the_angular_speed_warning() -> None:
+    """The one warning made from the samples, not the geometry, is in the summary too."""
+    inp = paper_input(
+        "paper-table3",
+        options=PlannerOptions(fit="composite"),
+        v_max_m_per_s=0.5,
+        t_acc_s=0.1,
+        t_dec_s=0.1,
+    )
+    traj, summary = plan_trajectory(inp), plan_summary(inp)
+    assert "angular_speed" in codes(traj)
+    assert_summary_is_the_trajectorys(summary, traj)
+
+
+def test_summary_on_a_given_grid() -> None:
+    inp = paper_input("paper-table1")
+    grid = np.sort(np.random.default_rng(3).uniform(0.0, 20.0, 101))
+    summary, traj = plan_summary(inp, grid), plan_trajectory(inp, grid)
+    assert summary.n_samples == 101
+    assert_summary_is_the_trajectorys(summary, traj)
+
+
+def test_summary_refuses_what_the_trajectory_refuses() -> None:
+    inp = paper_input("paper-table1", v_max_m_per_s=-1.0)
+    with pytest.raises(PlanningError) as full:
+        plan_trajectory(inp)
+    with pytest.raises(PlanningError) as summary:
+        plan_summary(inp)
+    assert summary.value.errors == full.value.errors
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 10), fit=st.sampled_from(FITS))
+def test_summary_of_random_waypoints(seed: int, n: int, fit: str) -> None:
+    p, q = random_waypoints(seed, n)
+    inp = PlannerInput(
+        p,
+        q,
+        v_max_m_per_s=V_MAX,
+        rate_hz=200.0,
+        options=PlannerOptions(fit=fit),  # type: ignore[arg-type]
+    )
+    try:
+        traj = plan_trajectory(inp)
+    except PlanningError as exc:
+        with pytest.raises(PlanningError) as again:
+            plan_summary(inp)
+        assert again.value.errors == exc.errors
+        return
+    assert_summary_is_the_trajectorys(plan_summary(inp), traj)
