@@ -1,27 +1,32 @@
 """Database engine and sessions: SQLite (the default, one file under the data dir) or PostgreSQL.
 
 Every SQLite connection runs with write-ahead logging, enforced foreign keys, a 5 s busy timeout
-and ``synchronous=FULL`` (a committed job record survives a power cut of the cell PC).
+and ``synchronous=FULL`` (a committed job record survives a power cut of the cell PC). A write
+transaction begins ``BEGIN IMMEDIATE``, after this process's earlier writers (:class:`WriterTurn`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import sqlite3
+import threading
+import weakref
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Connection, Engine, create_engine, event
+from sqlalchemy import Connection, Engine, create_engine, event, exc
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.config import get_settings
 
+BUSY_TIMEOUT_MS = 5000
 SQLITE_PRAGMAS = (
     ("journal_mode", "WAL"),
     ("foreign_keys", "ON"),
-    ("busy_timeout", "5000"),
+    ("busy_timeout", str(BUSY_TIMEOUT_MS)),
     ("synchronous", "FULL"),
 )
 
@@ -48,11 +53,91 @@ def _set_sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
         cursor.close()
 
 
-def _begin(conn: Connection) -> None:
-    """BEGIN IMMEDIATE for a write transaction (the write lock up front, waited for by the
-    busy timeout), a deferred BEGIN for everything else."""
-    immediate = conn.get_execution_options().get(WRITE_OPTION, False)
-    conn.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+class WriterTurn:
+    """One SQLite write transaction at a time in this process, waited for on a lock.
+
+    SQLite lets one writer in; the others wait in its busy handler, which polls by sleeping
+    1, 2, 5, 10 … ms: a writer that finds the lock taken waits at least a millisecond, and
+    usually until the next poll well after the lock came free. Queued on a Python lock
+    instead, the next writer starts the moment the last one commits. Writers in other
+    processes (the worker's telemetry) still meet in SQLite's busy handler, as before.
+
+    Held from ``BEGIN IMMEDIATE`` to the DBAPI commit or rollback of that connection (the pool
+    rolls back every connection it takes back, so a leaked transaction releases it too).
+    """
+
+    def __init__(self, timeout_s: float) -> None:
+        self._lock = threading.Lock()
+        self._owner: Any = None
+        self.timeout_s = timeout_s
+
+    def begin(self, conn: Connection) -> None:
+        dbapi = _raw(conn.connection)
+        if not self._lock.acquire(timeout=self.timeout_s):
+            # What SQLite's busy timeout would have raised after as long.
+            raise exc.OperationalError(
+                "BEGIN IMMEDIATE", None, sqlite3.OperationalError("database is locked")
+            )
+        self._owner = dbapi
+        try:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+        except BaseException:
+            self.end(dbapi)
+            raise
+
+    @property
+    def held(self) -> bool:
+        return self._lock.locked()
+
+    def end(self, connection: Any) -> None:
+        dbapi = _raw(connection)
+        if dbapi is not None and self._owner is dbapi:
+            self._owner = None
+            self._lock.release()
+
+    def wrap(self, engine: Engine) -> None:
+        """Give the turn back wherever the engine's transactions end: the DBAPI commit, the
+        rollback (also the pool's reset of a returned connection) and the close (an
+        invalidated connection). Per engine: its dialect instance is its own."""
+        dialect = engine.dialect
+        for name in ("do_commit", "do_rollback", "do_close"):
+            setattr(dialect, name, self._ending(getattr(dialect, name)))
+
+    def _ending(self, end_transaction: Callable[[Any], None]) -> Callable[[Any], None]:
+        def wrapper(connection: Any) -> None:
+            try:
+                end_transaction(connection)
+            finally:
+                self.end(connection)
+
+        return wrapper
+
+
+#: Each SQLite engine's writer turn (:func:`writer_turn`), by its dialect: an engine and its
+#: ``execution_options`` copies share that.
+_TURNS: weakref.WeakKeyDictionary[Any, WriterTurn] = weakref.WeakKeyDictionary()
+
+
+def writer_turn(engine: Engine) -> WriterTurn | None:
+    """The in-process write lock of a SQLite engine (None for other databases)."""
+    return _TURNS.get(engine.dialect)
+
+
+def _raw(connection: Any) -> Any:
+    # The dialect is handed the pool's proxy (commit, reset) or the DBAPI connection (close).
+    return getattr(connection, "dbapi_connection", connection)
+
+
+def _begin_with(turn: WriterTurn) -> Callable[[Connection], None]:
+    def _begin(conn: Connection) -> None:
+        """BEGIN IMMEDIATE for a write transaction (the write lock up front, after this
+        process's earlier writers), a deferred BEGIN for everything else."""
+        if conn.get_execution_options().get(WRITE_OPTION, False):
+            turn.begin(conn)
+        else:
+            conn.exec_driver_sql("BEGIN")
+
+    return _begin
 
 
 def _sqlite_file(url: URL) -> Path | None:
@@ -75,7 +160,10 @@ def make_engine(url: str | URL, **kwargs: Any) -> Engine:
             kwargs.setdefault("max_overflow", POOL_OVERFLOW)
         engine = create_engine(parsed, **kwargs)
         event.listen(engine, "connect", _set_sqlite_pragmas)
-        event.listen(engine, "begin", _begin)
+        turn = WriterTurn(BUSY_TIMEOUT_MS / 1000.0)
+        turn.wrap(engine)
+        _TURNS[engine.dialect] = turn
+        event.listen(engine, "begin", _begin_with(turn))
         return engine
     if backend == "postgresql":
         kwargs.setdefault("pool_pre_ping", True)

@@ -3,6 +3,8 @@ the append-only audit log and ``polishcell db``."""
 
 from __future__ import annotations
 
+import sqlite3
+import threading
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -16,7 +18,7 @@ from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session
 
 from app import cli, db_command
-from app.db import make_engine, session_scope
+from app.db import WRITE_OPTION, make_engine, session_scope, writer_turn
 from app.models import (
     AuditLog,
     Base,
@@ -419,3 +421,117 @@ def test_postgresql_migrations_and_audit_log() -> None:
         assert db_command.downgrade(eng, "base") is None
     finally:
         eng.dispose()
+
+
+# --- one writer at a time, queued in the process -------------------------------------------
+
+
+def _writer(engine: Engine) -> Engine:
+    return engine.execution_options(**{WRITE_OPTION: True})
+
+
+def test_a_write_transaction_holds_the_writer_turn_until_commit(migrated: Engine) -> None:
+    turn = writer_turn(_writer(migrated))
+    assert turn is not None and turn is writer_turn(migrated)
+    with Session(_writer(migrated)) as session:
+        session.add(TaughtPath(name="p"))
+        session.flush()
+        assert turn.held
+        session.commit()
+        assert not turn.held
+    # A read transaction does not take it.
+    with Session(migrated) as session:
+        session.scalar(select(TaughtPath.id))
+        assert not turn.held
+
+
+def test_rollback_close_and_invalidation_give_the_turn_back(migrated: Engine) -> None:
+    turn = writer_turn(migrated)
+    assert turn is not None
+    with Session(_writer(migrated)) as session:
+        session.add(TaughtPath(name="rolled back"))
+        session.flush()
+        session.rollback()
+        assert not turn.held
+    session = Session(_writer(migrated))
+    session.add(TaughtPath(name="left open"))
+    session.flush()
+    assert turn.held
+    session.close()  # the pool rolls the connection back as it takes it
+    assert not turn.held
+    conn = _writer(migrated).connect()
+    conn.begin()
+    assert turn.held
+    conn.invalidate()  # the DBAPI connection is closed, not rolled back
+    assert not turn.held
+    conn.close()
+    with Session(migrated) as session:
+        assert session.scalars(select(TaughtPath.name)).all() == []
+
+
+def test_the_next_writer_waits_its_turn_and_a_timeout_changes_nothing(
+    migrated: Engine,
+) -> None:
+    turn = writer_turn(migrated)
+    assert turn is not None
+    turn.timeout_s = 0.2
+    first = Session(_writer(migrated))
+    first.add(TaughtPath(name="first"))
+    first.flush()
+    second = Session(_writer(migrated))
+    second.add(TaughtPath(name="second"))
+    with pytest.raises(DBAPIError, match="database is locked"):
+        second.flush()
+    second.rollback()
+    second.close()
+    assert turn.held  # still the first writer's
+    done = threading.Event()
+
+    def third() -> None:
+        with Session(_writer(migrated)) as session:
+            session.add(TaughtPath(name="third"))
+            session.commit()
+        done.set()
+
+    turn.timeout_s = 5.0
+    thread = threading.Thread(target=third)
+    thread.start()
+    assert not done.wait(0.1)  # waiting for the first writer
+    first.commit()
+    first.close()
+    assert done.wait(5.0)
+    thread.join()
+    with Session(migrated) as session:
+        assert session.scalars(select(TaughtPath.name).order_by(TaughtPath.id)).all() == [
+            "first",
+            "third",
+        ]
+    assert not turn.held
+
+
+def test_a_failed_begin_gives_the_turn_back(migrated: Engine, tmp_path: Path) -> None:
+    """Another process's writer (here a raw connection) holds SQLite's own lock past the
+    busy timeout: BEGIN IMMEDIATE fails, and this process's next writer is not blocked."""
+    turn = writer_turn(migrated)
+    assert turn is not None
+    other = sqlite3.connect(tmp_path / "data" / "polishcell.sqlite3", isolation_level=None)
+    other.execute("BEGIN IMMEDIATE")
+    try:
+        with migrated.connect() as conn:
+            conn.exec_driver_sql("PRAGMA busy_timeout=50")
+            conn.commit()
+        session = Session(_writer(migrated))
+        session.add(TaughtPath(name="refused"))
+        with pytest.raises(DBAPIError, match="locked"):
+            session.flush()
+        session.close()
+        assert not turn.held
+    finally:
+        other.rollback()
+        other.close()
+
+
+def test_postgresql_engines_have_no_writer_turn() -> None:
+    engine = make_engine("postgresql+psycopg://u@127.0.0.1:1/none")
+    assert writer_turn(engine) is None
+    engine.dispose()
