@@ -35,7 +35,11 @@ message on the websocket gives the first tick's time). Also reported: the worker
 counters from the snapshots before and after the job (they include the ticks before the job's
 first telemetry row, e.g. while its plan is prepared), every worker thread's scheduling policy,
 CPU and preemptions, the machine's CPU use by other processes during the job, and a 2 s spin
-before and after the run (how much of a core the shared machine gives, and its stalls).
+before and after the run (how much of a core the shared machine gives, and its stalls). Before
+the server starts, ``cyclictest`` (Debian's ``rt-tests``, if installed; ``--latency-seconds``)
+measures the machine's own wake-up latency the way the real-time Linux world does: a C
+program, SCHED_FIFO 80, memory locked, one thread per CPU, waking every period. A wake later
+than one period there is a period over two for any loop on this machine, whatever its code.
 
 Targets (issue): p99 period error ≤ 0.5 ms, no period beyond two nominal periods (4 ms), zero
 telemetry drops, worker RSS ≤ 200 MB (its peak ``VmHWM``). Everything else is reported, not
@@ -79,6 +83,7 @@ import math
 import os
 import platform
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -457,6 +462,68 @@ def cpu_probe(seconds: float = PROBE_S) -> str:
         f"a {seconds:g} s spin got {100 * share:.0f} % of one core, {stalls} stalls over "
         f"{PROBE_STALL_MS:g} ms, longest {longest / 1e6:.2f} ms"
     )
+
+
+LATENCY_S = 10.0
+#: The built-in simulated cell's rate: the latency probe runs before the server tells it.
+SIM_RATE_HZ = 500.0
+LATENCY_PRIORITY = 80
+LATENCY_HISTOGRAM_US = 50_000
+
+
+def latency_probe(seconds: float, interval_us: int) -> dict[str, Any]:
+    """The machine's own wake-up latency, by the tool the real-time Linux world uses for it:
+    ``cyclictest`` (rt-tests) with one SCHED_FIFO thread per CPU, memory locked, sleeping to
+    absolute deadlines every ``interval_us`` like the loop, for ``seconds``, before the server
+    starts. A wake later than one period is what makes a period of the loop longer than two
+    (its target). No Python and no GIL in it: a late wake here is the kernel's or the host's.
+    """
+    exe = shutil.which("cyclictest")
+    if seconds <= 0:
+        return {"text": "not run (--latency-seconds 0)"}
+    if exe is None:
+        return {"text": "cyclictest not installed (Debian: apt-get install rt-tests)"}
+    cmd = [
+        exe, "-m", "-S", "-d", "0", "-q",
+        "-p", str(LATENCY_PRIORITY), "-i", str(interval_us),
+        "-D", f"{max(1, round(seconds))}", "-h", str(LATENCY_HISTOGRAM_US),
+    ]  # fmt: skip
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 30)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        return {"text": f"cyclictest failed: {e}"}
+    totals: list[int] = []
+    maxima: list[int] = []
+    overflows: list[int] = []
+    late = 0
+    for line in out.stdout.splitlines():
+        if line.startswith("# Total:"):
+            totals = [int(v) for v in line.split(":", 1)[1].split()]
+        elif line.startswith("# Max Latencies:"):
+            maxima = [int(v) for v in line.split(":", 1)[1].split()]
+        elif line.startswith("# Histogram Overflows:"):
+            overflows = [int(v) for v in line.split(":", 1)[1].split()]
+        elif line[:1].isdigit():
+            bin_us, *counts = (int(v) for v in line.split())
+            if bin_us > interval_us:
+                late += sum(counts)
+    if out.returncode != 0 or not totals or not maxima:
+        reason = (out.stderr.strip().splitlines() or ["no summary"])[-1]
+        return {"text": f"cyclictest failed (exit {out.returncode}): {reason}"}
+    late += sum(overflows)
+    wakes = sum(totals)
+    worst = ", ".join(f"{m / 1e3:.2f}" for m in maxima)
+    return {
+        "wakes": wakes,
+        "late": late,
+        "max_us": maxima,
+        "text": (
+            f"cyclictest (rt-tests) {seconds:g} s, SCHED_FIFO {LATENCY_PRIORITY}, memory "
+            f"locked, one thread per CPU every {interval_us / 1e3:g} ms, nothing else running: "
+            f"longest wake-up latency per CPU {worst} ms; **{late} of {wakes:,} wakes later "
+            f"than one period**"
+        ),
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -1205,6 +1272,7 @@ def report(
         f"at the end {head['load_end']}; RT throttling: {head['rt_throttle']}",
         f"- Machine probe (this process, no server running): before the run {head['probe_start']}; "
         f"after it {head['probe_end']}",
+        f"- Machine latency, before the run: {head['latency']['text']}",
         f"- Cell: {head['cell']} ({head['robot']} robot, {head['rate_hz']:g} Hz, period "
         f"{1e3 * nominal_s:g} ms); worker pid {head['worker_pid']}, asked for SCHED_FIFO "
         f"priority {REALTIME_PRIORITY}: **{head['sched_fifo']}**",
@@ -1353,6 +1421,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--rps", type=float, default=DEFAULT_RPS, help=f"API requests/s (default {DEFAULT_RPS:g})"
     )
+    parser.add_argument(
+        "--latency-seconds",
+        type=float,
+        default=LATENCY_S,
+        help=f"cyclictest's run before the server starts (default {LATENCY_S:g}; 0: skip)",
+    )
     parser.add_argument("--keep", type=Path, metavar="DIR", help="use and keep this data dir")
     parser.add_argument("--json", action="store_true", help="also print the results as JSON")
     parser.add_argument("--seed", type=int, default=1, help="seed of the load's randomness")
@@ -1371,6 +1445,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_start": loadavg(),
         "rt_throttle": rt_throttle(),
         "probe_start": cpu_probe(),
+        "latency": latency_probe(args.latency_seconds, round(1e6 / SIM_RATE_HZ)),
         "notes": [],
     }
     worker_pid: list[int] = []
