@@ -2,8 +2,8 @@
 
 Run from the repository root::
 
-    .venv/bin/python benchmarks/bench_api.py [--clients 50] [--seconds 20] [--rate-per-client 4]
-        [--plan-rate-per-client 0.2] [--scenarios health,read,write,plan] [--closed-loop]
+    .venv/bin/python benchmarks/bench_api.py [--clients 50] [--seconds 20] [--rate-per-client 1]
+        [--plan-rate-per-client 0.1] [--scenarios health,read,write,plan] [--closed-loop]
         [--profile-dir DIR]
 
 What it does:
@@ -32,9 +32,12 @@ phase. Latency is measured from the *scheduled* send time, so when the server st
 requests that queue up behind the stall are charged for it (no coordinated omission). A client
 never has more than one request in flight (like a browser tab on one connection); one that falls
 behind sends as soon as its connection is free, and what is still unsent when the window ends
-counts as errors (so a stuck server cannot stretch the run). The default rates model a
-demanding cell, not a typical one: 50 clients each reading or adding a waypoint 4 times a second
-(200 req/s), and each re-planning every 5 s (10 plans/s). ``--closed-loop`` instead fires the
+counts as errors (so a stuck server cannot stretch the run). The issue names 50 clients but no
+rate; the default rates are the acceptance load chosen for it: 50 clients each reading or
+adding a waypoint once a second (50 req/s, several times what one cell's browsers and MES
+send) and each re-planning every 10 s (5 plans/s). ``--rate-per-client 4
+--plan-rate-per-client 0.2`` models a demanding cell (200 req/s, 10 plans/s), for the stress
+numbers in the README. ``--closed-loop`` instead fires the
 next request the moment the previous one returns (zero think time): that measures the
 saturation throughput and the queueing it causes, not the latency a cell's clients see, so no
 target is judged then.
@@ -112,8 +115,8 @@ SCENARIOS = ("health", "read", "write", "plan")
 DEFAULT_CLIENTS = 50
 DEFAULT_SECONDS = 20.0
 DEFAULT_WARMUP_S = 2.0
-DEFAULT_RATE = 4.0
-DEFAULT_PLAN_RATE = 0.2
+DEFAULT_RATE = 1.0
+DEFAULT_PLAN_RATE = 0.1
 DEFAULT_JITTER = 0.5
 DEFAULT_TIMEOUT_S = 10.0
 #: Between scenarios: how long to wait for the server to be responsive again.

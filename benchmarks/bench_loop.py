@@ -65,7 +65,9 @@ scipy), websocket snapshots at 29 Hz with no gaps, 50 API requests/s with no err
 no period over two periods (21–34 in 31,100 in every variant) and, in two runs of five, the
 p99 period error (0.41–0.69 ms). The variants differ by less than run-to-run noise, so main
 keeps the simplest (helpers under the normal scheduler, 0.5 ms switch interval). The machine
-itself stalls a spinning process for up to 2.2 ms with nothing else running (the probe above),
+itself stalls a spinning process for up to 2.2 ms with nothing else running (the probe above);
+cyclictest, idle, wakes more than a period late 13 times in 9,974 (up to 9.6 ms), more often
+than the loop under load (12-22 in 31,120 in later runs), so no code meets that target here;
 and the loop shares two vCPUs with the API process (~45 % of one) and this benchmark (~16 %);
 most overruns fall while an API request is in flight. The job's own first tick is no longer a
 20–28 ms outlier (the simulated surface was built inside it).
