@@ -9,6 +9,8 @@ The paper's Algorithm 1 in four steps, each in its own module:
 
 ``plan_path`` does the geometry once; ``sample_trajectory`` samples it on any time grid (the
 simulator runs faster than real time), and ``plan_trajectory`` does both at a control rate.
+``plan_summary`` reports what ``plan_trajectory`` would (length, duration, samples, peak
+speeds, warnings) without evaluating a pose.
 
 Everything here is SI: metres, seconds, radians; quaternions wxyz in the robot base frame.
 """
@@ -493,8 +495,27 @@ def _geometry_warnings(
     return out
 
 
+class _PlanFacts:
+    """What a trajectory and its summary both know from their path and profile."""
+
+    path: PlannedPath
+    profile: HexicProfile
+
+    @property
+    def duration_s(self) -> float:
+        return self.profile.duration_s
+
+    @property
+    def length_m(self) -> float:
+        return self.path.length_m
+
+    @property
+    def fit_max_deviation_m(self) -> float:
+        return self.path.fit.max_deviation
+
+
 @dataclass(frozen=True)
-class Trajectory:
+class Trajectory(_PlanFacts):
     """Samples of a planned trajectory.
 
     Attributes (m = number of samples)
@@ -528,18 +549,6 @@ class Trajectory:
     @property
     def n_samples(self) -> int:
         return int(self.t_s.shape[0])
-
-    @property
-    def duration_s(self) -> float:
-        return self.profile.duration_s
-
-    @property
-    def length_m(self) -> float:
-        return self.path.length_m
-
-    @property
-    def fit_max_deviation_m(self) -> float:
-        return self.path.fit.max_deviation
 
     @property
     def peak_angular_speed_rad_per_s(self) -> float:
@@ -585,7 +594,7 @@ def sample_trajectory(path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLi
 
 
 @dataclass(frozen=True)
-class TrajectorySummary:
+class TrajectorySummary(_PlanFacts):
     """What a :class:`Trajectory` reports about itself, without its poses.
 
     Attributes
@@ -603,18 +612,6 @@ class TrajectorySummary:
     peak_speed_m_per_s: float
     peak_angular_speed_rad_per_s: float
     warnings: tuple[PlanWarning, ...]
-
-    @property
-    def duration_s(self) -> float:
-        return self.profile.duration_s
-
-    @property
-    def length_m(self) -> float:
-        return self.path.length_m
-
-    @property
-    def fit_max_deviation_m(self) -> float:
-        return self.path.fit.max_deviation
 
 
 def summarize_trajectory(

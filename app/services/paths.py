@@ -15,9 +15,9 @@ from __future__ import annotations
 import csv
 import io
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -515,24 +515,27 @@ def _api_errors(errors: list[str]) -> InvalidInputError:
     return InvalidInputError(out)
 
 
+_Planned = TypeVar("_Planned", Trajectory, TrajectorySummary)
+
+
 def plan(session: Session, actor: User, path_id: int, **options: Any) -> Trajectory:
     """Plan the path's waypoints as ``polishcell plan`` does; raises :class:`InvalidInputError`.
 
-    ``options`` are :func:`planning_input`'s. CPU-bound (tens of ms for a handful of points):
+    ``options`` are :func:`read_for_planning`'s. CPU-bound (tens of ms for a handful of points):
     call it off the event loop.
     """
-    poses, kw = planning_input(session, actor, path_id, **options)
+    poses, kw = read_for_planning(session, actor, path_id, **options)
     return plan_poses(poses, **kw)
 
 
 def summarize(session: Session, actor: User, path_id: int, **options: Any) -> TrajectorySummary:
     """What :func:`plan` reports about the path (:func:`core.planner.plan_summary`): the same
     numbers and warnings in about half the time, for a plan that is shown, not run."""
-    poses, kw = planning_input(session, actor, path_id, **options)
+    poses, kw = read_for_planning(session, actor, path_id, **options)
     return summarize_poses(poses, **kw)
 
 
-def planning_input(
+def read_for_planning(
     session: Session,
     actor: User,
     path_id: int,
@@ -605,18 +608,17 @@ def plan_poses(poses_mm_rad: npt.ArrayLike, **options: Any) -> Trajectory:
     ``options`` are :func:`planner_input`'s. Raises :class:`InvalidInputError` for what the
     planner refuses.
     """
-    inp = planner_input(poses_mm_rad, **options)
-    try:
-        return plan_trajectory(inp)
-    except PlanningError as exc:
-        raise _api_errors(exc.errors) from None
+    return _run_planner(plan_trajectory, planner_input(poses_mm_rad, **options))
 
 
 def summarize_poses(poses_mm_rad: npt.ArrayLike, **options: Any) -> TrajectorySummary:
     """:func:`plan_poses`'s summary without its poses (:func:`core.planner.plan_summary`)."""
-    inp = planner_input(poses_mm_rad, **options)
+    return _run_planner(plan_summary, planner_input(poses_mm_rad, **options))
+
+
+def _run_planner(planner: Callable[[PlannerInput], _Planned], inp: PlannerInput) -> _Planned:
     try:
-        return plan_summary(inp)
+        return planner(inp)
     except PlanningError as exc:
         raise _api_errors(exc.errors) from None
 
