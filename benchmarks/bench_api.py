@@ -23,7 +23,8 @@ What it does:
   bench_plan.py's "Table 1, 500 Hz, 30 s" case: duration 30 s, ramps 2 s, 500 Hz, fit
   ``interpolate``, timing ``accurate``: 15,001 samples; the endpoint returns the plan's
   summary, :func:`core.planner.plan_summary`, which samples speed and angular speed but no
-  poses). Before the next scenario it waits
+  poses). ``trajectory`` (only when named: ``GET …/trajectory.csv`` with the same case, every
+  pose sampled and written as CSV, at the plan rate; not judged). Before the next scenario it waits
   until the server answers ``/readyz`` promptly again, and says so if that took long.
 
 Load model. The default is *open* (paced): every client owns one keep-alive connection and sends
@@ -111,6 +112,8 @@ TARGET_P99_MS = {"read": 25.0, "write": 25.0, "plan": 60.0}
 #: ``health`` is the floor: GET /healthz (no database, no token) under the same load, so the
 #: machine's and the framework's share of a p99 can be told from the endpoints' own.
 SCENARIOS = ("health", "read", "write", "plan")
+#: Run only when named: the whole sampled trajectory of Table 1 as CSV (not judged).
+EXTRA_SCENARIOS = ("trajectory",)
 
 DEFAULT_CLIENTS = 50
 DEFAULT_SECONDS = 20.0
@@ -464,6 +467,11 @@ def scenarios_for(seed_data: Seed, args: argparse.Namespace) -> dict[str, Scenar
     plan_req = Req(
         "POST", f"{API}/paths/{seed_data.table1_path}/plan", json.dumps(TABLE1_PLAN).encode()
     )
+    trajectory_req = Req(
+        "GET",
+        f"{API}/paths/{seed_data.table1_path}/trajectory.csv?"
+        + "&".join(f"{k}={v}" for k, v in TABLE1_PLAN.items()),
+    )
     seed_bodies = {
         i: json.dumps(sweep_waypoints(WRITE_SEED_WAYPOINTS, offset_mm=float(i))).encode()
         for i in range(len(seed_data.write_paths))
@@ -524,6 +532,13 @@ def scenarios_for(seed_data: Seed, args: argparse.Namespace) -> dict[str, Scenar
             plan_rate,
             TARGET_P99_MS["plan"],
             lambda _i, _seq: plan_req,
+        ),
+        "trajectory": Scenario(
+            "trajectory",
+            f"Table 1's sampled trajectory as CSV ({TABLE1_SAMPLES:,} poses; not judged)",
+            plan_rate,
+            None,
+            lambda _i, _seq: trajectory_req,
         ),
     }
 
@@ -1137,10 +1152,11 @@ def write_check(server: Server, seed_data: Seed, results: list[Result]) -> str:
 
 def parse_scenarios(text: str) -> list[str]:
     names = [s.strip() for s in text.split(",") if s.strip()]
-    bad = [n for n in names if n not in SCENARIOS]
+    known = (*SCENARIOS, *EXTRA_SCENARIOS)
+    bad = [n for n in names if n not in known]
     if bad or not names:
         raise argparse.ArgumentTypeError(
-            f"unknown scenario(s) {', '.join(bad) or '(none)'}; choose from {', '.join(SCENARIOS)}"
+            f"unknown scenario(s) {', '.join(bad) or '(none)'}; choose from {', '.join(known)}"
         )
     return list(dict.fromkeys(names))
 
@@ -1158,7 +1174,8 @@ def main(argv: list[str] | None = None) -> None:
         "--scenarios",
         type=parse_scenarios,
         default=list(SCENARIOS),
-        help="comma-separated, run in this order (default health,read,write,plan)",
+        help="comma-separated, run in this order (default health,read,write,plan; also: "
+        "trajectory)",
     )
     parser.add_argument(
         "--rate-per-client",
