@@ -112,9 +112,25 @@ def trajectory_table_mm(traj: Trajectory) -> FloatArray:
     )
 
 
+#: Digits per column of :data:`TRAJECTORY_COLUMNS`: µs and µm, nrad, quaternions to 1e-12.
+_TRAJECTORY_ROW = ",".join(["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2)
+
+
+def trajectory_csv_text(traj: Trajectory) -> str:
+    """The trajectory as CSV text: the header, then one row per sample.
+
+    One ``%`` over every number at once, not one per row as ``np.savetxt`` does: the same
+    text, about a third faster, on 15,001 samples (195,000 numbers) the cost of this call.
+    """
+    table = trajectory_table_mm(traj)
+    rows = (_TRAJECTORY_ROW + "\n") * table.shape[0]
+    body: str = rows % tuple(table.ravel().tolist())
+    return ",".join(TRAJECTORY_COLUMNS) + "\n" + body
+
+
 def write_trajectory_csv(path: str | os.PathLike[str], traj: Trajectory) -> None:
     """Write the trajectory atomically: a reader never sees a half-written file."""
-    table = trajectory_table_mm(traj)
+    text = trajectory_csv_text(traj)
     target = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent or Path("."))
     try:
@@ -123,13 +139,7 @@ def write_trajectory_csv(path: str | os.PathLike[str], traj: Trajectory) -> None
         os.umask(umask)
         os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(",".join(TRAJECTORY_COLUMNS) + "\n")
-            np.savetxt(
-                fh,
-                table,
-                delimiter=",",
-                fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2,
-            )
+            fh.write(text)
         os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -10,11 +10,9 @@ every pose.
 
 from __future__ import annotations
 
-import io
 import math
 from typing import Annotated
 
-import numpy as np
 from fastapi import Query, Response
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
@@ -28,7 +26,7 @@ from app.api.path_schemas import (
 )
 from app.api.routing import api_router
 from app.models import RecipeVersion
-from app.pose_csv import TRAJECTORY_COLUMNS, trajectory_table_mm
+from app.pose_csv import trajectory_csv_text
 from app.services import paths as svc
 from app.services import recipes
 from core.poses import MM_PER_M
@@ -38,8 +36,6 @@ router = api_router(prefix="/paths", tags=["planning"])
 # Planning changes nothing: a POST for its body, but a read for token scopes.
 READ = require_roles(*svc.READ_ROLES, scope="paths:read")
 CSV_MEDIA_TYPE = "text/csv"
-# As `polishcell plan` writes it (app.pose_csv.write_trajectory_csv).
-_FMT = ["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2
 
 
 @router.post("/{path_id}/plan", dependencies=[READ])
@@ -107,7 +103,5 @@ def trajectory_csv(
 ) -> Response:
     """The sampled trajectory, columns ``t,x,y,z,rx,ry,rz,qw,qx,qy,qz,s,v`` (s, mm, rad)."""
     traj = svc.plan(session, user, path_id, **params.model_dump())
-    out = io.StringIO()
-    out.write(",".join(TRAJECTORY_COLUMNS) + "\n")
-    np.savetxt(out, trajectory_table_mm(traj), delimiter=",", fmt=_FMT)
-    return Response(out.getvalue(), media_type=CSV_MEDIA_TYPE)
+    # As `polishcell plan` writes it.
+    return Response(trajectory_csv_text(traj), media_type=CSV_MEDIA_TYPE)

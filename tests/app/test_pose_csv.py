@@ -275,13 +275,29 @@ def test_write_to_a_relative_path(
     assert sorted(os.listdir(tmp_path)) == ["traj.csv"]
 
 
-def _failing_savetxt(exc: BaseException) -> Any:
-    def savetxt(fh: Any, *args: Any, **kwargs: Any) -> None:
-        fh.write("0.000000,1,2,3\n0.002000,4,")  # half a table reaches the file first
-        fh.flush()
-        raise exc
+def _failing_fdopen(exc: BaseException) -> Any:
+    """``os.fdopen`` whose file takes half of what it is given, then fails with ``exc``."""
+    real = os.fdopen
 
-    return savetxt
+    class HalfWritten:
+        def __init__(self, fh: Any) -> None:
+            self.fh = fh
+
+        def __enter__(self) -> HalfWritten:
+            return self
+
+        def __exit__(self, *exc_info: object) -> None:
+            self.fh.close()
+
+        def write(self, text: str) -> int:
+            self.fh.write(text[: len(text) // 2])  # half a table reaches the file first
+            self.fh.flush()
+            raise exc
+
+    def fdopen(fd: int, *args: Any, **kwargs: Any) -> HalfWritten:
+        return HalfWritten(real(fd, *args, **kwargs))
+
+    return fdopen
 
 
 @pytest.mark.parametrize(
@@ -290,7 +306,7 @@ def _failing_savetxt(exc: BaseException) -> Any:
 def test_failed_write_leaves_no_file(
     tmp_path: Path, trajectory: Trajectory, monkeypatch: pytest.MonkeyPatch, exc: BaseException
 ) -> None:
-    monkeypatch.setattr(pose_csv.np, "savetxt", _failing_savetxt(exc))
+    monkeypatch.setattr(pose_csv.os, "fdopen", _failing_fdopen(exc))
     out = tmp_path / "traj.csv"
     with pytest.raises(type(exc)):
         write_trajectory_csv(out, trajectory)
@@ -303,7 +319,7 @@ def test_failed_write_leaves_an_existing_file_unchanged(
 ) -> None:
     out = tmp_path / "traj.csv"
     out.write_bytes(b"t,x\n0,1\n")
-    monkeypatch.setattr(pose_csv.np, "savetxt", _failing_savetxt(RuntimeError("boom")))
+    monkeypatch.setattr(pose_csv.os, "fdopen", _failing_fdopen(RuntimeError("boom")))
     with pytest.raises(RuntimeError, match="boom"):
         write_trajectory_csv(out, trajectory)
     assert out.read_bytes() == b"t,x\n0,1\n"
