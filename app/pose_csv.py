@@ -116,16 +116,26 @@ def trajectory_table_mm(traj: Trajectory) -> FloatArray:
 _TRAJECTORY_ROW = ",".join(["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2)
 
 
+#: Rows formatted by one ``%``: about 2.5 ms of work, so the GIL changes hands between them.
+CSV_CHUNK_ROWS = 1000
+
+
 def trajectory_csv_text(traj: Trajectory) -> str:
     """The trajectory as CSV text: the header, then one row per sample.
 
-    One ``%`` over every number at once, not one per row as ``np.savetxt`` does: the same
-    text, about a third faster, on 15,001 samples (195,000 numbers) the cost of this call.
+    One ``%`` over a thousand rows at a time, not one per row as ``np.savetxt`` does: the same
+    text, about a third faster on 15,001 samples (195,000 numbers, the cost of this call).
+    Not one ``%`` over all of them: that single call would hold the GIL for ~40 ms, and the
+    service's event loop with it.
     """
     table = trajectory_table_mm(traj)
-    rows = (_TRAJECTORY_ROW + "\n") * table.shape[0]
-    body: str = rows % tuple(table.ravel().tolist())
-    return ",".join(TRAJECTORY_COLUMNS) + "\n" + body
+    parts = [",".join(TRAJECTORY_COLUMNS) + "\n"]
+    full = (_TRAJECTORY_ROW + "\n") * CSV_CHUNK_ROWS
+    for start in range(0, table.shape[0], CSV_CHUNK_ROWS):
+        block = table[start : start + CSV_CHUNK_ROWS]
+        rows = full if block.shape[0] == CSV_CHUNK_ROWS else (_TRAJECTORY_ROW + "\n") * len(block)
+        parts.append(rows % tuple(block.ravel().tolist()))
+    return "".join(parts)
 
 
 def write_trajectory_csv(path: str | os.PathLike[str], traj: Trajectory) -> None:

@@ -892,7 +892,7 @@ def verdict(r: Result) -> tuple[str, bool | None]:
     if r.closed_loop:
         return "n/a (closed loop)", None
     if target is None:
-        return "floor (info)", None
+        return ("floor (info)" if r.scenario.name == "health" else "info"), None
     lat = sorted(r.latency_ns)
     ok = bool(lat) and r.n_errors == 0 and pct(lat, 99) < target
     return ("PASS" if ok else "FAIL"), ok
