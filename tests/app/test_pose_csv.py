@@ -12,10 +12,12 @@ import pytest
 
 import app.pose_csv as pose_csv
 from app.pose_csv import (
+    CSV_CHUNK_ROWS,
     TRAJECTORY_COLUMNS,
     CsvFormatError,
     parse_ur_poses_csv,
     read_ur_poses_csv,
+    trajectory_csv_text,
     trajectory_table_mm,
     write_trajectory_csv,
 )
@@ -238,6 +240,20 @@ def test_read_non_utf8_file(tmp_path: Path) -> None:
 def trajectory() -> Trajectory:
     p, q = pq_from_ur_pose_mm(np.array(ROWS))
     return plan_trajectory(PlannerInput(p_base_m=p, q_base_tcp=q, v_max_m_per_s=0.05, rate_hz=20))
+
+
+@pytest.mark.parametrize(
+    "n", [1, 2, CSV_CHUNK_ROWS - 1, CSV_CHUNK_ROWS, CSV_CHUNK_ROWS + 1, 2 * CSV_CHUNK_ROWS + 7]
+)
+def test_csv_text_is_what_savetxt_writes(trajectory: Trajectory, n: int) -> None:
+    """Formatted a chunk of rows at a time, the text is np.savetxt's, on either side of a
+    chunk's end."""
+    traj = trajectory.resample(np.linspace(0.0, trajectory.duration_s, n))
+    out = io.StringIO()
+    out.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+    fmt = ["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2
+    np.savetxt(out, trajectory_table_mm(traj), delimiter=",", fmt=fmt)
+    assert trajectory_csv_text(traj) == out.getvalue()
 
 
 def test_write_header_and_values(tmp_path: Path, trajectory: Trajectory) -> None:
