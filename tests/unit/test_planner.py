@@ -612,17 +612,21 @@ def random_waypoints(seed: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     return p, q
 
 
-@SETTINGS
-@given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 10), fit=st.sampled_from(FITS))
-def test_random_waypoints(seed: int, n: int, fit: str) -> None:
-    p, q = random_waypoints(seed, n)
-    inp = PlannerInput(
+def random_input(p: np.ndarray, q: np.ndarray, fit: str) -> PlannerInput:
+    return PlannerInput(
         p,
         q,
         v_max_m_per_s=V_MAX,
         rate_hz=200.0,
         options=PlannerOptions(fit=fit),  # type: ignore[arg-type]
     )
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 10), fit=st.sampled_from(FITS))
+def test_random_waypoints(seed: int, n: int, fit: str) -> None:
+    p, q = random_waypoints(seed, n)
+    inp = random_input(p, q, fit)
     try:
         traj = plan_trajectory(inp)
     except PlanningError as exc:
@@ -721,14 +725,7 @@ def test_summary_refuses_what_the_trajectory_refuses() -> None:
 @SETTINGS
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 10), fit=st.sampled_from(FITS))
 def test_summary_of_random_waypoints(seed: int, n: int, fit: str) -> None:
-    p, q = random_waypoints(seed, n)
-    inp = PlannerInput(
-        p,
-        q,
-        v_max_m_per_s=V_MAX,
-        rate_hz=200.0,
-        options=PlannerOptions(fit=fit),  # type: ignore[arg-type]
-    )
+    inp = random_input(*random_waypoints(seed, n), fit)
     try:
         traj = plan_trajectory(inp)
     except PlanningError as exc:
