@@ -112,7 +112,8 @@ def trajectory_table_mm(traj: Trajectory) -> FloatArray:
     )
 
 
-#: Digits per column of :data:`TRAJECTORY_COLUMNS`: µs and µm, nrad, quaternions to 1e-12.
+#: Decimals per column of :data:`TRAJECTORY_COLUMNS`: time to 1 µs, millimetres to 1 nm,
+#: rotation vectors to 1 nrad, quaternions to 1e-12.
 _TRAJECTORY_ROW = ",".join(["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 4 + ["%.6f"] * 2)
 
 
