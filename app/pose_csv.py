@@ -130,12 +130,11 @@ def trajectory_csv_text(traj: Trajectory) -> str:
     service's event loop with it.
     """
     table = trajectory_table_mm(traj)
+    row = _TRAJECTORY_ROW + "\n"
     parts = [",".join(TRAJECTORY_COLUMNS) + "\n"]
-    full = (_TRAJECTORY_ROW + "\n") * CSV_CHUNK_ROWS
     for start in range(0, table.shape[0], CSV_CHUNK_ROWS):
         block = table[start : start + CSV_CHUNK_ROWS]
-        rows = full if block.shape[0] == CSV_CHUNK_ROWS else (_TRAJECTORY_ROW + "\n") * len(block)
-        parts.append(rows % tuple(block.ravel().tolist()))
+        parts.append((row * len(block)) % tuple(block.ravel().tolist()))
     return "".join(parts)
 
 
