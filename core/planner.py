@@ -21,7 +21,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from functools import cached_property
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -50,6 +50,7 @@ from core.poses import (
 )
 from core.profile import HexicProfile, ProfileInput, ProfileSample, positive_number_error
 from core.timing import QuinticTiming, TimingLaw, TimingMethod, build_timing
+from core.validation import is_one_of, spoken_choices
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -127,16 +128,15 @@ class PlannerOptions:
 
     def validate(self, n_points: int | None = None) -> list[str]:
         errors: list[str] = []
-        if self.fit not in ("interpolate", "approximate", "composite"):
-            errors.append(f"fit: must be interpolate, approximate or composite, got {self.fit!r}")
-        if self.timing not in ("accurate", "quintic"):
-            errors.append(f"timing: must be accurate or quintic, got {self.timing!r}")
-        if self.spin not in ("fixed", "free"):
-            errors.append(f"spin: must be fixed or free, got {self.spin!r}")
-        if self.parametrization not in ("chord", "centripetal"):
-            errors.append(
-                f"parametrization: must be chord or centripetal, got {self.parametrization!r}"
-            )
+        for name, choices in (
+            ("fit", get_args(FitMethod)),
+            ("timing", get_args(TimingMethod)),
+            ("spin", get_args(SpinMode)),
+            ("parametrization", get_args(Parametrization)),
+        ):
+            value = getattr(self, name)
+            if not is_one_of(value, choices):
+                errors.append(f"{name}: must be {spoken_choices(choices)}, got {value!r}")
         if self.degree is not None:
             if self.fit != "approximate":
                 errors.append("degree: only applies to fit 'approximate'")

@@ -658,7 +658,7 @@ def quat_hemisphere_continuous(qs: npt.ArrayLike) -> FloatArray:
     if q.ndim < 2:
         raise ValueError(f"quaternion sequence must have shape (n, 4), got shape {q.shape}")
     dots = np.sum(q[..., 1:, :] * q[..., :-1, :], axis=-1)
-    step = np.where(dots < 0.0, -1.0, 1.0)
+    step: FloatArray = np.where(dots < 0.0, -1.0, 1.0)
     # Flipping q[i-1] flips its dot with q[i] too, so the signs accumulate as a product.
     sign = np.concatenate([np.ones((*q.shape[:-2], 1)), np.cumprod(step, axis=-1)], axis=-1)
     out: FloatArray = q * sign[..., np.newaxis]

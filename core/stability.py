@@ -40,10 +40,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
+
+from core.validation import is_one_of, spoken_choices
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -127,8 +129,9 @@ class StabilityInput:
             errors.append(f"sensor_delay_samples: must be an integer (got {s!r})")
         elif s < 0:
             errors.append(f"sensor_delay_samples: must be non-negative (got {s})")
-        if self.damping not in ("relative", "absolute"):
-            errors.append(f"damping: must be relative or absolute (got {self.damping!r})")
+        if not is_one_of(self.damping, get_args(DampingMode)):
+            choices = spoken_choices(get_args(DampingMode))
+            errors.append(f"damping: must be {choices} (got {self.damping!r})")
         if errors:
             return errors
         if self.ke_min_n_per_m > self.ke_max_n_per_m:
