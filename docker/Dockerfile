@@ -49,15 +49,20 @@ RUN printf '%s\n' \
     && chmod 0755 /usr/local/bin/polishcell-entrypoint
 
 WORKDIR /opt/polishcell
+# Exactly what the runtime lock names (hashes checked), in a layer of its own that a code
+# change does not rebuild. It includes the `postgres` extra: psycopg with libpq bundled in its
+# binary wheel, so that POLISHCELL_DATABASE_URL may name a PostgreSQL server
+# (postgresql+psycopg://...) without a second image; SQLite needs nothing.
+COPY requirements.txt ./
+RUN pip install --no-cache-dir --require-hashes -r requirements.txt
 COPY pyproject.toml README.md ./
 COPY app ./app
 COPY core ./core
 COPY drivers ./drivers
 COPY web ./web
 COPY migrations ./migrations
-# psycopg (libpq bundled in its binary wheel) so that POLISHCELL_DATABASE_URL may name a
-# PostgreSQL server (postgresql+psycopg://...) without a second image; SQLite needs nothing.
-RUN pip install --no-cache-dir . "psycopg[binary]>=3.1,<4"
+# The package itself: nothing more to fetch (its dependencies and setuptools are installed).
+RUN pip install --no-cache-dir --no-deps --no-build-isolation .
 
 # Production: the settings refuse the development secret key, so the container does not start
 # until POLISHCELL_SECRET_KEY (or POLISHCELL_SECRET_KEY_FILE) is set.
