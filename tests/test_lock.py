@@ -91,7 +91,11 @@ def test_the_runtime_lock_is_the_dev_lock_less_the_dev_tools() -> None:
 
 
 def test_the_helpers_see_a_disagreement() -> None:
-    lock = "numpy==2.0.0 \\\n    --hash=sha256:" + "0" * 64 + "\n    # via polishcell (pyproject.toml)\n"
+    lock = (
+        "numpy==2.0.0 \\\n    --hash=sha256:"
+        + "0" * 64
+        + "\n    # via polishcell (pyproject.toml)\n"
+    )
     assert _pins(lock) == {"numpy": Version("2.0.0")}
     assert _direct(lock) == {"numpy"}
     assert not Requirement("numpy>=2.1").specifier.contains(_pins(lock)["numpy"])
