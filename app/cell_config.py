@@ -240,6 +240,18 @@ class CellSpec:
         """The sensor's orientation for a TCP pose (m, rad), shape (..., 3, 3)."""
         return R_base_sensor_from_pose_base_tcp(pose_base_tcp, self.sensor_to_tool)
 
+    @property
+    def sensor_rate_hz(self) -> float | None:
+        """The rate the cell's sensor should deliver samples at, Hz: a ``sim`` sensor's
+        ``rate_hz`` (unset: one per control cycle), a ``netft``'s ``expected_rate_hz`` (unset:
+        None, the worker then expects one sample per control cycle), the robot's rate for
+        ``ur-tcp`` (a reading per cycle). The worker's rate rule compares against it."""
+        if self.sensor.kind == "netft":
+            return None if self.sensor.netft is None else self.sensor.netft.expected_rate_hz
+        if self.sensor.sim is not None and self.sensor.sim.rate_hz is not None:
+            return float(self.sensor.sim.rate_hz)
+        return self.robot.rate_hz
+
     def warnings(self) -> list[str]:
         """Valid but doubtful settings, each starting with the dotted key."""
         out: list[str] = []
@@ -729,6 +741,8 @@ LIMIT_KEYS: dict[str, str] = {_mm_key(f.name): f.name for f in fields(SafetyLimi
 _LIMIT_RANGES: dict[str, dict[str, Any]] = {
     "overrun_factor": {"lo": 1.0, "lo_open": True},
     "jog_max_speed_mm_per_s": {"lo": 0.0, "lo_open": True, "hi": MAX_JOG_SPEED_MM_PER_S},
+    "min_sensor_rate_fraction": {"lo": 0.0, "lo_open": True, "hi": 1.0},
+    "fault_retract_speed_mm_per_s": {"lo": 0.0, "lo_open": True, "hi": 50.0},
 }
 
 
@@ -749,7 +763,7 @@ def _limits(t: _Table | None) -> SafetyLimits:
             box_mm[key] = mm
             values[name] = tuple(x * scale for x in mm)
         elif isinstance(default, int) and not isinstance(default, bool):
-            values[name] = t.integer(key, default, lo=1)
+            values[name] = t.integer(key, default, lo=2 if key == "frozen_sensor_samples" else 1)
         else:
             checks = _LIMIT_RANGES.get(key, {"lo": 0.0, "lo_open": True})
             values[name] = t.real(key, float(default), scale=scale, **checks)

@@ -194,6 +194,8 @@ class JobSequencer:
         self.fd = 0.0
         self.f_start = 0.0
         self.retract_from = 0.0
+        #: The offset along the tool axis where the guarded move found contact, m (NaN before).
+        self.contact_offset_m = math.nan
         # The retract phase's force ramp-down: from the recipe's force over its ramp_down_s,
         # unless request_stop began it elsewhere.
         self.fd_ramp_down_from = recipe.force_n
@@ -291,6 +293,7 @@ class JobSequencer:
                 actual_offset = self.actual_offset(p_actual_m)
                 self.ctrl.reset(self.dt, actual_offset)
                 self.offset = actual_offset
+                self.contact_offset_m = actual_offset
                 self.f_start = force_measured_n
                 self._enter(PHASE_RAMP)
             else:

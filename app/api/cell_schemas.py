@@ -37,7 +37,7 @@ class LiveSnapshot(BaseModel):
 
     type: Literal["snapshot"] = "snapshot"
     t_s: float
-    mode: Literal["idle", "job", "jog", "freedrive"]
+    mode: Literal["idle", "job", "jog", "freedrive", "retract"]
     phase: str | None
     job_id: int | None
     progress: float | None

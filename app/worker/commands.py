@@ -46,7 +46,7 @@ __all__ = [
 ]
 
 JobOutcome = Literal["done", "stopped", "failed"]
-Mode = Literal["idle", "job", "jog", "freedrive"]
+Mode = Literal["idle", "job", "jog", "freedrive", "retract"]
 JogFrame = Literal["base", "tool"]
 
 Vector3 = tuple[float, float, float]

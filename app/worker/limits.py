@@ -50,6 +50,26 @@ class SafetyLimits:
         A commanded pose that moves faster than this from the previous command (or from the
         actual pose when nothing was commanded the tick before) is a fault: it catches jumps
         (a flipped rotation vector, a bad sample) that every other rule would let through.
+    frozen_sensor_samples : int
+        This many new samples in a row with bit-identical forces, while a job presses (force
+        at or above the recipe's contact threshold), is a frozen sensor: a real sensor's noise
+        changes the last bits of every sample.
+    min_sensor_rate_fraction : float
+        New samples arriving slower than this share of the cell's sensor rate (at most one
+        per loop period), counted over ``sensor_rate_window_s``, is a fault. In (0, 1].
+    sensor_rate_window_s : float
+        The window the sensor's rate is counted over, s.
+    max_push_beyond_contact_m : float
+        The force controller's offset along the tool axis more than this beyond the point
+        where the job found contact is a fault, m: the force needed to get there is
+        ``K_e`` × this (10 mm on a 5000 N/m part is 50 N), and a sensor that reads too little
+        would otherwise push the tool on into the part.
+    fault_retract_m : float
+        After a fault in motion the tool backs off along its axis the job's ``retract_m``
+        plus how far it had pushed beyond the contact point, at least this much; a jog
+        backs off this much, m.
+    fault_retract_speed_m_per_s : float
+        How fast it backs off, m/s: slow, because it does not look at the force.
     """
 
     force_cap_n: float = 150.0
@@ -67,6 +87,12 @@ class SafetyLimits:
     jog_max_angular_speed_rad_per_s: float = 0.5
     max_command_speed_m_per_s: float = 0.5
     max_command_angular_speed_rad_per_s: float = 3.0
+    frozen_sensor_samples: int = 25
+    min_sensor_rate_fraction: float = 0.5
+    sensor_rate_window_s: float = 0.2
+    max_push_beyond_contact_m: float = 0.005
+    fault_retract_m: float = 0.005
+    fault_retract_speed_m_per_s: float = 0.01
 
     def validate(self) -> list[str]:
         """Readable problems, each starting with the field name; empty when valid."""
@@ -82,6 +108,11 @@ class SafetyLimits:
             "jog_max_angular_speed_rad_per_s",
             "max_command_speed_m_per_s",
             "max_command_angular_speed_rad_per_s",
+            "min_sensor_rate_fraction",
+            "sensor_rate_window_s",
+            "max_push_beyond_contact_m",
+            "fault_retract_m",
+            "fault_retract_speed_m_per_s",
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
@@ -90,10 +121,21 @@ class SafetyLimits:
                 errors.append(f"{name}: must be positive and finite (got {value})")
         if not (math.isfinite(self.overrun_factor) and self.overrun_factor > 1):
             errors.append(f"overrun_factor: must be above 1 (got {self.overrun_factor})")
-        for name in ("max_sequence_gap", "max_consecutive_overruns"):
+        if self.min_sensor_rate_fraction > 1:
+            errors.append(
+                f"min_sensor_rate_fraction: at most 1 (got {self.min_sensor_rate_fraction:g})"
+            )
+        if self.fault_retract_speed_m_per_s > 0.05:
+            errors.append(
+                "fault_retract_speed_m_per_s: at most 0.05 m/s, the back-off does not look at "
+                f"the force (got {self.fault_retract_speed_m_per_s:g})"
+            )
+        for name in ("max_sequence_gap", "max_consecutive_overruns", "frozen_sensor_samples"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 errors.append(f"{name}: must be a whole number ≥ 1 (got {value!r})")
+        if self.frozen_sensor_samples == 1:
+            errors.append("frozen_sensor_samples: at least 2 (one sample always equals itself)")
         if self.jog_max_speed_m_per_s > 0.25:
             errors.append(
                 f"jog_max_speed_m_per_s: at most 0.25 m/s (got {self.jog_max_speed_m_per_s:g})"

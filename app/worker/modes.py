@@ -1,4 +1,5 @@
-"""What the worker commands in each mode: a job (:class:`JobRun`) and a jog (:class:`JogRun`).
+"""What the worker commands in each mode: a job (:class:`JobRun`), a jog (:class:`JogRun`) and
+the back-off after a fault (:class:`BackOff`).
 
 Both turn one tick's readings into the pose to send, and neither raises inside a tick: a
 controller or sequencer fault is a value (:attr:`JobRun.fault`), as in :mod:`core.control`.
@@ -31,10 +32,13 @@ from core.poses import (
 )
 from drivers.base import FloatArray
 
-__all__ = ["JobPreparation", "JobRun", "JogRun", "cap_norm"]
+__all__ = ["BackOff", "JobPreparation", "JobRun", "JogRun", "cap_norm"]
 
 log = logging.getLogger("polishcell.worker")
 
+#: A back-off holds its last pose this long before it ends (the servo trails its command by
+#: its delay and lag: 24 + 10 ms on a UR), s.
+BACKOFF_SETTLE_S = 0.1
 #: Relative tolerance on the plan's sample spacing against the loop period.
 _PERIOD_RTOL = 1e-6
 _NAN6 = (math.nan,) * 6
@@ -248,6 +252,7 @@ class JogRun:
             raise ValueError("the robot's actual pose is not finite")
         self.limits = limits
         self.dt = period_s
+        self.start: FloatArray = pose_act.copy()
         self.pose_cmd: FloatArray = pose_act.copy()
         self._q = quat_from_rotvec(pose_act[3:])
         self.linear_m_per_s: FloatArray = np.zeros(3)
@@ -284,6 +289,27 @@ class JogRun:
     def expired(self, now_s: float) -> bool:
         return now_s - self.refreshed_s >= self.limits.jog_timeout_s - 1e-9
 
+    @property
+    def tool_axis(self) -> FloatArray:
+        """The tool's z axis in the base frame now (into the part when it presses)."""
+        axis: FloatArray = matrix_from_quat(self._q)[:, 2]
+        return axis
+
+    @property
+    def pushed_m(self) -> float:
+        """How far the jog has moved the tool along its axis (into the part) since it
+        started, m; negative when it moved away."""
+        return float((self.pose_cmd[:3] - self.start[:3]) @ self.tool_axis)
+
+    def away_from_part(self) -> bool:
+        """The jog moves straight off the part: its linear velocity has a component along
+        minus the tool axis and none along it, and it does not turn (a turn tips the pad's
+        edge into the part)."""
+        v = self.linear_m_per_s
+        if self.frame == "tool":
+            v = matrix_from_quat(self._q) @ v
+        return bool(float(v @ self.tool_axis) < 0.0 and not self.angular_rad_per_s.any())
+
     def step(self) -> FloatArray:
         v, w = self.linear_m_per_s, self.angular_rad_per_s
         if self.frame == "tool":
@@ -297,6 +323,92 @@ class JogRun:
             self._q = q / np.linalg.norm(q)
             pose[3:] = rotvec_from_quat(self._q)
         return pose
+
+
+class BackOff:
+    """After a fault in motion: the tool backs off along its axis, away from the part, then
+    holds.
+
+    It starts from the actual pose on the tick after the fault (:meth:`begin`: the robot has
+    been stopped, so that is where the fault left it), keeps its orientation, and moves
+    ``distance_m`` along minus ``axis`` at ``speed_m_per_s``, one step a tick; then it holds
+    the last pose for ``settle_s`` (the servo trails its command) before it is done. It never reads
+    the force (the sensor may be what faulted), and every pose it makes lies on the segment
+    from the start outwards, so it cannot move into the part; the worker's monitor checks
+    each one (finite, inside the workspace box, the step speed) before it is sent.
+
+    Parameters
+    ----------
+    axis : (3,) array
+        The tool axis into the part, base frame (a job's planned axis, a jog's tool z).
+    distance_m, speed_m_per_s, period_s : float
+    settle_s : float
+        How long the last pose is held before the back-off ends, s.
+    reason : str
+        The fault that started it (for the messages).
+    job_id : int or None
+        The job it failed, if any.
+    """
+
+    def __init__(
+        self,
+        axis: FloatArray,
+        distance_m: float,
+        speed_m_per_s: float,
+        period_s: float,
+        reason: str,
+        job_id: int | None = None,
+        settle_s: float = BACKOFF_SETTLE_S,
+    ) -> None:
+        a = np.asarray(axis, dtype=np.float64)
+        norm = float(np.linalg.norm(a)) if a.shape == (3,) else math.nan
+        if not (math.isfinite(norm) and norm > 1e-9):
+            raise ValueError(f"back-off axis: must be three finite numbers, not zero (got {a})")
+        for name, value in (("distance_m", distance_m), ("speed_m_per_s", speed_m_per_s)):
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"back-off {name}: must be positive (got {value})")
+        self.axis: FloatArray = a / norm
+        self.distance_m = float(distance_m)
+        self.speed_m_per_s = float(speed_m_per_s)
+        self.step_m = self.speed_m_per_s * period_s
+        self._settle_ticks = max(round(settle_s / period_s), 0)
+        self._held = 0
+        self.reason = reason
+        self.job_id = job_id
+        self.travelled_m = 0.0
+        self.start: FloatArray | None = None
+        self.pose_cmd: FloatArray = np.full(6, np.nan)
+
+    def begin(self, pose_act: FloatArray) -> None:
+        """Start from the actual pose (m, rad). ValueError if it is not finite."""
+        if not np.isfinite(pose_act).all():
+            raise ValueError("the robot's actual pose is not finite")
+        self.start = pose_act.copy()
+        self.pose_cmd = pose_act.copy()
+
+    @property
+    def started(self) -> bool:
+        return self.start is not None
+
+    @property
+    def arrived(self) -> bool:
+        return self.travelled_m >= self.distance_m - 1e-12
+
+    @property
+    def done(self) -> bool:
+        return self.arrived and self._held >= self._settle_ticks
+
+    def step(self) -> FloatArray | None:
+        """The next pose, or None once it has backed off the whole distance and settled."""
+        start = self.start
+        if start is None or self.done:
+            return None
+        if self.arrived:
+            self._held += 1
+            return self.pose_cmd
+        self.travelled_m = min(self.travelled_m + self.step_m, self.distance_m)
+        self.pose_cmd[:3] = start[:3] - self.travelled_m * self.axis
+        return self.pose_cmd
 
 
 class JobPreparation:

@@ -20,10 +20,17 @@ False); the worker then leaves the timing to it. Otherwise :class:`app.worker.lo
 paces the loop on absolute deadlines.
 
 Faults: the monitor's reason, the sequencer's, or an exception from a driver. Motion stops at
-once (``robot.stop()``), a running job ends ``failed`` with the reason and the time, a
-:class:`Fault` goes out, the mode falls back to idle and nothing resumes by itself. A
+once (``robot.stop()``), a running job ends ``failed`` with the reason and the time, and a
+:class:`Fault` goes out. Where the robot can still move (every fault but the robot's own state
+and a failed robot call) the tool then backs off along its axis, without looking at the force
+(mode ``retract``, :class:`app.worker.modes.BackOff`), and holds; where it cannot, the reason
+says the tool may still be in contact. Nothing resumes by itself. A
 :class:`~drivers.base.DriverError` from the robot means the robot is gone: after the fault the
 worker leaves its loop with that reason. Faults while idle are reported once per reason.
+
+Shutdown (a command, or :meth:`Worker.request_shutdown` from a signal handler): a running job
+ramps down and retracts as on a Stop, a back-off finishes, for at most
+:data:`~app.worker.transitions.SHUTDOWN_STOP_BUDGET_S`; then the loop leaves.
 """
 
 from __future__ import annotations
@@ -43,13 +50,14 @@ from app.worker.commands import (
     JobOutcome,
     Mode,
     PhaseChanged,
+    Shutdown,
     Snapshot,
     TelemetryFlushed,
     WorkerExited,
 )
 from app.worker.limits import SafetyLimits
 from app.worker.loop import DEFAULT_SPIN_S, Pacer, PeriodStats, try_realtime
-from app.worker.modes import JobPreparation, JobRun, JogRun
+from app.worker.modes import BackOff, JobPreparation, JobRun, JogRun
 from app.worker.safety import SafetyInput, SafetyMonitor
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
 from app.worker.transitions import ModeControl, Outbox, RobotCallError
@@ -113,6 +121,9 @@ class Worker(ModeControl):
         virtual time, where a loop that never sleeps starves the helper of the GIL).
     freeze_gc : bool
         ``gc.freeze()`` while open (see :meth:`open`); ``gc.unfreeze()`` on close.
+    sensor_rate_hz : float or None
+        The rate the cell's sensor delivers samples at (:attr:`app.cell_config.CellSpec.
+        sensor_rate_hz`), for the monitor's rate rule; None: one sample per loop period.
     """
 
     def __init__(
@@ -134,6 +145,7 @@ class Worker(ModeControl):
         switch_interval_s: float | None = 0.0005,
         prepare_in_thread: bool = True,
         freeze_gc: bool = True,
+        sensor_rate_hz: float | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz: must be positive (got {rate_hz})")
@@ -157,7 +169,7 @@ class Worker(ModeControl):
         self._freeze_gc = freeze_gc
         self._frozen = False
         self._saved_switch_interval: float | None = None
-        self.monitor = SafetyMonitor(limits, self.period_s)
+        self.monitor = SafetyMonitor(limits, self.period_s, sensor_rate_hz)
         self.pacer = Pacer(self.period_s, clock, sleep, spin_s)
         self.stats = PeriodStats(self.period_s, limits.overrun_factor)
         self.paced_by_robot = bool(getattr(robot, "paces_itself", False))
@@ -169,6 +181,11 @@ class Worker(ModeControl):
         self._channel: TelemetryChannel | None = None
         self._flushing: list[tuple[int, TelemetryChannel]] = []
         self.jog: JogRun | None = None
+        self.backoff: BackOff | None = None
+        self._tick_sample: ForceSample | None = None
+        self._tick_state: RobotState | None = None
+        self._shutdown: tuple[str, float] | None = None
+        self._shutdown_request: str | None = None
         self.exit_reason: str | None = None
         self._stack: ExitStack | None = None
         self._t_last: float | None = None
@@ -210,14 +227,22 @@ class Worker(ModeControl):
             self._frozen = True
         self.pacer.start()
 
+    def request_shutdown(self, reason: str) -> None:
+        """Ask the loop to shut down as on a :class:`Shutdown` command, from the next tick.
+
+        Safe from a signal handler: it only sets an attribute the loop reads."""
+        self._shutdown_request = reason
+
     def close(self) -> None:
         """End any job, flush telemetry, release the devices (every step, whatever fails)."""
         now = self._clock()
         reason = self.exit_reason or "worker closed"
         try:
             self._cancel_preparation("failed", f"worker exited: {reason}", now)
-            if self.job is not None:
+            if self.job is not None or self.backoff is not None:
                 self._stop_robot()
+                self.backoff = None
+            if self.job is not None:
                 self._end_job("failed", f"worker exited: {reason}", now)
             for job_id, channel in self._flushing:
                 report = channel.close(10.0)
@@ -265,7 +290,7 @@ class Worker(ModeControl):
         try:
             paced = self._cycle()
         except RobotCallError as failure:
-            self._fault(str(failure), self._clock())
+            self._fault(str(failure), self._clock(), can_move=False)
             if failure.gone:
                 self.exit_reason = f"robot gone: {failure}"
         if not paced and self.exit_reason is None:
@@ -288,10 +313,17 @@ class Worker(ModeControl):
         robot = self.robot
         self._robot_call("start_cycle", robot.start_cycle)
         state: RobotState = self._robot_call("state", robot.state)
+        self._tick_state = state
         # Kicked first: whatever this tick does next (a shutdown, a failing servo), the robot
         # side has heard from the loop.
         self._robot_call("keepalive", robot.keepalive)
         sample, sensor_fault, missing = self._read_sensor(now)
+        self._tick_sample = sample
+        if self._shutdown_request is not None:
+            request, self._shutdown_request = self._shutdown_request, None
+            self._handle(Shutdown(request), state, now)
+            if self.exit_reason is not None:
+                return False
         for _ in range(MAX_COMMANDS_PER_TICK):
             try:
                 command = self.commands.get_nowait()
@@ -310,6 +342,7 @@ class Worker(ModeControl):
                 sensor_fault = f"force conversion failed: {type(e).__name__}: {e}"
         pose = self._step(now, state, force)
         job = self.job
+        jog = self.jog
         tick = SafetyInput(
             now_s=now,
             moving=self.moving,
@@ -326,6 +359,9 @@ class Worker(ModeControl):
             sensor_fault=sensor_fault,
             missing_samples=missing,
             command=pose,
+            retracting=self.backoff is not None,
+            freedrive=self.mode == "freedrive",
+            away_from_part=jog is not None and jog.away_from_part(),
         )
         if job is not None:
             k = job.index
@@ -335,7 +371,9 @@ class Worker(ModeControl):
             tick.plan_axis = job.axis[k]
             tick.plan_offset_m = job.offset_m
             tick.contact_threshold_n = job.recipe.contact_threshold_n
+            tick.contact_offset_m = job.seq.contact_offset_m
         reason = self.monitor.check(tick)
+        can_move = self.monitor.last_rule != "robot"
         if reason is None and job is not None and job.fault is not None:
             reason = job.fault
         sent = None if reason is not None else pose
@@ -346,7 +384,7 @@ class Worker(ModeControl):
         if job is not None:
             self._record(job, now, period, force, sample, sent, state, failed=reason is not None)
         if reason is not None:
-            self._fault(reason, now)
+            self._fault(reason, now, can_move=can_move)
         elif job is not None and job.phase == PHASE_DONE:
             self._stop_robot()
             stopped = job.stop_reason is not None
@@ -354,6 +392,7 @@ class Worker(ModeControl):
             self._end_job(outcome, job.stop_reason or "finished", now)
         if not self._faulted_this_tick:
             self._fault_latched = None
+        self._check_shutdown(now)
         self._snapshot(now, force, state)
         self._robot_call("wait_cycle", robot.wait_cycle)
         return self.paced_by_robot
@@ -368,7 +407,8 @@ class Worker(ModeControl):
             gaps = sensor.health().gaps
         except Exception as e:
             reason = f"force sensor failed: {type(e).__name__}: {e}"
-            self._fault(reason, now)
+            if self.backoff is None:  # the back-off does not use the sensor
+                self._fault(reason, now)
             return None, reason, 0
         missing = max(gaps - self._gaps, 0)
         self._gaps = gaps
@@ -387,6 +427,14 @@ class Worker(ModeControl):
                     self._end_jog("jog expired (no refresh)", now)
                     return None
                 return self.jog.step()
+            backoff = self.backoff
+            if backoff is not None:
+                if not backoff.started:
+                    backoff.begin(state.pose_base_tcp)
+                pose = backoff.step()
+                if pose is None:
+                    self._end_backoff(now)
+                return pose
         except Exception as e:
             log.exception("control step failed")
             if self.job is not None:

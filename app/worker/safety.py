@@ -9,20 +9,30 @@ The rules, in the order they are checked (the first that fires is the reason):
 1. robot: disconnected; emergency stop; protective stop or fault; program not running;
    non-finite actual pose
 2. sensor: faulted by its own account; no sample; status word ≠ 0; stale; too many samples
-   missing; non-finite wrench
+   missing; non-finite wrench; frozen (``frozen_sensor_samples`` new samples in a row with
+   bit-identical forces while a job presses); new samples slower than
+   ``min_sensor_rate_fraction`` of the cell's sensor rate
 3. force along the tool axis above the job's cap or the absolute cap (the absolute cap in
-   every mode, the rest only while the robot moves under the worker's command)
+   every mode but freedrive and a jog straight away from the part, the rest only while the
+   robot moves under the worker's command)
 4. loop: ``max_consecutive_overruns`` periods in a row longer than ``overrun_factor`` ×
    nominal
 5. the command about to be sent: non-finite; outside the workspace box; a step from the
    previous command faster than the command speed limits; farther from the plan than
-   ``max_path_deviation_m`` beyond the controller's offset along the tool axis
+   ``max_path_deviation_m`` beyond the controller's offset along the tool axis; that offset
+   more than ``max_push_beyond_contact_m`` beyond the contact point
 6. contact lost while polishing for longer than ``contact_loss_s``
+
+While the worker backs the tool off after a fault (``retracting``) only the robot's rules and
+the command's own checks (finite, inside the box, speed) apply: the back-off ignores the force
+reading, which may be what faulted. :attr:`SafetyMonitor.last_rule` names the group of the
+rule that fired ("robot" means the robot cannot be moved by the worker).
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +47,10 @@ __all__ = ["MOVING_SAFETY_STATES", "SafetyInput", "SafetyMonitor"]
 #: Robot safety states in which the worker may command motion.
 MOVING_SAFETY_STATES = ("normal", "reduced")
 _PATH_PHASES = ("contact", "ramp", "polish", "retract")
+#: Job phases in which the tool may press (the frozen-sensor rule applies there).
+_PRESSING_PHASES = ("contact", "ramp", "polish", "retract")
+#: Phases after the guarded move found contact (the push beyond it is capped there).
+_PUSH_PHASES = ("ramp", "polish", "retract")
 
 
 @dataclass
@@ -78,7 +92,17 @@ class SafetyInput:
     plan_offset_m : float
         The controller's offset along the plan's tool axis, m.
     contact_threshold_n : float
-        The recipe's contact threshold (for contact loss).
+        The recipe's contact threshold (for contact loss and the frozen-sensor rule).
+    contact_offset_m : float
+        The offset along the plan's tool axis where the job found contact, m (NaN before).
+    retracting : bool
+        The worker is backing the tool off after a fault (see the module docstring).
+    freedrive : bool
+        The robot is in freedrive: the absolute force cap does not apply (the operator's
+        hand frees the tool).
+    away_from_part : bool
+        A jog moves the tool straight away from the part (along minus the tool axis, without
+        turning): the absolute force cap does not apply.
     """
 
     now_s: float
@@ -102,6 +126,10 @@ class SafetyInput:
     plan_axis: FloatArray | None = None
     plan_offset_m: float = 0.0
     contact_threshold_n: float = 0.0
+    contact_offset_m: float = math.nan
+    retracting: bool = False
+    freedrive: bool = False
+    away_from_part: bool = False
 
 
 def _finite(a: FloatArray | None) -> bool:
@@ -135,18 +163,43 @@ class SafetyMonitor:
         Checked here: ValueError with its ``validate()`` messages.
     nominal_period_s : float
         The loop's period, s (for overruns and the command step limits).
+    sensor_rate_hz : float or None
+        The rate the cell's sensor delivers at, Hz (None: one sample per loop period). The
+        loop sees at most one new sample a period, so the rate rule expects the lower of the
+        two.
     """
 
-    def __init__(self, limits: SafetyLimits, nominal_period_s: float) -> None:
+    def __init__(
+        self, limits: SafetyLimits, nominal_period_s: float, sensor_rate_hz: float | None = None
+    ) -> None:
         errors = limits.validate()
         if errors:
             raise ValueError("; ".join(errors))
         if not (math.isfinite(nominal_period_s) and nominal_period_s > 0):
             raise ValueError(f"nominal_period_s: must be positive (got {nominal_period_s})")
+        if sensor_rate_hz is not None and not (
+            math.isfinite(sensor_rate_hz) and sensor_rate_hz > 0
+        ):
+            raise ValueError(f"sensor_rate_hz: must be positive (got {sensor_rate_hz})")
         self.limits = limits
         self.nominal_period_s = float(nominal_period_s)
+        loop_hz = 1.0 / self.nominal_period_s
+        self.expected_sensor_rate_hz = min(sensor_rate_hz or loop_hz, loop_hz)
         self._lo = np.asarray(limits.workspace_min_m, dtype=np.float64)
         self._hi = np.asarray(limits.workspace_max_m, dtype=np.float64)
+        # The sensor's own history (kept across jobs: it is the sensor's, not the job's): per
+        # tick, whether a new sample arrived. Counted in ticks, not seconds, so that a loop
+        # that stalls once (a late wake-up) does not read as a slow sensor.
+        window_ticks = max(round(limits.sensor_rate_window_s / self.nominal_period_s), 1)
+        self._new_flags: deque[bool] = deque(maxlen=window_ticks)
+        self._new_count = 0
+        self._last_sample_t_s = math.nan
+        self._last_forces: tuple[float, float, float] | None = None
+        #: New samples in a row whose three forces are bit-identical (1: the last differed).
+        self.same_forces = 0
+        #: The group of the rule that fired last ("robot", "sensor", "force", "loop",
+        #: "command", "contact"), or None.
+        self.last_rule: str | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -162,11 +215,33 @@ class SafetyMonitor:
     def check(self, tick: SafetyInput) -> str | None:
         """The first rule ``tick`` breaks, as a sentence with the numbers; None if none."""
         self._track(tick)
-        for rule in (self._robot, self._sensor, self._force, self._loop, self._command):
+        self.last_rule = None
+        rules = (
+            (("robot", self._robot), ("command", self._command))
+            if tick.retracting
+            else (
+                ("robot", self._robot),
+                ("sensor", self._sensor),
+                ("force", self._force),
+                ("loop", self._loop),
+                ("command", self._command),
+                ("contact", self._contact),
+            )
+        )
+        for name, rule in rules:
             reason = rule(tick)
             if reason is not None:
+                self.last_rule = name
                 return reason
-        return self._contact(tick)
+        return None
+
+    def sensor_rate_hz(self) -> float | None:
+        """New samples per second over the last ``sensor_rate_window_s`` of loop periods
+        (new samples a tick × the loop's rate); None until the monitor has watched that long."""
+        flags = self._new_flags
+        if len(flags) < (flags.maxlen or 1):
+            return None
+        return self._new_count / len(flags) / self.nominal_period_s
 
     # -- state kept across ticks -------------------------------------------------------------
 
@@ -176,6 +251,23 @@ class SafetyMonitor:
             self.consecutive_overruns += 1
         else:
             self.consecutive_overruns = 0
+        t = tick.sample_t_s
+        w = tick.wrench_n
+        # A new sample: its time moved (a slow sensor's held reading is not one).
+        new = tick.sample_present and w is not None and t != self._last_sample_t_s
+        flags = self._new_flags
+        if len(flags) == flags.maxlen and flags[0]:
+            self._new_count -= 1
+        flags.append(new)
+        if new and w is not None:
+            self._new_count += 1
+            self._last_sample_t_s = t
+            forces = (float(w[0]), float(w[1]), float(w[2]))
+            if forces == self._last_forces:
+                self.same_forces += 1
+            else:
+                self._last_forces = forces
+                self.same_forces = 1
         dt = tick.period_s if math.isfinite(tick.period_s) else self.nominal_period_s
         polishing = tick.phase == "polish"
         if polishing and not tick.force_n >= tick.contact_threshold_n:
@@ -223,6 +315,25 @@ class SafetyMonitor:
             )
         if not (_finite(tick.wrench_n) and math.isfinite(tick.force_n)):
             return "non-finite force reading"
+        n = lim.frozen_sensor_samples
+        if (
+            self.same_forces >= n
+            and tick.phase in _PRESSING_PHASES
+            and tick.force_n >= tick.contact_threshold_n
+        ):
+            return (
+                f"force sensor frozen: {self.same_forces} samples in a row read exactly the same "
+                f"force ({tick.force_n:.2f} N along the tool axis) while pressing, which a real "
+                f"sensor's noise never does (limit {n} samples)"
+            )
+        rate = self.sensor_rate_hz()
+        expected = self.expected_sensor_rate_hz
+        if rate is not None and rate < lim.min_sensor_rate_fraction * expected:
+            return (
+                f"force sensor rate {rate:.0f} Hz over the last "
+                f"{len(self._new_flags)} control periods, below "
+                f"{lim.min_sensor_rate_fraction * 100:.0f} % of the expected {expected:.0f} Hz"
+            )
         return None
 
     def _force(self, tick: SafetyInput) -> str | None:
@@ -230,7 +341,8 @@ class SafetyMonitor:
         if not math.isfinite(f):
             return None  # no reading (or a non-finite one, caught above while moving)
         cap = self.limits.force_cap_n
-        if abs(f) > cap:
+        # Above the cap the tool must be freed: by hand, or by a jog straight off the part.
+        if abs(f) > cap and not (tick.freedrive or tick.away_from_part):
             return f"force {f:.1f} N above the absolute cap of {cap:g} N"
         job_cap = tick.job_force_cap_n
         if tick.moving and job_cap is not None and abs(f) > job_cap:
@@ -287,6 +399,13 @@ class SafetyMonitor:
                 return (
                     f"command {deviation * 1e3:.1f} mm from the plan "
                     f"(limit {lim.max_path_deviation_m * 1e3:.1f} mm)"
+                )
+        if tick.phase in _PUSH_PHASES and math.isfinite(tick.contact_offset_m):
+            push = tick.plan_offset_m - tick.contact_offset_m
+            if not push <= lim.max_push_beyond_contact_m:
+                return (
+                    f"tool offset {push * 1e3:.1f} mm beyond the contact point along the tool "
+                    f"axis (limit {lim.max_push_beyond_contact_m * 1e3:g} mm)"
                 )
         return None
 

@@ -43,15 +43,18 @@ from app.worker.commands import (
     ZeroSensor,
 )
 from app.worker.limits import SafetyLimits
-from app.worker.modes import JobPreparation, JobRun, JogRun
+from app.worker.modes import BackOff, JobPreparation, JobRun, JogRun
 from app.worker.safety import SafetyMonitor
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
 from drivers.base import DriverError, FloatArray, ForceSample, ForceSensor, Robot, RobotState
 
-__all__ = ["ModeControl", "Outbox", "RobotCallError"]
+__all__ = ["SHUTDOWN_STOP_BUDGET_S", "ModeControl", "Outbox", "RobotCallError"]
 
 log = logging.getLogger("polishcell.worker")
 _NUMBER = re.compile(r"[-+]?\d[\d.e+-]*")
+#: On a Shutdown the running job ramps down and retracts (or a back-off finishes) for at most
+#: this long, s; then the robot is stopped where it is and the worker leaves.
+SHUTDOWN_STOP_BUDGET_S = 5.0
 
 
 class RobotCallError(Exception):
@@ -102,6 +105,7 @@ class ModeControl:
     mode: Mode
     job: JobRun | None
     jog: JogRun | None
+    backoff: BackOff | None
     exit_reason: str | None
     last_fault: str | None
     _preparing: JobPreparation | None
@@ -116,6 +120,10 @@ class ModeControl:
     _contact_force: Callable[[ForceSample, RobotState], float]
     _refused: bool = False
     _frozen: bool
+    _tick_sample: ForceSample | None
+    _tick_state: RobotState | None
+    #: A Shutdown in progress: its reason and the time by which the worker leaves.
+    _shutdown: tuple[str, float] | None
 
     def _robot_call(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         try:
@@ -156,19 +164,37 @@ class ModeControl:
                 self.job.request_stop(command.reason)
             elif self.jog is not None:
                 self._end_jog(command.reason, now)
+            # A back-off is already the gentle end: it goes on.
         elif isinstance(command, Abort):
             self._stop_robot()
             self._cancel_preparation("stopped", "aborted", now)
             if self.job is not None:
                 self._end_job("stopped", "aborted", now)
             self.jog = None
-            self._set_mode("idle", "aborted", now)
+            why = "aborted"
+            if self.backoff is not None:
+                why = f"aborted: {self._backoff_cut_short(self.backoff)}"
+                self.backoff = None
+            self._set_mode("idle", why, now)
         elif isinstance(command, Jog):
             if self.mode not in ("idle", "jog"):
                 self._refuse(command, f"the cell is in {self.mode}", now)
                 return
-            jog = self.jog or JogRun(state.pose_base_tcp, self.limits, self.period_s)
-            jog.update(command, now)
+            trial = JogRun(state.pose_base_tcp, self.limits, self.period_s)
+            trial.update(command, now)
+            above = self._force_above_cap(state)
+            if above is not None and not trial.away_from_part():
+                self._refuse(
+                    command,
+                    f"force {above:.1f} N above the absolute cap of {self.limits.force_cap_n:g} "
+                    "N: only a jog straight away from the part (along minus the tool axis, "
+                    "without turning) or freedrive may move the tool now",
+                    now,
+                )
+                return
+            jog = self.jog or trial
+            if jog is not trial:
+                jog.update(command, now)
             if self.jog is None:
                 self.jog = jog
                 self.monitor.reset()
@@ -189,8 +215,9 @@ class ModeControl:
             values = cast("tuple[float, float, float, float, float, float]", tuple(pose.tolist()))
             self._emit(PoseRecorded(values, now, command.path_id, command.request_id))
         elif isinstance(command, ZeroSensor):
-            if self.job is not None:
-                self._refuse(command, "not during a job", now)
+            if self.job is not None or self.backoff is not None:
+                what = "a job" if self.job is not None else "the back-off after a fault"
+                self._refuse(command, f"not during {what}", now)
                 return
             self.sensor.bias()
             # A wrist sensor tared with the tool on lost the payload's weight here too.
@@ -198,14 +225,7 @@ class ModeControl:
             if callable(biased):
                 biased(state)
         elif isinstance(command, Shutdown):
-            self._stop_robot()
-            self._cancel_preparation("stopped", command.reason, now)
-            if self.job is not None:
-                self._end_job("stopped", command.reason, now)
-            if self.mode == "freedrive":
-                self._robot_call("freedrive", self.robot.freedrive, False)
-            self.jog = None
-            self.exit_reason = command.reason
+            self._begin_shutdown(command.reason, now)
         else:
             self._refuse(command, "unknown command", now)
 
@@ -285,8 +305,8 @@ class ModeControl:
 
     @property
     def moving(self) -> bool:
-        """A job or a jog commands the robot."""
-        return self.job is not None or self.jog is not None
+        """A job, a jog or a back-off commands the robot."""
+        return self.job is not None or self.jog is not None or self.backoff is not None
 
     @property
     def job_id(self) -> int | None:
@@ -303,7 +323,9 @@ class ModeControl:
         except Exception:
             log.exception("robot.stop() failed")
 
-    def _fault(self, reason: str, now: float) -> None:
+    def _fault(self, reason: str, now: float, *, can_move: bool = True) -> None:
+        """Stop motion at once; then, where the robot can still move (``can_move``: the fault
+        was not the robot's own state or a robot call), back the tool off along its axis."""
         moving = self.moving
         self._stop_robot()
         if self.mode == "freedrive":
@@ -312,6 +334,23 @@ class ModeControl:
             except Exception:
                 log.exception("robot.freedrive(False) failed")
         job_id = self.job_id
+        backoff: BackOff | None = None
+        if self.backoff is not None:
+            # The back-off itself broke a rule: it holds where it is.
+            job_id = self.backoff.job_id
+            reason = f"{self._backoff_cut_short(self.backoff)}: {reason}"
+            self.backoff = None
+        elif self.job is not None or self.jog is not None:
+            backoff = self._plan_backoff(reason, job_id) if can_move else None
+            if backoff is not None:
+                reason = (
+                    f"{reason}; the tool backs off {backoff.distance_m * 1e3:.1f} mm along its axis"
+                )
+            else:
+                reason = (
+                    f"{reason}; the robot cannot be moved, so the tool may still be in contact "
+                    "with the part"
+                )
         # Once per reason while nothing moves: a condition that lasts must not flood. The
         # same reason up to its numbers (a force that lasts reads 160.2 N, then 159.8 N).
         kind = _NUMBER.sub("#", reason)
@@ -322,15 +361,126 @@ class ModeControl:
         self._faulted_this_tick = True
         self.last_fault = reason
         self._cancel_preparation("failed", reason, now)
+        next_mode: Mode = "idle" if backoff is None else "retract"
         if self.job is not None:
-            self._end_job("failed", reason, now)
+            self._end_job("failed", reason, now, next_mode=next_mode)
         self.jog = None
         self.monitor.sent(None)
         self._last_command = None
-        if self.mode != "idle":
-            self._set_mode("idle", f"fault: {reason}", now)
+        self.backoff = backoff
+        self._set_mode(next_mode, f"fault: {reason}", now)
 
-    def _end_job(self, outcome: JobOutcome, reason: str, now: float) -> None:
+    def _plan_backoff(self, reason: str, job_id: int | None) -> BackOff | None:
+        """The back-off for a fault in a job or a jog, from where the tool is this tick.
+
+        A job's tool goes back to where it found contact, then the recipe's ``retract_m``
+        beyond (at least ``fault_retract_m`` in all), along the planned tool axis; a jog's
+        tool back to where the jog started (it was free there), then ``fault_retract_m``,
+        along the tool's z. Where it is comes from the robot's actual pose, never the force.
+        """
+        lim = self.limits
+        try:
+            state = self._tick_state
+            if state is None or not np.isfinite(state.pose_base_tcp).all():
+                return None
+            p_act = state.pose_base_tcp[:3]
+            job, jog = self.job, self.jog
+            if job is not None:
+                k = job.index
+                axis = job.axis[k]
+                # NaN before the guarded move found contact: then only the retract distance.
+                contact = job.p_ref[k] + job.seq.contact_offset_m * axis
+                beyond = float((p_act - contact) @ axis)
+                retract = job.recipe.retract_m
+            elif jog is not None:
+                axis = jog.tool_axis
+                beyond = float((p_act - jog.start[:3]) @ axis)
+                retract = 0.0
+            else:
+                return None
+            extra = beyond if beyond > 0 else 0.0  # also when NaN
+            distance = (
+                max(retract + extra, lim.fault_retract_m) if job else extra + lim.fault_retract_m
+            )
+            return BackOff(
+                axis, distance, lim.fault_retract_speed_m_per_s, self.period_s, reason, job_id
+            )
+        except Exception:
+            log.exception("planning the back-off failed")
+            return None
+
+    @staticmethod
+    def _backoff_cut_short(backoff: BackOff) -> str:
+        return (
+            f"the back-off stopped after {backoff.travelled_m * 1e3:.1f} of "
+            f"{backoff.distance_m * 1e3:.1f} mm, the tool may still be in contact with the part"
+        )
+
+    def _end_backoff(self, now: float) -> None:
+        backoff = self.backoff
+        assert backoff is not None
+        self.backoff = None
+        self._stop_robot()
+        self.monitor.sent(None)
+        self._last_command = None
+        self._set_mode(
+            "idle", f"backed off {backoff.travelled_m * 1e3:.1f} mm along the tool axis", now
+        )
+
+    def _force_above_cap(self, state: RobotState) -> float | None:
+        """This tick's contact force if it is above the absolute cap, else None."""
+        sample = self._tick_sample
+        if sample is None:
+            return None
+        try:
+            force = float(self._contact_force(sample, state))
+        except Exception:
+            return None
+        return force if abs(force) > self.limits.force_cap_n else None
+
+    # -- shutdown ----------------------------------------------------------------------------
+
+    def _begin_shutdown(self, reason: str, now: float) -> None:
+        """A running job ramps down and retracts, a back-off finishes, within
+        :data:`SHUTDOWN_STOP_BUDGET_S`; a jog or freedrive ends now. Then the loop leaves."""
+        self._cancel_preparation("stopped", reason, now)
+        if self.jog is not None:
+            self._end_jog(reason, now)
+        if self.mode == "freedrive":
+            self._robot_call("freedrive", self.robot.freedrive, False)
+            self._set_mode("idle", reason, now)
+        if self._shutdown is None:
+            self._shutdown = (reason, now + SHUTDOWN_STOP_BUDGET_S)
+        if self.job is not None:
+            self.job.request_stop(reason)
+        self._check_shutdown(now)
+
+    def _check_shutdown(self, now: float) -> None:
+        """Leave once nothing moves any more, or once the budget is spent."""
+        if self._shutdown is None:
+            return
+        reason, deadline = self._shutdown
+        if self.job is None and self.backoff is None:
+            self.exit_reason = reason
+            return
+        if now < deadline - 1e-9:
+            return
+        self._stop_robot()
+        late = (
+            f"{reason}; the ramp-down and retract did not finish within "
+            f"{SHUTDOWN_STOP_BUDGET_S:g} s: stopped where it was, the tool may still be in "
+            "contact with the part"
+        )
+        log.error("shutdown: %s", late)
+        if self.job is not None:
+            self._end_job("stopped", late, now)
+        self.backoff = None
+        self._set_mode("idle", late, now)
+        self.exit_reason = reason
+
+    def _end_job(
+        self, outcome: JobOutcome, reason: str, now: float, *, next_mode: Mode = "idle"
+    ) -> None:
         job = self.job
         assert job is not None
         self.job = None
@@ -343,7 +493,7 @@ class ModeControl:
         self._emit(JobFinished(job.job_id, outcome, reason, now, rows, dropped))
         self.monitor.reset()
         self._last_command = None
-        self._set_mode("idle", f"job {job.job_id} {outcome}", now)
+        self._set_mode(next_mode, f"job {job.job_id} {outcome}", now)
 
     def _end_jog(self, reason: str, now: float) -> None:
         self._stop_robot()

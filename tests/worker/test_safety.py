@@ -3,6 +3,7 @@ data (including data just inside each limit)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 from typing import Any
@@ -18,11 +19,16 @@ DT = 0.002
 POSE = np.array([0.4, -0.1, 0.01, 0.0, math.pi, 0.0])
 COMMAND = POSE - np.array([0.0, 0.0, 0.002, 0.0, 0.0, 0.0])
 AXIS = np.array([0.0, 0.0, -1.0])
+_SAMPLES = itertools.count()
 
 
 def clean(**changes: Any) -> SafetyInput:
     """A polishing tick with nothing wrong: 10 N on a 15 N cap, a fresh sample, the command
-    2 mm below the plan along the axis (the controller's offset)."""
+    2 mm below the plan along the axis (the controller's offset).
+
+    Every call is a new sample (its time moves by a nanosecond) whose forces differ in their
+    last digits, as a real sensor's noise makes them."""
+    k = next(_SAMPLES) % 1000
     plan = POSE[:3].copy()
     command = COMMAND.copy()
     tick = SafetyInput(
@@ -35,8 +41,8 @@ def clean(**changes: Any) -> SafetyInput:
         pose_act=command.copy(),
         sample_present=True,
         force_n=10.0,
-        wrench_n=np.array([0.0, 0.0, -10.0, 0.0, 0.0, 0.0]),
-        sample_t_s=10.0 - DT,
+        wrench_n=np.array([k * 1e-6, 0.0, -10.0, 0.0, 0.0, 0.0]),
+        sample_t_s=10.0 - DT - k * 1e-9,
         sample_status=0,
         sensor_fault=None,
         missing_samples=0,

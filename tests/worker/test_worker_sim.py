@@ -4,6 +4,8 @@ every kind of fault, nothing resuming, jog, freedrive, record pose, zero sensor.
 from __future__ import annotations
 
 import math
+import re
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -151,30 +153,101 @@ def assert_failed_and_held(rig: Rig, match: str) -> JobFinished:
     return event
 
 
-def test_a_force_spike_above_the_cap_fails_the_job(rig: Rig, trajectory: Trajectory) -> None:
+def assert_failed_and_backed_off(rig: Rig, match: str, job_id: int | None = 1) -> BackedOff:
+    """The job (or the jog: ``job_id`` None) failed with the reason, a Fault went out, the
+    robot was stopped at once; then the tool went straight up its axis (the tool points down)
+    by the distance the reason names, at the back-off speed, never down, and held there."""
+    faults = rig.events_of(Fault)
+    assert faults, "no fault"
+    fault = faults[0]
+    assert match in fault.reason and "the tool backs off" in fault.reason, fault.reason
+    assert fault.job_id == job_id
+    if job_id is not None:
+        event = finished(rig)[0]
+        assert event.state == "failed", event
+        assert event.reason == fault.reason
+    assert rig.robot.stops and min(t for t in rig.robot.stops if t >= fault.t) == fault.t
+    assert rig.worker.mode == "retract"
+    rig.tick_until(lambda: rig.worker.mode == "idle", max_s=10.0)
+    after = np.array([p for t, p in rig.robot.servoed if t > fault.t])
+    step = SafetyLimits().fault_retract_speed_m_per_s * PERIOD
+    dz = np.diff(after[:, 2])
+    moving = dz[dz > 0]
+    np.testing.assert_allclose(moving[:-1], step, rtol=1e-6)  # the last step may be shorter
+    assert np.all(dz >= 0)  # never into the part; then it holds the last pose to settle
+    assert np.all(dz[len(moving) :] == 0)
+    np.testing.assert_allclose(
+        after[:, [0, 1, 3, 4, 5]], np.tile(after[0, [0, 1, 3, 4, 5]], (len(after), 1))
+    )
+    found = re.search(r"backs off ([\d.]+) mm", fault.reason)
+    assert found is not None
+    travelled = after[-1, 2] - (after[0, 2] - step)
+    assert travelled * 1e3 == pytest.approx(float(found.group(1)), abs=0.051)
+    # Then it holds: nothing more is sent and nothing moves.
+    servoed = len(rig.robot.servoed)
+    rig.tick(100)
+    pose = rig.cell.state().pose_base_tcp.copy()
+    rig.tick(150)
+    assert len(rig.robot.servoed) == servoed, "motion resumed after the back-off"
+    np.testing.assert_allclose(rig.cell.state().pose_base_tcp, pose, atol=1e-9)
+    modes = [e for e in rig.events_of(ModeChanged) if e.t >= fault.t]
+    assert [m.mode for m in modes] == ["retract", "idle"] and "backed off" in modes[-1].reason
+    return BackedOff(fault, after, travelled)
+
+
+@dataclass
+class BackedOff:
+    fault: Fault
+    commands: np.ndarray
+    travelled_m: float
+
+
+def test_a_force_spike_above_the_cap_fails_the_job_and_frees_the_part(
+    rig: Rig, trajectory: Trajectory
+) -> None:
     run_job_to_phase(rig, trajectory, "polish")
     rig.tick(50)
+    job = rig.worker.job
+    assert job is not None
+    contact_offset = job.seq.contact_offset_m
     rig.cell.surface_shift_m = 0.004  # the part jumps 4 mm towards the tool: +20 N
     rig.tick_until(lambda: bool(finished(rig)), max_s=1.0)
-    event = assert_failed_and_held(rig, "above the job's cap of 15 N")
-    assert event.t - rig.robot.servoed[-1][0] <= PERIOD + 1e-9
+    event = finished(rig)[0]
+    before = [t for t, _ in rig.robot.servoed if t <= event.t]
+    assert event.t - before[-1] <= PERIOD + 1e-9
+    assert rig.cell.force_true_n > 15.0  # still pressing when it stopped
+    backed = assert_failed_and_backed_off(rig, "above the job's cap of 15 N")
+    # Before this, 30 N stood on the part after the fault; now nothing does, and the tool is
+    # the recipe's retract distance above the point where it first touched the part.
+    assert rig.cell.force_true_n == 0.0
+    offset = -rig.cell.state().pose_base_tcp[2]  # along the plan's axis, (0, 0, -1) from z = 0
+    assert contact_offset - offset >= RECIPE.retract_m - 1e-6
+    assert backed.travelled_m > RECIPE.retract_m
 
 
 def test_sensor_silence_fails_the_job_as_stale(rig: Rig, trajectory: Trajectory) -> None:
     run_job_to_phase(rig, trajectory, "ramp")
     rig.cell.silent = True
     rig.tick_until(lambda: bool(finished(rig)), max_s=1.0)
-    event = assert_failed_and_held(rig, "stale")
+    event = finished(rig)[0]
+    assert_failed_and_backed_off(rig, "stale")
     age = event.t - rig.cell.sensor.latest().t_s  # type: ignore[union-attr]
     limit = SafetyLimits().sensor_stale_s
     assert limit - 1e-9 < age <= limit + PERIOD + 1e-9
 
 
-def test_a_protective_stop_fails_the_job(rig: Rig, trajectory: Trajectory) -> None:
+def test_a_protective_stop_fails_the_job_and_says_the_tool_may_be_in_contact(
+    rig: Rig, trajectory: Trajectory
+) -> None:
     run_job_to_phase(rig, trajectory, "polish")
     rig.cell.arm.safety = "protective_stop"
     rig.tick()
-    assert_failed_and_held(rig, "protective stop")
+    event = assert_failed_and_held(rig, "protective stop")
+    assert event.reason == (
+        "robot protective stop; the robot cannot be moved, so the tool may still be in "
+        "contact with the part"
+    )
+    assert rig.cell.force_true_n > 5.0  # it is: nothing backed off
 
 
 def test_nan_from_the_sensor_fails_the_job_and_no_non_finite_command_is_sent(
@@ -183,7 +256,7 @@ def test_nan_from_the_sensor_fails_the_job_and_no_non_finite_command_is_sent(
     run_job_to_phase(rig, trajectory, "polish")
     rig.cell.inject_nan = True
     rig.tick_until(lambda: bool(finished(rig)), max_s=1.0)
-    assert_failed_and_held(rig, "non-finite")
+    assert_failed_and_backed_off(rig, "non-finite")
     assert all(np.isfinite(pose).all() for _, pose in rig.robot.servoed)
 
 
@@ -222,7 +295,7 @@ def test_a_published_nan_reading_never_reaches_the_robot(trajectory: Trajectory)
     run_job_to_phase(rig, trajectory, "polish")
     sensor.nan = True
     rig.tick()
-    assert_failed_and_held(rig, "non-finite force")
+    assert_failed_and_backed_off(rig, "non-finite force")
     assert all(np.isfinite(pose).all() for _, pose in rig.robot.servoed)
     rig.worker.close()
 
@@ -320,11 +393,16 @@ def test_jog_is_refused_during_a_job_and_bad_velocities_are_refused(
     assert rig.phase() == "contact"
 
 
-def test_a_jog_into_the_part_faults_on_the_absolute_force_cap(rig: Rig) -> None:
+def test_a_jog_into_the_part_faults_on_the_absolute_force_cap_and_backs_off(rig: Rig) -> None:
+    z_start = rig.cell.state().pose_base_tcp[2]
     rig.send(Jog(linear_m_per_s=(0.0, 0.0, -0.25)))
     rig.tick_until(lambda: bool(rig.events_of(Fault)), max_s=0.2)
-    assert "absolute cap" in rig.events_of(Fault)[0].reason
-    assert rig.worker.mode == "idle"
+    assert rig.cell.force_true_n > 100.0
+    assert_failed_and_backed_off(rig, "absolute cap", job_id=None)
+    # Back to where the jog started (the tool was free there), plus fault_retract_m.
+    z = rig.cell.state().pose_base_tcp[2]
+    assert z == pytest.approx(z_start + SafetyLimits().fault_retract_m, abs=0.3e-3)
+    assert rig.cell.force_true_n == 0.0
 
 
 # --- freedrive, record pose, zero sensor, shutdown --------------------------------------------
@@ -386,15 +464,65 @@ def test_snapshots_come_at_most_30_times_a_second(rig: Rig, trajectory: Trajecto
     assert last.loop.count > 0 and last.loop.p99_s == pytest.approx(PERIOD)
 
 
-def test_shutdown_during_a_job_stops_it_and_leaves_the_loop(
+def test_shutdown_during_the_guarded_move_withdraws_and_leaves_the_loop(
     rig: Rig, trajectory: Trajectory
 ) -> None:
     run_job_to_phase(rig, trajectory, "contact")
     rig.send(Shutdown())
-    assert rig.worker.tick() is False
+    rig.tick()
+    assert rig.phase() == "retract"  # it withdraws at once (nothing to ramp down)
+    ticks = 0
+    while rig.worker.tick():
+        ticks += 1
+        assert ticks < 5 * RATE_HZ
     rig.drain()
     assert (finished(rig)[0].state, rig.worker.exit_reason) == ("stopped", "shutdown")
+    assert finished(rig)[0].reason == "shutdown"
     assert rig.robot.stops
+
+
+def test_shutdown_mid_polish_ramps_down_retracts_then_leaves(
+    rig: Rig, trajectory: Trajectory
+) -> None:
+    run_job_to_phase(rig, trajectory, "polish")
+    rig.tick(100)
+    t0 = rig.vt.now_s
+    rig.send(Shutdown("the service was shut down (SIGTERM)"))
+    forces = []
+    while rig.worker.tick():
+        forces.append(rig.cell.force_true_n)
+        assert rig.vt.now_s - t0 < 5.0 + PERIOD
+    rig.drain()
+    event = finished(rig)[0]
+    assert (event.state, event.reason) == ("stopped", "the service was shut down (SIGTERM)")
+    assert rig.worker.exit_reason == "the service was shut down (SIGTERM)"
+    ramp_ticks = round(RECIPE.ramp_down_s * RATE_HZ)
+    assert forces[ramp_ticks // 4] > 0.5 * RECIPE.force_n  # ramped down, not dropped
+    assert max(forces[-20:]) == 0.0
+    assert rig.cell.penetration_m < -0.8 * RECIPE.retract_m + 0.002
+
+
+def test_shutdown_gives_up_on_a_ramp_down_longer_than_its_budget(trajectory: Trajectory) -> None:
+    from dataclasses import replace
+
+    from app.worker.transitions import SHUTDOWN_STOP_BUDGET_S
+
+    rig = make_rig()
+    rig.worker.open()
+    rig.tick(3)
+    slow = replace(RECIPE, ramp_down_s=20.0)
+    run_job_to_phase(rig, trajectory, "polish", recipe=slow)
+    t0 = rig.vt.now_s
+    rig.send(Shutdown("the service was shut down (SIGINT)"))
+    while rig.worker.tick():
+        assert rig.vt.now_s - t0 < SHUTDOWN_STOP_BUDGET_S + 2 * PERIOD
+    rig.drain()
+    event = finished(rig)[0]
+    assert event.state == "stopped"
+    assert event.reason.startswith("the service was shut down (SIGINT); the ramp-down")
+    assert "may still be in contact" in event.reason
+    assert rig.vt.now_s - t0 == pytest.approx(SHUTDOWN_STOP_BUDGET_S, abs=2 * PERIOD)
+    rig.worker.close()
 
 
 def test_a_lost_robot_link_ends_the_worker_with_the_reason(

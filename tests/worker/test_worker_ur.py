@@ -180,8 +180,15 @@ def test_a_protective_stop_fails_the_job_and_the_robot_is_released(
     )
     assert worker.run() == "shutdown"
     finished = [e for e in drained(events) if isinstance(e, JobFinished)]
-    assert [(e.state, e.reason) for e in finished] == [("failed", "robot protective stop")]
-    assert fake.count("servoL") == 300  # the stop is seen on the next tick: nothing after it
+    assert [(e.state, e.reason) for e in finished] == [
+        (
+            "failed",
+            "robot protective stop; the robot cannot be moved, so the tool may still be in "
+            "contact with the part",
+        )
+    ]
+    # The stop is seen on the next tick: nothing after it, no back-off either.
+    assert fake.count("servoL") == 300
     assert_watchdog_kept(fake)
     assert_released_after_the_last_servo(fake)
 
