@@ -225,3 +225,123 @@ def test_bad_limits_are_refused() -> None:
         SafetyMonitor(SafetyLimits(force_cap_n=-1.0), DT)
     with pytest.raises(ValueError, match="nominal_period_s"):
         SafetyMonitor(LIMITS, 0.0)
+
+
+# --- the rules of issue 14: a frozen sensor, a slow one, a push past the contact point ---------
+
+
+def stream(
+    monitor: SafetyMonitor, n: int, every: int = 1, t0: float = 10.0, **changes: Any
+) -> list[str | None]:
+    """``n`` ticks on the loop's clock with a new sample every ``every`` ticks (held between):
+    each new sample's forces differ unless ``changes`` fixes the wrench."""
+    reasons = []
+    sample_t = t0
+    for i in range(n):
+        now = t0 + i * DT
+        if i % every == 0:
+            sample_t = now
+        wrench = np.array([i * 1e-6, 0.0, -10.0, 0.0, 0.0, 0.0])
+        tick = clean(now_s=now, sample_t_s=sample_t, wrench_n=wrench)
+        reasons.append(monitor.check(replace(tick, **changes)))
+    return reasons
+
+
+def test_bit_identical_forces_while_pressing_are_a_frozen_sensor(monitor: SafetyMonitor) -> None:
+    frozen = np.array([0.12, -0.03, -9.0, 0.0, 0.0, 0.0])
+    n = LIMITS.frozen_sensor_samples
+    reasons = stream(monitor, n, wrench_n=frozen, force_n=9.0)
+    assert reasons[:-1] == [None] * (n - 1)
+    last = reasons[-1]
+    assert last is not None and "frozen" in last and f"{n} samples in a row" in last, last
+    assert monitor.last_rule == "sensor"
+
+
+def test_identical_forces_out_of_contact_or_outside_a_job_are_not_frozen() -> None:
+    frozen = np.array([0.0, 0.0, -0.2, 0.0, 0.0, 0.0])
+    below = SafetyMonitor(LIMITS, DT)  # 0.2 N: below the 1.5 N contact threshold
+    assert set(stream(below, 200, wrench_n=frozen, force_n=0.2, phase="contact")) == {None}
+    jog = SafetyMonitor(LIMITS, DT)
+    changes = {"phase": None, "job_force_cap_n": None, "plan_position_m": None}
+    assert set(stream(jog, 200, wrench_n=frozen, force_n=10.0, **changes)) == {None}
+
+
+def test_a_held_sample_of_a_slower_sensor_is_not_a_repeat() -> None:
+    """A 250 Hz sensor read at 500 Hz shows each sample twice, with the same time: neither
+    frozen nor slow."""
+    monitor = SafetyMonitor(LIMITS, DT, sensor_rate_hz=250.0)
+    assert set(stream(monitor, 1000, every=2)) == {None}
+    assert monitor.sensor_rate_hz() == pytest.approx(250.0)
+
+
+def test_a_sensor_slowed_to_22_hz_is_a_rate_fault() -> None:
+    """22 Hz instead of 500: every sample is fresh enough for the stale rule (45 ms < 50 ms),
+    but the rate rule sees it within its window."""
+    monitor = SafetyMonitor(LIMITS, DT)
+    window = round(LIMITS.sensor_rate_window_s / DT)
+    reasons = stream(monitor, window + 50, every=23)
+    fired = [r for r in reasons if r is not None]
+    assert reasons[: window - 1] == [None] * (window - 1)  # nothing until the window is full
+    assert fired and "rate" in fired[0] and "expected 500 Hz" in fired[0], fired[:1]
+    assert all("stale" not in r for r in fired)
+    rate = monitor.sensor_rate_hz()
+    assert rate is not None and 15.0 < rate < 30.0
+
+
+def test_the_rate_rule_expects_at_most_one_sample_a_period() -> None:
+    """A 1 kHz sensor on a 500 Hz loop delivers a new sample every tick: that is its full
+    rate as the loop sees it. A cell whose sensor is declared at 100 Hz is held to 100 Hz."""
+    fast = SafetyMonitor(LIMITS, DT, sensor_rate_hz=1000.0)
+    assert fast.expected_sensor_rate_hz == pytest.approx(500.0)
+    assert set(stream(fast, 300)) == {None}
+    slow = SafetyMonitor(LIMITS, DT, sensor_rate_hz=100.0)
+    assert set(stream(slow, 300, every=5)) == {None}
+    fired = [r for r in stream(SafetyMonitor(LIMITS, DT, 100.0), 300, every=12) if r]
+    assert fired and "below 50 % of the expected 100 Hz" in fired[0]
+
+
+def test_the_push_beyond_the_contact_point_is_capped(monitor: SafetyMonitor) -> None:
+    contact = 0.0004
+    cap = LIMITS.max_push_beyond_contact_m
+    at = clean(contact_offset_m=contact, plan_offset_m=contact + cap)
+    assert monitor.check(at) is None
+    past = clean(contact_offset_m=contact, plan_offset_m=contact + cap + 1e-4)
+    reason = monitor.check(past)
+    assert reason is not None and "offset" in reason and "beyond the contact point" in reason
+    assert "(limit 5 mm)" in reason
+    # Before contact (the guarded move) there is no contact point to measure from.
+    assert monitor.check(clean(phase="contact", plan_offset_m=0.01)) is None
+
+
+def test_backing_off_checks_only_the_robot_and_the_command(monitor: SafetyMonitor) -> None:
+    """The back-off ignores the force (200 N, a stale or frozen sensor): it is what faulted.
+    The robot's state and the command's own checks still hold it."""
+    broken = clean(
+        retracting=True,
+        phase=None,
+        job_force_cap_n=None,
+        force_n=200.0,
+        sample_t_s=0.0,
+        sensor_fault="status error 0x80000000",
+        plan_position_m=None,
+        plan_axis=None,
+    )
+    assert monitor.check(broken) is None
+    assert monitor.check(replace(broken, robot_safety="protective_stop")) == (
+        "robot protective stop"
+    )
+    assert monitor.last_rule == "robot"
+    outside = np.array([0.4, -0.1, 1.35, 0.0, math.pi, 0.0])
+    reason = monitor.check(replace(broken, command=outside, pose_act=outside))
+    assert reason is not None and "outside the workspace box" in reason
+    assert monitor.last_rule == "command"
+
+
+def test_above_the_cap_freedrive_and_a_jog_away_are_allowed(monitor: SafetyMonitor) -> None:
+    idle = clean(moving=False, command=None, phase=None, job_force_cap_n=None, force_n=160.0)
+    assert "absolute cap" in (monitor.check(idle) or "")
+    assert monitor.last_rule == "force"
+    assert monitor.check(replace(idle, freedrive=True)) is None
+    jog = clean(phase=None, job_force_cap_n=None, plan_position_m=None, force_n=160.0)
+    assert "absolute cap" in (monitor.check(jog) or "")
+    assert monitor.check(replace(jog, away_from_part=True)) is None
