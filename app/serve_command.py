@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import argparse
 import secrets
+import signal
 import sys
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import uvicorn
@@ -92,11 +94,42 @@ def prepare(settings: Settings) -> Engine:
     return engine
 
 
+def shutdown_reason(sig: int) -> str:
+    """The stopped job's reason for a signal: ``the service was shut down (SIGTERM)``."""
+    try:
+        name = signal.Signals(sig).name
+    except ValueError:
+        name = f"signal {sig}"
+    return f"the service was shut down ({name})"
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, telling the cell's worker which signal stops the service: the job
+    running then ramps down, retracts and is stored ``stopped`` with that reason."""
+
+    def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+        note_shutdown_signal(self.config.app, sig)
+        super().handle_exit(sig, frame)
+
+
+def note_shutdown_signal(app: Any, sig: int) -> None:
+    """The first signal's reason on the app's worker supervisor (``app.state.cell``)."""
+    supervisor = getattr(getattr(getattr(app, "state", None), "cell", None), "supervisor", None)
+    if supervisor is not None and getattr(supervisor, "shutdown_reason", None) is None:
+        supervisor.shutdown_reason = shutdown_reason(sig)
+
+
+def serve_app(app: Any, host: str, port: int) -> None:
+    """Run ``app`` under uvicorn until SIGINT or SIGTERM (then its lifespan shuts the worker
+    down: a job ramps down and retracts first)."""
+    _Server(uvicorn.Config(app, host=host, port=port)).run()
+
+
 def run(args: argparse.Namespace) -> int:
     from app.main import create_app
 
     settings = settings_from({"host": args.host, "port": args.port, "data_dir": args.data_dir})
     prepare(settings).dispose()
     tune_malloc()
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port)
+    serve_app(create_app(settings), settings.host, settings.port)
     return 0

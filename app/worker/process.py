@@ -98,6 +98,7 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
     # Ctrl-C in a terminal reaches the whole process group: the service shuts the worker
     # down in order (a Shutdown command) instead of the worker dying mid-tick.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Until the loop exists a SIGTERM ends the process (nothing moves yet); then see below.
     _watch_parent(commands)
     engine = None
     try:
@@ -122,6 +123,7 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
             db_telemetry_sink(engine),
             realtime_priority=spec.realtime_priority,
             contact_force=contact_force_for(cell),
+            sensor_rate_hz=cell.sensor_rate_hz,
         )
     except Exception as e:
         log.exception("the worker could not be set up")
@@ -129,6 +131,13 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
         if engine is not None:
             engine.dispose()
         sys.exit(1)
+
+    # A SIGTERM to the worker itself (a service manager stopping the whole group, or the
+    # supervisor's terminate()): the job ramps down and retracts as on a Shutdown, bounded.
+    def on_sigterm(_signum: int, _frame: object) -> None:
+        worker.request_shutdown("the worker was sent SIGTERM")
+
+    signal.signal(signal.SIGTERM, on_sigterm)
     # The event queue's feeder thread starts with its first put and inherits the policy of the
     # thread that makes it: put once now, before the loop takes SCHED_FIFO, or the feeder runs
     # at real-time priority beside the loop.

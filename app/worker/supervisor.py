@@ -44,8 +44,8 @@ log = logging.getLogger("polishcell.supervisor")
 #: :data:`STABLE_AFTER_S` starts the sequence again.
 RESTART_DELAYS_S = (0.5, 1.0, 2.0, 5.0, 10.0, 30.0)
 STABLE_AFTER_S = 60.0
-#: How long a Shutdown may take before the child is terminated (the loop ends any job, flushes
-#: telemetry for up to 10 s and closes the devices).
+#: How long a Shutdown may take before the child is terminated (the loop ramps a job down and
+#: retracts for up to 5 s, flushes telemetry for up to 10 s and closes the devices).
 SHUTDOWN_TIMEOUT_S = 15.0
 
 
@@ -128,14 +128,20 @@ class WorkerSupervisor:
         self._pump = threading.Thread(target=self._run, name="worker-pump", daemon=True)
         self._pump.start()
 
+    #: Why the service is stopping, for the running job's record (``polishcell serve`` sets
+    #: it from the signal it got: "the service was shut down (SIGTERM)").
+    shutdown_reason: str | None = None
+
     def close(self, timeout_s: float = SHUTDOWN_TIMEOUT_S) -> None:
-        """Shut the worker down in order (a ``Shutdown``), terminate it if it does not go."""
+        """Shut the worker down in order (a ``Shutdown``: a running job ramps down, retracts
+        and ends ``stopped`` with :attr:`shutdown_reason`), terminate it if it does not go."""
         self._closing.set()
         with self._lock:
             process, commands = self._process, self._commands
         if process is not None and process.is_alive():
+            reason = self.shutdown_reason or "the service is stopping"
             try:
-                commands.put(Shutdown("the service is stopping"), timeout=1.0)
+                commands.put(Shutdown(reason), timeout=1.0)
             except Exception:
                 log.exception("could not send Shutdown")
             process.join(timeout_s)

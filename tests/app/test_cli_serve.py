@@ -7,6 +7,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from sqlalchemy import select
 
@@ -27,13 +28,13 @@ def _clean_env(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.fixture
 def served(monkeypatch: pytest.MonkeyPatch) -> list[dict[str, Any]]:
-    """uvicorn.run replaced by a recorder: the tests never start a real server."""
+    """Serving replaced by a recorder: the tests never start a real server."""
     calls: list[dict[str, Any]] = []
 
-    def fake_run(app: Any, **kwargs: Any) -> None:
-        calls.append({"app": app, **kwargs})
+    def fake_serve(app: Any, host: str, port: int) -> None:
+        calls.append({"app": app, "host": host, "port": port})
 
-    monkeypatch.setattr(serve_command.uvicorn, "run", fake_run)
+    monkeypatch.setattr(serve_command, "serve_app", fake_serve)
     return calls
 
 
@@ -299,3 +300,178 @@ def test_serve_really_serves_on_a_free_local_port(tmp_path: Path) -> None:
             proc.kill()
             _, err = proc.communicate()
     assert "created user 'admin' with password" in err
+
+
+# --- SIGTERM or SIGINT of a serving cell in the middle of a job ---------------------------------
+
+RETRACT_MM = 5.0
+_RECIPE: dict[str, Any] = {
+    "force_n": 10.0,
+    "duration_s": 30.0,
+    "t_acc_s": 1.0,
+    "t_dec_s": 1.0,
+    "abrasive_grit": 240,
+    "air_pressure_bar": 4.0,
+    "tool_speed_rpm": 6000.0,
+    "controller": "polishcell",
+    "controller_gains": {},
+    "ke_nominal_n_per_m": 5000.0,
+    "approach_speed_mm_per_s": 10.0,
+    "contact_threshold_n": 2.0,
+    "force_ramp_s": 0.5,
+    "retract_mm": RETRACT_MM,
+    "passes": 1,
+    "notes": "tests/app/test_cli_serve.py",
+}
+CI_CELL = Path(__file__).parents[1] / "fixtures" / "cells" / "sim-ci.toml"
+
+
+def _http(method: str, url: str, token: str, body: object = None) -> tuple[int, Any]:
+    import json
+    import urllib.error
+    import urllib.request
+
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method=method)
+    req.add_header("Authorization", f"Bearer {token}")
+    if data is not None:
+        req.add_header("Content-Type", "application/json")
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    try:
+        with opener.open(req, timeout=30) as resp:
+            return resp.status, json.loads(resp.read() or b"null")
+    except urllib.error.HTTPError as exc:
+        return exc.code, exc.read().decode(errors="replace")
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_a_signal_mid_polish_ramps_down_retracts_and_stores_the_job_stopped(
+    tmp_path: Path, signame: str
+) -> None:
+    """A real ``polishcell serve`` with its worker on the simulated cell, a job polishing;
+    the signal to serve: the job ramps down and retracts (its telemetry says so), is stored
+    ``stopped`` with the signal in its reason, and the service exits within the bound."""
+    import math
+    import os
+    import signal
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    from app.models import Job
+    from app.worker.telemetry import phase_names, read_telemetry
+    from app.worker.transitions import SHUTDOWN_STOP_BUDGET_S
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("POLISHCELL_")}
+    env.update(
+        POLISHCELL_DATA_DIR=str(tmp_path),
+        POLISHCELL_CELL_CONFIG=str(CI_CELL),
+        PYTHONUNBUFFERED="1",
+    )
+
+    def cli_run(*argv: str, stdin: str | None = None) -> str:
+        done = subprocess.run(
+            [sys.executable, "-m", "app.cli", *argv],
+            env=env,
+            input=stdin,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+        )
+        return done.stdout
+
+    cli_run("db", "upgrade")
+    cli_run(
+        "user", "create", "boss", "--role", "admin", "--password-stdin", stdin="s3cret-passw0rd\n"
+    )
+    token = cli_run("token", "create", "boss", "--name", "t", "--days", "1").strip()
+    log_path = tmp_path / "serve.log"
+    with log_path.open("w") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # the signal goes to serve alone, as `kill` or systemd do
+        )
+    base = f"http://127.0.0.1:{port}/api/v1"
+    try:
+        deadline = time.monotonic() + 90  # it starts its worker too: slow on a loaded machine
+        while True:
+            assert time.monotonic() < deadline, log_path.read_text()[-3000:]
+            assert proc.poll() is None, log_path.read_text()[-3000:]
+            try:
+                status, cell = _http("GET", f"{base}/cell", token)
+                if status == 200 and cell["connected"]:
+                    break
+            except OSError:
+                pass
+            time.sleep(0.2)
+        waypoints = [
+            {"x": 400.0 + 20.0 * i, "y": -100.0, "z": 290.0, "rx": 0.0, "ry": math.pi, "rz": 0.0}
+            for i in range(7)
+        ]
+        status, path = _http("POST", f"{base}/paths", token, {"name": "p", "waypoints": waypoints})
+        assert status == 201, path
+        status, recipe = _http(
+            "POST", f"{base}/recipes", token, {"name": "r", "description": "", "version": _RECIPE}
+        )
+        assert status == 201, recipe
+        body = {"path_id": path["id"], "recipe_version_id": recipe["version"]["id"]}
+        status, job = _http("POST", f"{base}/jobs", token, body)
+        assert status == 201, job
+        job_id = job["id"]
+        for step in ("release", "start"):
+            status, out = _http("POST", f"{base}/jobs/{job_id}/{step}", token)
+            assert status == 200, (step, out)
+        deadline = time.monotonic() + 60
+        while True:
+            assert time.monotonic() < deadline, log_path.read_text()[-3000:]
+            status, job = _http("GET", f"{base}/jobs/{job_id}", token)
+            assert job["state"] == "running", job
+            if job["phase"] == "polish":
+                break
+            time.sleep(0.1)
+        time.sleep(1.0)  # well into the polish
+        t_signal = time.monotonic()
+        proc.send_signal(getattr(signal, signame))
+        proc.wait(timeout=30)
+        exit_s = time.monotonic() - t_signal
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text_log = log_path.read_text()
+    engine = make_engine(Settings(data_dir=tmp_path).database_url)
+    try:
+        with session_scope(engine) as s:
+            stored = s.get(Job, job_id)
+            assert stored is not None
+            assert (stored.state, stored.reason) == (
+                "stopped",
+                f"the service was shut down ({signame})",
+            ), text_log[-3000:]
+        cols = read_telemetry(engine, job_id)
+    finally:
+        engine.dispose()
+    names = phase_names(cols["phase"])
+    assert names[-1] == "done" and "retract" in names
+    retract = [i for i, n in enumerate(names) if n == "retract"]
+    assert names[retract[0] - 1] == "polish"  # from the polish straight into the ramp-down
+    # The desired force fell to zero over the ramp-down (not at once), the tool left the part,
+    # and the tool rose (the tool points down) by the recipe's retract distance.
+    desired = cols["force_desired_n"][retract]
+    assert desired[0] > 5.0 and desired[-1] == 0.0
+    assert float(np.max(np.abs(np.diff(desired)))) < 1.0
+    assert float(np.mean(cols["force_measured_n"][retract[-20:]])) < 1.5
+    z = cols["act_z_m"]
+    assert z[retract[-1]] - z[retract[0]] > 0.8 * RETRACT_MM / 1000.0
+    stop_s = cols["t_s"][retract[-1]] - cols["t_s"][retract[0]]
+    assert stop_s <= SHUTDOWN_STOP_BUDGET_S
+    assert exit_s < SHUTDOWN_STOP_BUDGET_S + 10.0, text_log[-3000:]
+    print(f"{signame}: ramp-down and retract {stop_s:.2f} s, serve exited {exit_s:.2f} s after it")

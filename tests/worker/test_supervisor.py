@@ -92,3 +92,58 @@ def test_exit_descriptions() -> None:
     assert exit_description(-9) == "killed by signal 9 (SIGKILL)"
     assert exit_description(0) == "exit code 0"
     assert exit_description(None) == "still running"
+
+
+def test_close_sends_the_reason_the_service_stops_for() -> None:
+    rec = Recorder()
+    sup = WorkerSupervisor(SPEC, rec.on_event, rec.on_exit, restart=False, target=echo)
+    sup.start()
+    sup.shutdown_reason = "the service was shut down (SIGTERM)"
+    sup.close(10.0)
+    assert rec.exits == [(0, "the service was shut down (SIGTERM)")]
+
+
+def test_a_sigterm_to_the_worker_process_ramps_its_job_down_and_leaves(
+    db: Any, tmp_path: Any
+) -> None:
+    """The real worker process on the simulated cell, a job polishing, SIGTERM to the worker
+    itself (a service manager stopping the whole group): the job ends ``stopped`` after its
+    ramp-down and retract, and the process exits 0."""
+    import os
+    import signal
+    from pathlib import Path
+
+    import numpy as np
+
+    from app.worker.commands import JobFinished, PhaseChanged
+    from tests.worker.conftest import plan_path, sqlite_url, start_job
+
+    cell = Path(__file__).parents[1] / "fixtures" / "cells" / "sim-ci.toml"
+    spec = WorkerSpec(cell_config=str(cell), database_url=sqlite_url(tmp_path))
+    rec = Recorder()
+    sup = WorkerSupervisor(spec, rec.on_event, rec.on_exit, restart=False)
+    sup.start()
+    try:
+        rec.wait(lambda: any(getattr(e, "reason", "") == "worker started" for e in rec.events), 90)
+        # The arm rests at the cell file's 300 mm: a path 10 mm below it, the part on it.
+        trajectory = plan_path(start=(0.40, -0.10, 0.29))
+        sup.send(start_job(trajectory, depth=np.zeros(trajectory.n_samples)))
+        rec.wait(
+            lambda: (
+                any(isinstance(e, PhaseChanged) and e.phase == "polish" for e in rec.events)
+                or any(isinstance(e, JobFinished) for e in rec.events)
+            ),
+            90,
+        )
+        assert not any(isinstance(e, JobFinished) for e in rec.events), rec.events
+        pid = sup.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGTERM)
+        rec.wait(lambda: bool(rec.exits), 30)
+    finally:
+        sup.close(10.0)
+    finished = [e for e in rec.events if isinstance(e, JobFinished)]
+    assert [(e.state, e.reason) for e in finished] == [("stopped", "the worker was sent SIGTERM")]
+    phases = [e.phase for e in rec.events if isinstance(e, PhaseChanged)]
+    assert phases[-2:] == ["retract", "done"]
+    assert rec.exits[0][0] == 0
