@@ -251,3 +251,47 @@ def test_start_job_carries_through_a_pickle(ur_path: Trajectory) -> None:
     back = pickle.loads(pickle.dumps(job))
     assert isinstance(back, StartJob) and back.recipe == job.recipe
     np.testing.assert_array_equal(back.plan.p_base_m, job.plan.p_base_m)
+
+
+def test_a_force_fault_backs_the_tool_off_through_the_ur_driver(
+    fake: FakeUr, ur_path: Trajectory
+) -> None:
+    """The back-off on the UR driver: servoStop at the fault, then servoL poses straight up
+    the tool axis (the tool points down) away from the part, then servoStop; the fake sees
+    no misuse, and the tool ends off the part."""
+    import math
+
+    class SpikedSensor(PlaneSensor):
+        shift_m = 0.0
+
+        def latest(self) -> ForceSample | None:
+            self._seq += 1
+            depth = PLANE_Z_M + self.shift_m - self._fake.pose[2]
+            wrench = np.array([0.0, 0.0, -KE_N_PER_M * max(depth, 0.0), 0.0, 0.0, 0.0])
+            return ForceSample(wrench, self._seq, self._clock(), 0)
+
+    worker: Worker
+    worker, events, vt = make_worker(
+        fake,
+        [
+            (lambda: worker.ticks > 2, start_job(ur_path, depth=np.zeros(ur_path.n_samples))),
+            (lambda: worker.ticks > 5 and worker.mode == "idle", Shutdown()),
+        ],
+    )
+    sensor = SpikedSensor(fake, vt.clock)
+    worker.sensor = sensor
+    fake.at("servoL", 600, lambda: setattr(sensor, "shift_m", 0.004))
+    assert worker.run() == "shutdown"
+    out = drained(events)
+    finished = [e for e in out if isinstance(e, JobFinished)]
+    assert len(finished) == 1 and finished[0].state == "failed"
+    assert "above the job's cap" in finished[0].reason
+    assert "the tool backs off" in finished[0].reason
+    names = fake.names("control")
+    first_stop = names.index("servoStop")
+    after = [c.args[0] for c in fake.calls_to("servoL")][names[:first_stop].count("servoL") :]
+    z = np.array([pose[2] for pose in after])
+    assert len(z) > 100 and np.all(np.diff(z) >= 0) and z[-1] - z[0] > 0.004
+    assert all(math.isclose(pose[0], after[0][0]) for pose in after)
+    assert fake.pose[2] > PLANE_Z_M + 0.004 - 1e-6  # off the (shifted) part
+    assert_released_after_the_last_servo(fake)
