@@ -213,7 +213,10 @@ class JobRun:
         )
 
     def request_stop(self, reason: str) -> None:
-        self.stop_reason = reason
+        """The gentle end (``JobSequencer.request_stop``); the first reason given is kept (an
+        operator's stop, then the service's shutdown: it was the operator's)."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
         self.seq.request_stop()
         if self.seq.finished:
             self.phase = self.seq.phase

@@ -20,6 +20,7 @@ from app.worker.commands import (
     Jog,
     JogRefresh,
     ModeChanged,
+    Shutdown,
     Snapshot,
     Stop,
 )
@@ -340,3 +341,15 @@ def test_a_worker_asked_to_shut_down_from_a_signal_ramps_the_job_down(
     assert (event.state, event.reason) == ("stopped", "the worker was sent SIGTERM")
     assert rig.cell.force_true_n == 0.0
     assert rig.cell.penetration_m < -0.002  # retract_m (5 mm) from 2 mm deep
+
+
+def test_a_shutdown_after_a_stop_keeps_the_stop_s_reason(rig: Rig, trajectory: Trajectory) -> None:
+    to_phase(rig, trajectory, "polish")
+    rig.send(Stop("stopped by the operator"))
+    rig.tick(5)
+    rig.send(Shutdown("the service was shut down (SIGTERM)"))
+    while rig.worker.tick():
+        pass
+    rig.drain()
+    assert [(e.state, e.reason) for e in finished(rig)] == [("stopped", "stopped by the operator")]
+    assert rig.worker.exit_reason == "the service was shut down (SIGTERM)"
