@@ -541,3 +541,46 @@ def test_the_sim_cell_keeps_the_sensors_own_rate() -> None:
         cell.start_cycle()
         cell.wait_cycle()
     assert cell.sensor.health().samples == 100
+
+
+# -- the frozen-sensor, rate, push and back-off limits (issue 14) ------------------------------
+
+
+@pytest.mark.parametrize(
+    ("line", "message"),
+    [
+        ("frozen_sensor_samples = 1", "limits.frozen_sensor_samples: must be"),
+        ("frozen_sensor_samples = 2.5", "limits.frozen_sensor_samples: must be a whole number"),
+        ("min_sensor_rate_fraction = 1.5", "limits.min_sensor_rate_fraction: must be"),
+        ("min_sensor_rate_fraction = 0", "limits.min_sensor_rate_fraction: must be"),
+        ("sensor_rate_window_s = 0", "limits.sensor_rate_window_s: must be positive"),
+        ("max_push_beyond_contact_mm = -1", "limits.max_push_beyond_contact_mm: must be positive"),
+        ("fault_retract_mm = 0", "limits.fault_retract_mm: must be positive"),
+        ("fault_retract_speed_mm_per_s = 100", "limits.fault_retract_speed_mm_per_s: must be"),
+    ],
+)
+def test_the_new_limits_are_range_checked_by_key(line: str, message: str) -> None:
+    errors = errors_of(SIM + f"[limits]\n{line}\n")
+    assert any(e.startswith(message) for e in errors), errors
+
+
+def test_the_new_limits_read_in_millimetres() -> None:
+    spec = load_cell_config(
+        text=SIM
+        + "[limits]\nmax_push_beyond_contact_mm = 8\nfault_retract_mm = 3\n"
+        + "fault_retract_speed_mm_per_s = 5\nfrozen_sensor_samples = 40\n"
+    )
+    lim = spec.limits
+    assert lim.max_push_beyond_contact_m == pytest.approx(0.008)
+    assert lim.fault_retract_m == pytest.approx(0.003)
+    assert lim.fault_retract_speed_m_per_s == pytest.approx(0.005)
+    assert lim.frozen_sensor_samples == 40
+
+
+def test_the_sensor_rate_the_worker_expects_comes_from_the_sensor_s_kind() -> None:
+    assert load_cell_config(text=SIM).sensor_rate_hz == pytest.approx(500.0)
+    slow = SIM.replace('[sensor]\nkind = "sim"', '[sensor]\nkind = "sim"\nrate_hz = 250')
+    assert load_cell_config(text=slow).sensor_rate_hz == pytest.approx(250.0)
+    assert load_cell_config(text=UR).sensor_rate_hz is None  # netft: not declared
+    assert load_cell_config("ur10-cb3-netft").sensor_rate_hz == pytest.approx(1000.0)
+    assert load_cell_config("ur10e").sensor_rate_hz == pytest.approx(500.0)  # ur-tcp: the robot's
