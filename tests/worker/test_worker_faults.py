@@ -93,6 +93,8 @@ def test_repeated_overruns_fail_a_job(rig: Rig, trajectory: Trajectory) -> None:
             break
     reason = rig.events_of(JobFinished)[0].reason
     assert f"overran {n} periods in a row" in reason
+    assert "the tool backs off" in reason  # the robot can still move: it does
+    assert rig.worker.mode == "retract"
 
 
 def test_one_overrun_does_not(rig: Rig, trajectory: Trajectory) -> None:
@@ -118,9 +120,13 @@ def test_a_robot_exception_that_is_not_a_lost_link_fails_the_job_and_the_worker_
     rig.tick()
     event = rig.events_of(JobFinished)[0]
     assert event.state == "failed" and "servo failed: ValueError" in event.reason
+    # A robot that refused a command is not commanded again to back off: it says so.
+    assert event.reason.endswith("the tool may still be in contact with the part")
     rig.cell.servo = original  # type: ignore[method-assign]
+    servoed = len(rig.robot.servoed)
     rig.tick(10)
     assert rig.worker.exit_reason is None and rig.worker.mode == "idle"
+    assert len(rig.robot.servoed) == servoed
     rig.send(RecordPose())
     rig.tick()
     assert rig.events_of(CommandRefused) == []
