@@ -178,24 +178,11 @@ def run(args: argparse.Namespace) -> int:
     except (CellConfigError, OSError) as e:
         raise UsageError(f"--config: {e}") from None
     settings = Settings(data_dir=Path(args.data_dir)) if args.data_dir else Settings()
-    from app.cell_config import build_devices
-    from app.worker.contact import contact_force_for
-    from app.worker.runner import Worker
+    from app.worker.process import worker_for_cell
 
-    robot, sensor = build_devices(cell)
     commands: queue.Queue[Command] = queue.Queue()
     events: queue.Queue[Event] = queue.Queue(maxsize=1000)
-    worker = Worker(
-        robot,
-        sensor,
-        cell.limits,
-        cell.robot.rate_hz,
-        commands,
-        events,
-        None,
-        realtime_priority=args.realtime_priority,
-        contact_force=contact_force_for(cell),
-    )
+    worker = worker_for_cell(cell, commands, events, None, args.realtime_priority)
     out_lock = threading.Lock()
 
     def emit(obj: Any) -> None:

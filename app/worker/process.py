@@ -29,9 +29,14 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from app.worker.commands import Event, ModeChanged, Shutdown, WorkerExited
+
+if TYPE_CHECKING:
+    from app.cell_config import CellSpec
+    from app.worker.runner import Worker
+    from app.worker.telemetry import TelemetrySink
 
 __all__ = ["WorkerSpec", "drain", "worker_main"]
 
@@ -84,6 +89,35 @@ def _exited(events: Any, reason: str) -> None:
         events.put(WorkerExited(reason, time.monotonic()), timeout=1.0)
 
 
+def worker_for_cell(
+    cell: CellSpec,
+    commands: Any,
+    events: Any,
+    telemetry_sink: TelemetrySink | None,
+    realtime_priority: int | None,
+) -> Worker:
+    """The loop on a cell file's devices: what ``serve``'s worker process and ``polishcell
+    worker`` both run (the devices, the cell's limits, rate, contact-force hook and sensor rate).
+    """
+    from app.cell_config import build_devices
+    from app.worker.contact import contact_force_for
+    from app.worker.runner import Worker
+
+    robot, sensor = build_devices(cell)
+    return Worker(
+        robot,
+        sensor,
+        cell.limits,
+        cell.robot.rate_hz,
+        commands,
+        events,
+        telemetry_sink,
+        realtime_priority=realtime_priority,
+        contact_force=contact_force_for(cell),
+        sensor_rate_hz=cell.sensor_rate_hz,
+    )
+
+
 def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
     """The child process: build the cell, run the loop, return (exit code 0) when told to.
 
@@ -102,28 +136,16 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
     _watch_parent(commands)
     engine = None
     try:
-        from app.cell_config import build_devices, load_cell_config, resolve_cell_config
+        from app.cell_config import load_cell_config, resolve_cell_config
         from app.db import make_engine
-        from app.worker.contact import contact_force_for
-        from app.worker.runner import Worker
         from app.worker.telemetry import db_telemetry_sink
 
         cell = load_cell_config(resolve_cell_config(spec.cell_config))
-        robot, sensor = build_devices(cell)
         # A small pool: one writer thread per job, and a finished job's writer may still be
         # committing its last chunks while the next job's starts.
         engine = make_engine(spec.database_url, pool_size=2, max_overflow=2)
-        worker = Worker(
-            robot,
-            sensor,
-            cell.limits,
-            cell.robot.rate_hz,
-            commands,
-            events,
-            db_telemetry_sink(engine),
-            realtime_priority=spec.realtime_priority,
-            contact_force=contact_force_for(cell),
-            sensor_rate_hz=cell.sensor_rate_hz,
+        worker = worker_for_cell(
+            cell, commands, events, db_telemetry_sink(engine), spec.realtime_priority
         )
     except Exception as e:
         log.exception("the worker could not be set up")
