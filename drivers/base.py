@@ -201,3 +201,77 @@ class ForceSensor(Protocol):
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None: ...
+
+
+# --- fault drills (simulated devices only) ----------------------------------------------------
+
+FaultName = Literal[
+    "sensor_frozen",
+    "sensor_silent",
+    "sensor_nan",
+    "sensor_rate",
+    "force_spike",
+    "surface_shift",
+    "protective_stop",
+    "link_lost",
+]
+
+
+@dataclass(frozen=True)
+class InjectedFault:
+    """One fault drill armed on a device.
+
+    Attributes
+    ----------
+    fault : FaultName
+    value : float or None
+        In the fault's SI unit (:class:`FaultInjectable`); None for a fault without one.
+    after_s : float
+        The delay from the injection to the fault, s (0: at once).
+    active : bool
+        The fault has taken effect.
+    """
+
+    fault: FaultName
+    value: float | None
+    after_s: float
+    active: bool
+
+
+@runtime_checkable
+class FaultInjectable(Protocol):
+    """Optional, beside :class:`Robot`: a device that rehearses faults on command. Only the
+    simulated cell implements it; a real driver never does, so that no request can fake a
+    fault on a real arm. The worker checks with ``isinstance`` before it injects.
+
+    The faults and their ``value`` (SI):
+
+    - ``sensor_frozen``: the reading repeats bit-identically with fresh timestamps and
+      sequence numbers (a stuck amplifier); no value.
+    - ``sensor_silent``: no new samples (a dead cable); no value.
+    - ``sensor_nan``: the readings are not finite; no value.
+    - ``sensor_rate``: the sensor slows to ``value`` Hz.
+    - ``force_spike``: ``value`` N pushes the tool towards the flange for a short time (a
+      knock, a chip under the pad): the sensor reads it, the surface does not move.
+    - ``surface_shift``: the surface moves ``value`` m towards the tool along its axis (a
+      badly clamped part; negative: away from it).
+    - ``protective_stop``: the arm goes into a protective stop; no value.
+    - ``link_lost``: the robot's link drops; no value.
+    """
+
+    #: The spring's true contact force along the tool axis last cycle, N: what a drill's
+    #: outcome is judged by (the sensor may be the thing that lies).
+    force_true_n: float
+
+    def inject(
+        self, fault: FaultName, value: float | None = None, after_s: float | None = None
+    ) -> None:
+        """Arm ``fault``, ``after_s`` seconds (default 0) from now on the device's own clock;
+        re-injecting a fault replaces it. ValueError "field: reason" on bad input, and nothing
+        changes then."""
+
+    def clear(self) -> None:
+        """End every drill: the device is healthy again (nothing it stopped moves by itself)."""
+
+    def injected(self) -> list[InjectedFault]:
+        """The drills armed since the last :meth:`clear`, in the order they were injected."""

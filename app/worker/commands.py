@@ -7,6 +7,7 @@ convention ``[x, y, z, rx, ry, rz]`` of the TCP in the robot base frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -16,6 +17,7 @@ import numpy.typing as npt
 from app.worker.loop import LoopStats
 from core.job import JobRecipe
 from core.planner import Trajectory
+from drivers.base import FaultName, InjectedFault
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -37,6 +39,8 @@ __all__ = [
     "PoseRecorded",
     "RecordPose",
     "Shutdown",
+    "SimFault",
+    "SimFaultsReported",
     "Snapshot",
     "StartJob",
     "Stop",
@@ -48,6 +52,7 @@ __all__ = [
 JobOutcome = Literal["done", "stopped", "failed"]
 Mode = Literal["idle", "job", "jog", "freedrive"]
 JogFrame = Literal["base", "tool"]
+SimFaultAction = Literal["inject", "clear", "report"]
 
 Vector3 = tuple[float, float, float]
 
@@ -209,6 +214,21 @@ class ZeroSensor:
 
 
 @dataclass(frozen=True)
+class SimFault:
+    """A fault drill on a simulated cell (:class:`drivers.base.FaultInjectable`): ``inject``
+    arms ``fault`` with ``value`` (its SI unit) ``after_s`` from now, ``clear`` ends every
+    drill, ``report`` changes nothing. Answered with :class:`SimFaultsReported`, or refused
+    on a robot without fault injection or for a bad drill; allowed in every mode (a drill
+    during a job is the point)."""
+
+    action: SimFaultAction
+    fault: FaultName | None = None
+    value: float | None = None
+    after_s: float | None = None
+    request_id: int = 0
+
+
+@dataclass(frozen=True)
 class Shutdown:
     """End any job (``stopped``), stop motion, release the devices and leave :meth:`run`."""
 
@@ -225,6 +245,7 @@ Command = (
     | Freedrive
     | RecordPose
     | ZeroSensor
+    | SimFault
     | Shutdown
 )
 
@@ -289,6 +310,16 @@ class Acknowledged:
     command: str
     request_id: int
     t: float
+
+
+@dataclass(frozen=True)
+class SimFaultsReported(Acknowledged):
+    """The answer to a :class:`SimFault`: an :class:`Acknowledged` (so it answers the request
+    like one) with the cell's drills after the command and the spring's true contact force
+    along the tool axis last cycle, N."""
+
+    faults: tuple[InjectedFault, ...] = ()
+    force_true_n: float = math.nan
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ from app.worker.commands import (
     PoseRecorded,
     RecordPose,
     Shutdown,
+    SimFault,
     Snapshot,
     StartJob,
     Stop,
@@ -45,6 +46,7 @@ from app.worker.commands import (
 from app.worker.limits import SafetyLimits
 from app.worker.modes import JobPreparation, JobRun, JogRun
 from app.worker.safety import SafetyMonitor
+from app.worker.sim_faults import answer_sim_fault
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
 from drivers.base import DriverError, FloatArray, ForceSample, ForceSensor, Robot, RobotState
 
@@ -136,8 +138,9 @@ class ModeControl:
         except Exception as e:
             log.exception("command %s failed", type(command).__name__)
             self._refuse(command, f"{type(e).__name__}: {e}", now)
-        # RecordPose answers with its PoseRecorded; the others that carry an id get this.
-        if request_id and not self._refused and not isinstance(command, RecordPose):
+        # RecordPose and SimFault answer with their own event; the others with an id get this.
+        answered = isinstance(command, RecordPose | SimFault)
+        if request_id and not self._refused and not answered:
             self._emit(Acknowledged(type(command).__name__, request_id, now))
 
     def _refuse(self, command: object, reason: str, now: float) -> None:
@@ -197,6 +200,12 @@ class ModeControl:
             biased = getattr(self._contact_force, "sensor_biased", None)
             if callable(biased):
                 biased(state)
+        elif isinstance(command, SimFault):
+            answer = answer_sim_fault(self.robot, command, now)
+            if isinstance(answer, str):
+                self._refuse(command, answer, now)
+            else:
+                self._emit(answer)
         elif isinstance(command, Shutdown):
             self._stop_robot()
             self._cancel_preparation("stopped", command.reason, now)

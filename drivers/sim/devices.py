@@ -31,6 +31,12 @@ With the default :class:`WristSensorConfig` (a massless payload, the sensor alig
 tool and at the TCP) the reading is ``-f`` on ``Fz`` plus noise, so the worker's default
 :func:`app.worker.runner.axial_force_n` reads the contact force.
 
+Fault drills (:class:`~drivers.base.FaultInjectable`): :meth:`SimCell.inject` arms a fault
+now or ``after_s`` later on the cell's clock, :meth:`SimCell.clear` ends them all. A drill sets
+the same knobs a test may set by hand (``surface_shift_m``, ``silent``, ``inject_nan``, the
+arm's ``safety`` and ``connected``), or freezes the reading, slows the sensor or adds a force
+spike to what it reads.
+
 Seeded: the same configuration, seed and commands give the same readings. Sample times are the
 cell's clock, which should be the worker's (a :class:`app.worker.loop.VirtualClock` in tests).
 """
@@ -41,6 +47,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -54,7 +61,8 @@ from core.gravity import (
     wrench_sensor_from_wrench_tool,
 )
 from core.job import locate_on_plan, offset_on_plan, rows_as_lists
-from drivers.base import Device, FloatArray, RobotState
+from drivers.base import Device, FaultName, FloatArray, InjectedFault, RobotState
+from drivers.sim.faults import FORCE_SPIKE_S, check_fault
 from drivers.sim.robot import SimRobot, SimRobotConfig
 from drivers.sim.sensor import SimForceSensor
 
@@ -64,6 +72,7 @@ _NOISE_BLOCK = 4096
 Pose6 = tuple[float, float, float, float, float, float]
 DEFAULT_POSE: Pose6 = (0.4, -0.1, 0.3, 0.0, math.pi, 0.0)
 _ZERO_POSE: Pose6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+_FAULTS: tuple[FaultName, ...] = get_args(FaultName)
 
 
 @dataclass(frozen=True, eq=False)
@@ -231,6 +240,17 @@ class _PathSurface:
         return offset_on_plan(self._p, self._a, point, j, f) - depth
 
 
+@dataclass
+class _Drill:
+    """A fault armed on the cell: it takes effect at ``due_s`` on the cell's clock."""
+
+    fault: FaultName
+    value: float | None
+    after_s: float
+    due_s: float
+    active: bool = False
+
+
 class SimCell(Device):
     """A simulated arm, spring surface and force sensor; the arm is this object's
     :class:`~drivers.base.Robot` interface, the sensor is :attr:`sensor`.
@@ -264,6 +284,9 @@ class SimCell(Device):
     paces_itself : bool
         ``robot.realtime``: :meth:`wait_cycle` sleeps to the cycle's deadline (a fixed grid,
         :class:`~drivers.sim.robot.SimRobotConfig`), so the worker leaves the pacing to it.
+
+    It is a :class:`~drivers.base.FaultInjectable`: :meth:`inject`, :meth:`clear`,
+    :meth:`injected` (the faults' values and bounds: :mod:`drivers.sim.faults`).
     """
 
     def __init__(
@@ -298,6 +321,15 @@ class SimCell(Device):
         self.status_word = 0
         self.force_true_n = 0.0
         self.penetration_m = -math.inf
+        self._drills: dict[FaultName, _Drill] = {}
+        self._waiting = 0  # drills not yet in effect: the only cost per cycle without them
+        self._last_wrench: list[float] | None = None
+        self._freeze = False
+        self._frozen: list[float] | None = None
+        self._slow_hz: float | None = None
+        self._slow_phase = 0.0
+        self._spike_n = 0.0
+        self._spike_until_s = -math.inf
 
     # -- the surface -------------------------------------------------------------------------
 
@@ -344,6 +376,9 @@ class SimCell(Device):
 
     def _sense(self) -> None:
         """The physics of one cycle, after the arm has moved: spring, then the sensor."""
+        now = self._clock()
+        if self._waiting:
+            self._take_due(now)
         pose = self.arm.state().pose_base_tcp
         cfg = self.config
         pen = self._penetration(pose) + self.surface_shift_m
@@ -353,20 +388,116 @@ class SimCell(Device):
         f = spring_force(pen, rate, cfg.ke_n_per_m, cfg.de_n_s_per_m) if math.isfinite(pen) else 0.0
         self.force_true_n = f
         self._cycle += 1
-        if self.silent or (self._cycle - 1) % self._hold:
+        if not self._sample_due() or self.silent:
             return
+        if self._frozen is not None:
+            wrench = self._frozen
+        else:
+            if self._spike_n and now >= self._spike_until_s:
+                self._spike_n = 0.0
+            wrench = self._reading(pose, f + self._spike_n)
+            if self._freeze:
+                self._frozen = wrench
+        self._last_wrench = wrench
+        if self.inject_nan:
+            wrench = [math.nan] * 6
+        self.sensor.push(wrench, now, self.status_word)
+
+    def _sample_due(self) -> bool:
+        if self._slow_hz is None:
+            return (self._cycle - 1) % self._hold == 0
+        # A drill's slower rate, exact on average whatever its ratio to the cycle rate.
+        self._slow_phase += self._slow_hz * self._dt
+        if self._slow_phase < 1.0:
+            return False
+        self._slow_phase -= 1.0
+        return True
+
+    def _reading(self, pose: FloatArray, f: float) -> list[float]:
+        """The wrist sensor's wrench for a contact force ``f`` along the tool axis."""
         gx, gy, gz = _gravity_in_tool(float(pose[3]), float(pose[4]), float(pose[5]))
         wrench = [
             b + wx * gx + wy * gy + wz * gz + wf * f + e
             for (b, wx, wy, wz, wf), e in zip(self._rows, self._next_noise(), strict=True)
         ]
-        q = cfg.sensor.quantisation_n
+        q = self.config.sensor.quantisation_n
         if q > 0:
             for i in range(3):
                 wrench[i] = round(wrench[i] / q) * q
-        if self.inject_nan:
-            wrench = [math.nan] * 6
-        self.sensor.push(wrench, self._clock(), self.status_word)
+        return wrench
+
+    # -- fault drills (FaultInjectable) ----------------------------------------------------------
+
+    def inject(
+        self, fault: FaultName, value: float | None = None, after_s: float | None = None
+    ) -> None:
+        """Arm ``fault`` (its meaning and value: :class:`~drivers.base.FaultInjectable`, SI)
+        ``after_s`` from now on the cell's clock (default: now). Re-injecting a fault replaces
+        it (its effect ends until the new one is due).
+
+        Raises
+        ------
+        ValueError
+            ``"field: reason"``: an unknown fault, a value it does not take or out of its
+            range (:data:`drivers.sim.faults.FAULTS`), a rate not below the sensor's own, a
+            delay out of range. Nothing changes then.
+        """
+        check_fault(fault, value, after_s)
+        if fault == "sensor_rate" and value is not None:
+            rate = self.rate_hz / self._hold
+            if not value < rate:
+                raise ValueError(f"value: {value:g} Hz is not below the sensor's {rate:g} Hz")
+        now = self._clock()
+        previous = self._drills.pop(fault, None)
+        if previous is not None:
+            self._waiting -= not previous.active
+            self._set(fault, None, False, now)
+        delay = 0.0 if after_s is None else float(after_s)
+        number = None if value is None else float(value)
+        self._drills[fault] = _Drill(fault, number, delay, now + delay)
+        self._waiting += 1
+        self._take_due(now)
+
+    def clear(self) -> None:
+        """End every drill and put every knob a drill sets back to healthy (a protective stop
+        released, the link up); the arm stays where it is and nothing moves by itself."""
+        now = self._clock()
+        self._drills.clear()
+        self._waiting = 0
+        for fault in _FAULTS:
+            self._set(fault, None, False, now)
+
+    def injected(self) -> list[InjectedFault]:
+        return [InjectedFault(d.fault, d.value, d.after_s, d.active) for d in self._drills.values()]
+
+    def _take_due(self, now: float) -> None:
+        for drill in self._drills.values():
+            if not drill.active and now >= drill.due_s:
+                drill.active = True
+                self._waiting -= 1
+                self._set(drill.fault, drill.value, True, now)
+
+    def _set(self, fault: FaultName, value: float | None, on: bool, now: float) -> None:
+        """Turn one fault's effect on (with its value) or off."""
+        if fault == "sensor_frozen":
+            self._freeze = on
+            self._frozen = self._last_wrench if on else None
+        elif fault == "sensor_silent":
+            self.silent = on
+        elif fault == "sensor_nan":
+            self.inject_nan = on
+        elif fault == "sensor_rate":
+            self._slow_hz = value if on else None
+            self._slow_phase = 0.0
+        elif fault == "force_spike":
+            self._spike_n = value if on and value is not None else 0.0
+            self._spike_until_s = now + FORCE_SPIKE_S
+        elif fault == "surface_shift":
+            self.surface_shift_m = value if on and value is not None else 0.0
+        elif fault == "protective_stop":
+            self.arm.safety = "protective_stop" if on else "normal"
+        elif fault == "link_lost":
+            self.arm.connected = not on
 
     # -- Robot -------------------------------------------------------------------------------
 
