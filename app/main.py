@@ -29,6 +29,7 @@ from app.api import (
     recipes,
     reports,
     service_errors,
+    sim_faults,
     users,
     workpieces,
 )
@@ -130,6 +131,7 @@ def create_app(
     api.include_router(cell_limits.router)
     api.include_router(jobs.router)
     api.include_router(cell.router)
+    api.include_router(sim_faults.router)
     api.include_router(reports.router)
     app.include_router(api)
 

@@ -4,7 +4,9 @@ A request authenticated by a token needs both a role the route admits and the ro
 among the token's scopes; a browser session has every scope of its user's role. The scope of a
 route is its resource (the first path segment under ``/api/v1``) and ``read`` for GET/HEAD,
 ``write`` otherwise, unless the route says otherwise (planning is a read sent as POST).
-A token can only hold scopes its user's role could use.
+A token can only hold scopes its user's role could use. One scope is not a resource's read or
+write: ``cell:drill``, fault drills on the simulated cell (engineers and admins), so that no
+token made for something else can fake a fault on a running cell.
 """
 
 from __future__ import annotations
@@ -19,7 +21,10 @@ READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 #: log out): they act on the caller's own credentials.
 UNSCOPED = frozenset({"auth"})
 
-SCOPES = tuple(f"{r}:{a}" for r in RESOURCES for a in ("read", "write"))
+#: Scopes beyond ``<resource>:read|write``, and the roles that may hold each.
+EXTRA_SCOPES: dict[str, tuple[str, ...]] = {"cell:drill": ("engineer", "admin")}
+
+SCOPES = tuple(f"{r}:{a}" for r in RESOURCES for a in ("read", "write")) + tuple(EXTRA_SCOPES)
 
 _WRITE_BY_ROLE = {
     "operator": ("paths", "workpieces", "jobs", "cell", "reports"),
@@ -41,6 +46,7 @@ ROLE_SCOPES: dict[str, tuple[str, ...]] = {
         for s in SCOPES
         if (s.endswith(":read") and s.split(":")[0] in _READ_BY_ROLE[role])
         or (s.endswith(":write") and s.split(":")[0] in _WRITE_BY_ROLE[role])
+        or role in EXTRA_SCOPES.get(s, ())
     )
     for role in ROLES
 }

@@ -74,6 +74,9 @@ from app.worker.commands import (
     PhaseChanged,
     PoseRecorded,
     RecordPose,
+    SimFault,
+    SimFaultAction,
+    SimFaultsReported,
     Snapshot,
     StartJob,
     Stop,
@@ -87,9 +90,11 @@ from app.worker.telemetry import metrics_from_telemetry, read_telemetry
 from core.metrics import metrics_to_jsonable
 from core.planner import Trajectory
 from core.poses import MM_PER_M
+from drivers.base import FaultName
+from drivers.sim.faults import FAULTS, after_error, value_error
 from drivers.sim.servo import UR_SERVO_LAG_S
 
-__all__ = ["CONTROL_ROLES", "STOP_ROLES", "CellRuntime", "interrupt_running_jobs"]
+__all__ = ["CONTROL_ROLES", "DRILL_ROLES", "STOP_ROLES", "CellRuntime", "interrupt_running_jobs"]
 
 log = logging.getLogger("polishcell.cell")
 
@@ -98,6 +103,8 @@ CONTROL_ROLES = ("operator", "admin")
 #: Who may press stop: anyone signed in. Stopping is always safe, and the person who sees
 #: the problem may not be the one who started the job.
 STOP_ROLES = ("operator", "engineer", "admin", "mes")
+#: Who may run fault drills on the simulated cell.
+DRILL_ROLES = ("engineer", "admin")
 #: How long an HTTP request waits for the worker to answer a command.
 ANSWER_TIMEOUT_S = 2.0
 OBJECT_TYPE = "cell"
@@ -199,6 +206,25 @@ def interrupt_running_jobs(engine: Engine, cell: str) -> list[int]:
     for job_id in done:
         log.warning("job %d was running when the service stopped: interrupted", job_id)
     return done
+
+
+def _drill_errors(
+    cell: CellSpec, fault: FaultName, value: float | None, after_s: float | None
+) -> list[tuple[tuple[str | int, ...], str]]:
+    """What is wrong with a drill for this cell, ``[(field, message)]`` (value in API units)."""
+    spec = FAULTS[fault]
+    wrong = value_error(fault, value, spec.api_per_si, spec.shown_unit or "")
+    sim_sensor = cell.sensor.sim
+    rate = (sim_sensor.rate_hz if sim_sensor else None) or cell.robot.rate_hz
+    if wrong is None and fault == "sensor_rate" and value is not None and not value < rate:
+        wrong = f"value: {value:g} Hz is not below the sensor's {rate:g} Hz"
+    errors: list[tuple[tuple[str | int, ...], str]] = []
+    if wrong is not None:
+        errors.append((("value",), wrong))
+    late = after_error(after_s)
+    if late is not None:
+        errors.append((("after_s",), late))
+    return errors
 
 
 @dataclass(frozen=True)
@@ -581,6 +607,44 @@ class CellRuntime:
             source="hand_guided",
         )
         return path_svc.append_waypoint(session, actor, path_id, point)
+
+    def sim_fault(
+        self,
+        session: Session,
+        actor: User,
+        action: SimFaultAction,
+        fault: FaultName | None = None,
+        value: float | None = None,
+        after_s: float | None = None,
+    ) -> SimFaultsReported:
+        """Inject, clear or report the simulated cell's fault drills (``value`` in the
+        fault's API unit, :attr:`drivers.sim.faults.FaultSpec.shown_unit`). 404 on a real
+        cell, 422 for a bad drill (the field and the reason), 503 without a worker, 409 if
+        the worker refuses; an inject or a clear is audited."""
+        require(actor, DRILL_ROLES if action != "report" else job_svc.READ_ROLES)
+        if self.cell.robot.kind != "sim":
+            raise NotFoundError(
+                f"cell {self.name!r} has a real robot ({self.cell.robot.kind}): fault drills "
+                "are for the simulated cell only"
+            )
+        si = value
+        if action == "inject":
+            if fault is None:
+                raise InvalidInputError([(("fault",), "fault: required to inject a drill")])
+            errors = _drill_errors(self.cell, fault, value, after_s)
+            if errors:
+                raise InvalidInputError(errors)
+            si = None if value is None else value / FAULTS[fault].api_per_si
+        self._require_idle("run a fault drill")
+        answer = self._ask(lambda rid: SimFault(action, fault, si, after_s, request_id=rid))
+        if not isinstance(answer, SimFaultsReported):
+            raise UnavailableError("the cell's worker did not report its fault drills")
+        if action != "report":
+            after: dict[str, Any] | None = None
+            if action == "inject":
+                after = {"fault": fault, "value": value, "after_s": after_s}
+            audit(session, actor, f"cell.sim_fault.{action}", OBJECT_TYPE, self.name, None, after)
+        return answer
 
     # -- events (the supervisor's pump thread) ------------------------------------------------
 

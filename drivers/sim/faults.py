@@ -46,6 +46,9 @@ class FaultSpec:
         The value's range, ``lo < value ≤ hi`` (``|value|`` when ``signed``).
     signed : bool
         Negative values mean the opposite direction (a surface moving away).
+    api_unit : str or None
+        The unit the service and its command line speak for it (mm for a length), if not
+        the SI one; ``api_per_si`` of it make one SI unit.
     """
 
     meaning: str
@@ -53,6 +56,13 @@ class FaultSpec:
     lo: float = 0.0
     hi: float = 0.0
     signed: bool = False
+    api_unit: str | None = None
+    api_per_si: float = 1.0
+
+    @property
+    def shown_unit(self) -> str | None:
+        """The value's unit in the service: :attr:`api_unit`, else the SI :attr:`unit`."""
+        return self.api_unit or self.unit
 
 
 FAULTS: dict[str, FaultSpec] = {
@@ -67,7 +77,13 @@ FAULTS: dict[str, FaultSpec] = {
         1_000.0,
     ),
     "surface_shift": FaultSpec(
-        "the surface moves this far towards the tool (negative: away)", "m", 0.0, 0.05, True
+        "the surface moves this far towards the tool (negative: away)",
+        "m",
+        0.0,
+        0.05,
+        signed=True,
+        api_unit="mm",
+        api_per_si=1000.0,
     ),
     "protective_stop": FaultSpec("the arm goes into a protective stop"),
     "link_lost": FaultSpec("the robot's link drops"),

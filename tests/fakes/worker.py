@@ -5,8 +5,9 @@ document), not about motion: spawning a real worker for each of hundreds of apps
 seconds apiece. It has the supervisor's interface and answers as an idle worker would, on a
 thread of its own like the real pump: a snapshot at start, ``Acknowledged`` for a command with
 a ``request_id``, ``PoseRecorded`` for ``RecordPose``, mode changes for jog and freedrive, and
-a ``StartJob`` ends ``failed`` ("this fake worker runs no job"). The real worker process is
-what tests/app/test_cell_jobs.py drives.
+a ``StartJob`` ends ``failed`` ("this fake worker runs no job"), and a ``SimFault`` is carried
+out on a simulated cell of its own, as the worker would. The real worker process is what
+tests/app/test_cell_jobs.py drives.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 from app.worker.commands import (
     Abort,
     Acknowledged,
+    CommandRefused,
     Event,
     Freedrive,
     JobFinished,
@@ -33,12 +35,15 @@ from app.worker.commands import (
     ModeChanged,
     PoseRecorded,
     RecordPose,
+    SimFault,
     Snapshot,
     StartJob,
     Stop,
 )
 from app.worker.loop import LoopStats
+from app.worker.sim_faults import answer_sim_fault
 from app.worker.supervisor import WorkerUnavailableError
+from drivers.sim.devices import SimCell
 
 POSE = (0.4, -0.1, 0.3, 0.0, math.pi, 0.0)
 
@@ -61,6 +66,7 @@ class FakeSupervisor:
         self._mode: Mode = "idle"
         self._thread: threading.Thread | None = None
         self.sent: list[Any] = []
+        self.cell = SimCell()
         self.starts = 0
         self.last_exit: str | None = None
 
@@ -141,6 +147,11 @@ class FakeSupervisor:
             return
         if isinstance(command, RecordPose):
             self._events.put(PoseRecorded(POSE, now, command.path_id, request_id))
+        elif isinstance(command, SimFault):
+            answer = answer_sim_fault(self.cell, command, now)
+            if isinstance(answer, str):
+                answer = CommandRefused("SimFault", answer, now, request_id)
+            self._events.put(answer)
         else:
             self._events.put(Acknowledged(type(command).__name__, request_id, now))
 
