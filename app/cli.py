@@ -19,6 +19,7 @@ from app import (
     db_command,
     plan_command,
     serve_command,
+    sim_fault_command,
     simulate_command,
     user_command,
     worker_command,
@@ -50,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     check_cell_command.add_parser(sub)
     calibrate_command.add_parser(sub)
     worker_command.add_parser(sub)
+    sim_fault_command.add_parser(sub)
     return parser
 
 
