@@ -66,9 +66,16 @@ class FakeSupervisor:
         self._mode: Mode = "idle"
         self._thread: threading.Thread | None = None
         self.sent: list[Any] = []
-        self.cell = SimCell()
+        self._cell: SimCell | None = None
         self.starts = 0
         self.last_exit: str | None = None
+
+    @property
+    def cell(self) -> SimCell:
+        """The simulated cell drills run on (made on first use: the suite builds many apps)."""
+        if self._cell is None:
+            self._cell = SimCell()
+        return self._cell
 
     @property
     def pid(self) -> int | None:
