@@ -322,7 +322,7 @@ class SimCell(Device):
         self.force_true_n = 0.0
         self.penetration_m = -math.inf
         self._drills: dict[FaultName, _Drill] = {}
-        self._waiting = 0  # drills not yet in effect: the only cost per cycle without them
+        self._waiting = 0  # drills not yet in effect: their times are checked only while any are
         self._last_wrench: list[float] | None = None
         self._freeze = False
         self._frozen: list[float] | None = None
