@@ -329,6 +329,17 @@ class SafetyMonitor:
         rate = self.sensor_rate_hz()
         expected = self.expected_sensor_rate_hz
         if rate is not None and rate < lim.min_sensor_rate_fraction * expected:
+            # A sensor that went silent lowers the rate too, before it is stale: when the
+            # silence since its last sample alone explains the shortfall, silence is the fault.
+            periods = len(self._new_flags)
+            silent = round(age / self.nominal_period_s)
+            if silent >= (1.0 - lim.min_sensor_rate_fraction) * periods:
+                return (
+                    f"force sensor stale: no new sample for {age * 1e3:.0f} ms, so the rate "
+                    f"over the last {periods} control periods fell below "
+                    f"{lim.min_sensor_rate_fraction * 100:.0f} % of the expected "
+                    f"{expected:.0f} Hz"
+                )
             return (
                 f"force sensor rate {rate:.0f} Hz over the last "
                 f"{len(self._new_flags)} control periods, below "
