@@ -466,6 +466,7 @@ class SimCell(Device):
         self._waiting = 0
         for fault in _FAULTS:
             self._set(fault, None, False, now)
+        self.sensor.clear_faults()
 
     def injected(self) -> list[InjectedFault]:
         return [InjectedFault(d.fault, d.value, d.after_s, d.active) for d in self._drills.values()]

@@ -130,6 +130,11 @@ class SimForceSensor(Device):
         faults = self._health.faults
         return faults[0] if faults else None
 
+    def clear_faults(self) -> None:
+        """Forget the latched faults: a fault drill's end makes the simulated sensor healthy
+        again (a real sensor's latch is cleared by its own reset)."""
+        self._health.faults.clear()
+
     def _fault(self, reason: str) -> None:
         if reason not in self._health.faults:
             self._health.faults.append(reason)

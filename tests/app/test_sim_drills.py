@@ -63,7 +63,9 @@ DRILLS = {
     # 50 Hz: samples 20 ms apart, well inside the 250 ms staleness limit: only a rate rule sees it.
     "sensor_rate": Drill("sensor_rate", {"value": 50.0}, r"rate"),
     "force_spike": Drill("force_spike", {"value": 60.0}, r"force \d+\.\d N above the job's cap"),
-    "surface_shift": Drill("surface_shift", {"value": 5.0}, r"force \d+\.\d N above the job's cap"),
+    # 3 mm: 25 N, above the 15 N cap. The back-off (contact point + the recipe's 5 mm retract,
+    # blind to the force) clears a part that moved less than the retract towards the tool.
+    "surface_shift": Drill("surface_shift", {"value": 3.0}, r"force \d+\.\d N above the job's cap"),
     "protective_stop": Drill("protective_stop", {}, r"protective stop", robot_can_move=False),
     "link_lost": Drill("link_lost", {}, r"link is down", robot_can_move=False),
 }

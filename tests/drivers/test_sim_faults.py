@@ -91,6 +91,9 @@ def test_sensor_nan_latches_the_sensor_fault() -> None:
     c.inject("sensor_nan")
     cycle(c, clock)
     assert c.sensor.faulted and c.sensor.fault_reason == "non-finite wrench"
+    c.clear()  # the drill's end: the next job must not meet the latched fault
+    assert not c.sensor.faulted
+    assert force(cycle(c, clock)) == pytest.approx(10.0)
 
 
 def test_sensor_rate_slows_the_samples_to_that_rate() -> None:
