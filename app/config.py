@@ -39,6 +39,12 @@ class Settings(BaseSettings):
     database_url: str = ""
     secret_key: SecretStr = SecretStr(DEV_SECRET_KEY)
     max_upload_bytes: int = Field(default=50 * MIB, gt=0)
+    # Samples one GET /paths/{id}/trajectory.csv may ask for (rate × duration): the file is
+    # streamed in bounded memory, but each sample costs the service ~10 µs of CPU and the
+    # client ~150 bytes. The default is 33 min at 500 Hz; at most core.planner.MAX_SAMPLES.
+    max_trajectory_samples: int = Field(default=1_000_000, gt=0, le=5_000_000)
+    # Triangles an uploaded mesh may have; counted from the file's header where it says.
+    max_mesh_faces: int = Field(default=2_000_000, gt=0, le=5_000_000)
     # The cell this service runs: a built-in cell's name or a TOML file; empty: the default
     # (app.cell_config.default_cell_config_path, the simulated cell).
     cell_config: str = ""

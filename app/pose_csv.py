@@ -14,12 +14,13 @@ import io
 import math
 import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
-from core.planner import Trajectory
+from core.planner import PlannedMotion, Trajectory, sample_window
 from core.poses import MM_PER_M
 
 FloatArray = npt.NDArray[np.float64]
@@ -121,6 +122,14 @@ _TRAJECTORY_ROW = ",".join(["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 3 + ["%.12f"] * 
 CSV_CHUNK_ROWS = 1000
 
 
+#: Samples per window of a streamed trajectory CSV (~1.2 MB of text, ~3 MB of arrays). A power
+#: of two: a Bézier of degree > 12 is evaluated as one matrix product (BLAS), and BLAS blocks a
+#: window's rows as it blocks the whole grid's, so the numbers stay the same bit for bit.
+CSV_WINDOW_SAMPLES = 8192
+
+_TRAJECTORY_HEADER = ",".join(TRAJECTORY_COLUMNS) + "\n"
+
+
 def trajectory_csv_text(traj: Trajectory) -> str:
     """The trajectory as CSV text: the header, then one row per sample.
 
@@ -129,13 +138,34 @@ def trajectory_csv_text(traj: Trajectory) -> str:
     Not one ``%`` over all of them: that single call would hold the GIL for ~40 ms, and the
     service's event loop with it.
     """
+    return _TRAJECTORY_HEADER + _trajectory_rows(traj)
+
+
+def _trajectory_rows(traj: Trajectory) -> str:
     table = trajectory_table_mm(traj)
     row = _TRAJECTORY_ROW + "\n"
-    parts = [",".join(TRAJECTORY_COLUMNS) + "\n"]
+    parts = []
     for start in range(0, table.shape[0], CSV_CHUNK_ROWS):
         block = table[start : start + CSV_CHUNK_ROWS]
         parts.append((row * len(block)) % tuple(block.ravel().tolist()))
     return "".join(parts)
+
+
+def iter_trajectory_csv(
+    motion: PlannedMotion, window_samples: int = CSV_WINDOW_SAMPLES
+) -> Iterator[bytes]:
+    """:func:`trajectory_csv_text` of the sampled motion, as UTF-8, a window of samples at a
+    time: the same bytes, in memory that does not grow with the number of samples.
+
+    Raises :class:`core.planner.PlanningError` from the window with a non-finite sample, after
+    the windows before it (a plan whose summary passed has none; a response already under way
+    then ends short).
+    """
+    yield _TRAJECTORY_HEADER.encode()
+    n = motion.n_samples
+    for start in range(0, n, window_samples):
+        window = sample_window(motion, start, min(start + window_samples, n))
+        yield _trajectory_rows(window).encode()
 
 
 def write_trajectory_csv(path: str | os.PathLike[str], traj: Trajectory) -> None:

@@ -179,6 +179,8 @@ class PlannerInput:
         Sample (control) rate.
     v_limit_m_per_s, a_limit_m_per_s2 : float, optional
         Limits the profile must respect.
+    max_samples : int
+        Most samples the time grid at ``rate_hz`` may have (at most :data:`MAX_SAMPLES`).
     """
 
     p_base_m: FloatArray
@@ -191,6 +193,7 @@ class PlannerInput:
     v_limit_m_per_s: float | None = None
     a_limit_m_per_s2: float | None = None
     options: PlannerOptions = field(default_factory=PlannerOptions)
+    max_samples: int = MAX_SAMPLES
 
     def validate(self) -> list[str]:
         """Everything that can be checked before the path exists; empty when valid."""
@@ -223,8 +226,18 @@ class PlannerInput:
         errors += self.options.validate(n)
         if (self.v_max_m_per_s is None) == (self.duration_s is None):
             errors.append("v_max_m_per_s, duration_s: give exactly one of them")
+        numbers_ok = True
         for name in ("v_max_m_per_s", "duration_s", "t_acc_s", "t_dec_s", "rate_hz"):
             message = positive_number_error(name, getattr(self, name))
+            if message is not None:
+                errors.append(message)
+                numbers_ok = False
+        cap = self.max_samples
+        if isinstance(cap, bool) or not isinstance(cap, int) or not 1 <= cap <= MAX_SAMPLES:
+            errors.append(f"max_samples: must be a whole number from 1 to {MAX_SAMPLES}, got {cap}")
+        elif numbers_ok and self.duration_s is not None:
+            # Known from the request alone: refused before any geometry is built.
+            message = samples_error(self.duration_s, self.rate_hz, cap, given="duration_s")
             if message is not None:
                 errors.append(message)
         return errors
@@ -559,10 +572,35 @@ class Trajectory(_PlanFacts):
         return sample_trajectory(self.path, self.profile, t_s)
 
 
+def sample_count(duration_s: float, rate_hz: float) -> int:
+    """Samples on :func:`time_grid`: ``ceil(duration · rate) + 1``."""
+    return math.ceil(duration_s * rate_hz - 1e-9) + 1
+
+
 def time_grid(duration_s: float, rate_hz: float) -> FloatArray:
     """``t_k = k / rate`` for k = 0 … ceil(duration · rate): the last one is at or past the end."""
-    n = math.ceil(duration_s * rate_hz - 1e-9)
-    return np.arange(n + 1, dtype=np.float64) / rate_hz
+    return time_window(rate_hz, 0, sample_count(duration_s, rate_hz))
+
+
+def time_window(rate_hz: float, start: int, stop: int) -> FloatArray:
+    """``t_k = k / rate`` for k = start … stop - 1: a slice of :func:`time_grid`, bit for bit
+    (each ``k`` is an exact float and the division rounds the same way)."""
+    return np.arange(start, stop, dtype=np.float64) / rate_hz
+
+
+def samples_error(duration_s: float, rate_hz: float, max_samples: int, *, given: str) -> str | None:
+    """Why ``duration_s`` at ``rate_hz`` is too many samples, else None.
+
+    ``given`` names what set the duration (``duration_s``, or ``v_max_m_per_s`` through the
+    path length): the message names it beside ``rate_hz``.
+    """
+    n = sample_count(duration_s, rate_hz)
+    if n <= max_samples:
+        return None
+    return (
+        f"rate_hz, {given}: {duration_s:.1f} s at {rate_hz:g} Hz is {n:,} samples, more than "
+        f"the limit of {max_samples:,}; lower the rate or shorten the move"
+    )
 
 
 def sample_trajectory(path: PlannedPath, profile: HexicProfile, t_s: npt.ArrayLike) -> Trajectory:
@@ -713,6 +751,14 @@ def plan_summary(inp: PlannerInput, t_s: npt.ArrayLike | None = None) -> Traject
 def _plan_for_grid(
     inp: PlannerInput, t_s: npt.ArrayLike | None
 ) -> tuple[PlannedPath, HexicProfile, npt.ArrayLike]:
+    path, profile = _plan_profile(inp)
+    if t_s is None:
+        _check_samples(inp, profile)
+        t_s = time_grid(profile.duration_s, inp.rate_hz)
+    return path, profile, t_s
+
+
+def _plan_profile(inp: PlannerInput) -> tuple[PlannedPath, HexicProfile]:
     errors = inp.validate()
     if errors:
         raise PlanningError(errors)
@@ -729,14 +775,54 @@ def _plan_for_grid(
     errors = pin.validate()
     if errors:
         raise PlanningError(errors)
-    profile = HexicProfile.from_input(pin)
-    if t_s is None:
-        if profile.duration_s * inp.rate_hz > MAX_SAMPLES:
-            raise PlanningError(
-                [
-                    f"rate_hz: {profile.duration_s:.1f} s at {inp.rate_hz:g} Hz is more than "
-                    f"{MAX_SAMPLES} samples"
-                ]
-            )
-        t_s = time_grid(profile.duration_s, inp.rate_hz)
-    return path, profile, t_s
+    return path, HexicProfile.from_input(pin)
+
+
+def _check_samples(inp: PlannerInput, profile: HexicProfile) -> None:
+    given = "duration_s" if inp.duration_s is not None else "v_max_m_per_s"
+    message = samples_error(profile.duration_s, inp.rate_hz, inp.max_samples, given=given)
+    if message is not None:
+        raise PlanningError([message])
+
+
+@dataclass(frozen=True)
+class PlannedMotion:
+    """A planned path and its speed profile on the time grid at ``rate_hz``, not yet sampled.
+
+    Attributes
+    ----------
+    path, profile : the geometry and the speed profile
+    rate_hz : float, the sample rate
+    n_samples : int, samples on ``time_grid(profile.duration_s, rate_hz)``
+    """
+
+    path: PlannedPath
+    profile: HexicProfile
+    rate_hz: float
+    n_samples: int
+
+
+def plan_motion(inp: PlannerInput) -> PlannedMotion:
+    """What :func:`plan_trajectory` does before it samples: for a trajectory sampled a window
+    at a time (:func:`sample_window`), whose memory does not grow with its length.
+
+    Raises
+    ------
+    PlanningError
+        As :func:`plan_trajectory` does for the same input.
+    """
+    path, profile = _plan_profile(inp)
+    _check_samples(inp, profile)
+    n = sample_count(profile.duration_s, inp.rate_hz)
+    return PlannedMotion(path=path, profile=profile, rate_hz=inp.rate_hz, n_samples=n)
+
+
+def sample_window(motion: PlannedMotion, start: int, stop: int) -> Trajectory:
+    """Samples ``start … stop - 1`` of the motion's time grid: the same numbers, bit for bit,
+    as those rows of :func:`plan_trajectory`'s (every step of sampling is per sample).
+
+    Its warnings are the path's and this window's; ``n_samples`` is the window's.
+    """
+    if not 0 <= start <= stop <= motion.n_samples:
+        raise ValueError(f"window {start}…{stop} is outside 0…{motion.n_samples}")
+    return sample_trajectory(motion.path, motion.profile, time_window(motion.rate_hz, start, stop))

@@ -5,7 +5,7 @@ FastAPI runs them in its threadpool, so the CPU work does not block the event lo
 planner refuses is a 422 problem naming the field (``v_max_mm_per_s``, ``waypoints``, …).
 The plan itself is a summary (:func:`core.planner.plan_summary`): the same numbers and warnings
 as the sampled trajectory, in about half its time, since no pose is evaluated; the CSV samples
-every pose.
+every pose, a window at a time, and streams them.
 """
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from __future__ import annotations
 import math
 from typing import Annotated
 
-from fastapi import Query, Response
+from fastapi import Query, Request
+from fastapi.responses import StreamingResponse
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.params import PathId
@@ -25,8 +26,9 @@ from app.api.path_schemas import (
     StabilitySummary,
 )
 from app.api.routing import api_router
+from app.config import Settings
 from app.models import RecipeVersion
-from app.pose_csv import trajectory_csv_text
+from app.pose_csv import iter_trajectory_csv
 from app.services import paths as svc
 from app.services import recipes
 from core.poses import MM_PER_M
@@ -95,13 +97,28 @@ def _finite_or_none(value: float) -> float | None:
 @router.get(
     "/{path_id}/trajectory.csv",
     dependencies=[READ],
-    response_class=Response,
+    response_class=StreamingResponse,
     responses={200: {"content": {CSV_MEDIA_TYPE: {}}}},
 )
 def trajectory_csv(
-    path_id: PathId, params: Annotated[PlanQuery, Query()], user: CurrentUser, session: SessionDep
-) -> Response:
-    """The sampled trajectory, columns ``t,x,y,z,rx,ry,rz,qw,qx,qy,qz,s,v`` (s, mm, rad)."""
-    traj = svc.plan(session, user, path_id, **params.model_dump())
-    # As `polishcell plan` writes it.
-    return Response(trajectory_csv_text(traj), media_type=CSV_MEDIA_TYPE)
+    path_id: PathId,
+    params: Annotated[PlanQuery, Query()],
+    request: Request,
+    user: CurrentUser,
+    session: SessionDep,
+) -> StreamingResponse:
+    """The sampled trajectory, columns ``t,x,y,z,rx,ry,rz,qw,qx,qy,qz,s,v`` (s, mm, rad).
+
+    At most ``POLISHCELL_MAX_TRAJECTORY_SAMPLES`` samples (a 422 naming ``rate_hz`` and what
+    set the duration, before any is computed); sampled and sent a window at a time, so the
+    service's memory does not grow with the file. The bytes are those `polishcell plan` writes.
+    """
+    settings: Settings = request.app.state.settings
+    motion = svc.plan_unsampled(
+        session,
+        user,
+        path_id,
+        max_samples=settings.max_trajectory_samples,
+        **params.model_dump(),
+    )
+    return StreamingResponse(iter_trajectory_csv(motion), media_type=CSV_MEDIA_TYPE)

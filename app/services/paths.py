@@ -16,7 +16,7 @@ import csv
 import io
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, TypeVar
 
 import numpy as np
@@ -48,11 +48,13 @@ from app.services.common import (
     require,
 )
 from core.planner import (
+    PlannedMotion,
     PlannerInput,
     PlannerOptions,
     PlanningError,
     Trajectory,
     TrajectorySummary,
+    plan_motion,
     plan_summary,
     plan_trajectory,
 )
@@ -533,6 +535,19 @@ def summarize(session: Session, actor: User, path_id: int, **options: Any) -> Tr
     numbers and warnings in about half the time, for a plan that is shown, not run."""
     poses, kw = read_for_planning(session, actor, path_id, **options)
     return summarize_poses(poses, **kw)
+
+
+def plan_unsampled(
+    session: Session, actor: User, path_id: int, *, max_samples: int, **options: Any
+) -> PlannedMotion:
+    """What :func:`plan` does before it samples (:func:`core.planner.plan_motion`), refusing a
+    grid of more than ``max_samples``: for a trajectory sampled a window at a time."""
+    poses, kw = read_for_planning(session, actor, path_id, **options)
+    inp = replace(planner_input(poses, **kw), max_samples=max_samples)
+    try:
+        return plan_motion(inp)
+    except PlanningError as exc:
+        raise _api_errors(exc.errors) from None
 
 
 def read_for_planning(

@@ -235,3 +235,47 @@ def test_plan_with_a_recipe_reports_its_stability(
     assert unstable["value"] == s["stability"]["ke_limit_n_per_m"] == 0.0
     assert "unstable" in unstable["message"]
     assert s["samples"] == 4001  # a warning, not a refusal: the path itself plans
+
+
+def test_trajectory_csv_streams_the_bytes_polishcell_plan_writes(
+    client: TestClient, h: Headers, table1: int
+) -> None:
+    """Sampled a window at a time (8,192 samples) and sent as it goes: 2,000 Hz on Table 1 is
+    ~69,000 samples, nine windows, and the body is still the text of the whole trajectory."""
+    from app.pose_csv import CSV_WINDOW_SAMPLES, read_ur_poses_csv, trajectory_csv_text
+    from app.services.paths import plan_poses
+    from tests.app.test_api_paths import TABLE1
+
+    for params in (
+        {"rate_hz": 2000.0},
+        {"rate_hz": 500.0, "fit": "composite", "timing": "quintic", "v_max_mm_per_s": 20.0},
+    ):
+        r = client.get(f"{PATHS}/{table1}/trajectory.csv", params=params, headers=h["mes"])
+        assert r.status_code == 200, r.text
+        assert "content-length" not in r.headers  # streamed, not built whole
+        expected = trajectory_csv_text(plan_poses(read_ur_poses_csv(TABLE1), **params))
+        assert r.content == expected.encode()
+        assert expected.count("\n") - 1 > 2 * CSV_WINDOW_SAMPLES
+
+
+def test_trajectory_csv_over_the_sample_cap_is_a_422_naming_rate_and_duration(
+    client: TestClient, db: Engine, h: Headers, table1: int, settings: Any
+) -> None:
+    url = f"{PATHS}/{table1}/trajectory.csv"
+    audited = _audit_rows(db)
+    # The issue's request: 490 s at 10 kHz, 4.9 million samples, against the default cap.
+    params = {"duration_s": 490, "rate_hz": 10000}
+    body = _problem(client.get(url, params=params, headers=h["mes"]), 422)
+    assert _locs(body) == {("query", "rate_hz"), ("query", "duration_s")}
+    assert "490.0 s at 10000 Hz is 4,900,001 samples" in body["detail"]
+    assert f"limit of {settings.max_trajectory_samples:,}" in body["detail"]
+    # From a speed: the duration comes from the path's length, and the speed is named.
+    settings.max_trajectory_samples = 10_000
+    body = _problem(client.get(url, params={"rate_hz": 500}, headers=h["mes"]), 422)
+    assert _locs(body) == {("query", "rate_hz"), ("query", "v_max_mm_per_s")}
+    assert "more than the limit of 10,000" in body["detail"]
+    # Within the cap it answers.
+    r = client.get(url, params={"rate_hz": 250}, headers=h["mes"])
+    assert r.status_code == 200
+    assert r.text.count("\n") - 1 <= 10_000
+    assert _audit_rows(db) == audited

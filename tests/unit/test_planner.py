@@ -19,8 +19,10 @@ from core.planner import (
     PlanWarning,
     Trajectory,
     TrajectorySummary,
+    plan_motion,
     plan_summary,
     plan_trajectory,
+    sample_window,
     time_grid,
 )
 from tests.conftest import PAPER_TABLES, load_table
@@ -734,3 +736,103 @@ def test_summary_of_random_waypoints(seed: int, n: int, fit: str) -> None:
         assert again.value.errors == exc.errors
         return
     assert_summary_is_the_trajectorys(plan_summary(inp), traj)
+
+
+# --------------------------------------------------------------------------------------------
+# Windows of the time grid, and the cap on samples
+
+
+def _windows(inp: PlannerInput, size: int) -> list[Trajectory]:
+    motion = plan_motion(inp)
+    return [
+        sample_window(motion, start, min(start + size, motion.n_samples))
+        for start in range(0, motion.n_samples, size)
+    ]
+
+
+@pytest.mark.parametrize(
+    ("fit", "timing", "size"),
+    [
+        ("composite", "accurate", 7),
+        ("composite", "quintic", 500),
+        ("interpolate", "accurate", 999),
+        # Degree 8 for Table 1's 9 points: the power basis, evaluated per sample.
+        ("interpolate", "quintic", 64),
+    ],
+)
+def test_windows_of_the_grid_are_the_whole_trajectory_bit_for_bit(
+    fit: str, timing: str, size: int
+) -> None:
+    options = PlannerOptions(fit=fit, timing=timing)  # type: ignore[arg-type]
+    inp = paper_input("paper-table1", options=options, rate_hz=125.0)
+    whole = plan_trajectory(inp)
+    parts = _windows(inp, size)
+    assert sum(w.n_samples for w in parts) == whole.n_samples
+    assert len(parts) > 3  # several window boundaries crossed
+    for name in ("t_s", "p_base_m", "q_base_tcp", "rotvec_base_tcp", "s_m", "v_m_per_s"):
+        joined = np.concatenate([getattr(w, name) for w in parts])
+        # Bits, not values: the CSV of the windows must be the CSV of the whole.
+        assert joined.tobytes() == getattr(whole, name).tobytes(), name
+
+
+def test_a_high_degree_bezier_in_power_of_two_windows_is_the_whole_trajectory() -> None:
+    """Degree 16 (> 12) is evaluated as a Bernstein matrix product (BLAS); in windows of a
+    power of two its rows are blocked as in the whole grid's product."""
+    u = np.linspace(0.0, 1.0, 17)
+    mm = np.column_stack(
+        [-900 + 500 * u, 150 + 25 * np.sin(np.pi * u), 250 + 40 * np.sin(2 * np.pi * u)]
+    )
+    rot = np.column_stack([0 * u, np.pi - 0.1 * np.cos(2 * np.pi * u), 0.3 * u])
+    p, q = poses.pq_from_ur_pose_mm(np.column_stack([mm, rot]))
+    inp = PlannerInput(p, q, v_max_m_per_s=V_MAX, rate_hz=1000.0)
+    whole = plan_trajectory(inp)
+    joined = np.concatenate([w.p_base_m for w in _windows(inp, 1024)])
+    assert joined.tobytes() == whole.p_base_m.tobytes()
+
+
+def test_a_window_outside_the_grid_is_refused() -> None:
+    motion = plan_motion(paper_input("paper-table1", rate_hz=10.0))
+    assert sample_window(motion, 0, 0).n_samples == 0
+    with pytest.raises(ValueError, match="outside"):
+        sample_window(motion, 0, motion.n_samples + 1)
+    with pytest.raises(ValueError, match="outside"):
+        sample_window(motion, 5, 4)
+
+
+def test_too_many_samples_for_a_duration_are_refused_before_the_path_is_built(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import core.planner as planner
+
+    def no_geometry(*_a: object, **_k: object) -> None:
+        raise AssertionError("the path was built")
+
+    monkeypatch.setattr(planner, "plan_path", no_geometry)
+    inp = paper_input(
+        "paper-table1", v_max_m_per_s=None, duration_s=490.0, rate_hz=10_000.0, max_samples=10**6
+    )
+    for plan in (plan_motion, plan_trajectory, plan_summary):
+        with pytest.raises(PlanningError) as info:
+            plan(inp)  # type: ignore[operator]
+        (message,) = info.value.errors
+        assert message.startswith("rate_hz, duration_s: 490.0 s at 10000 Hz is 4,900,001")
+        assert "more than the limit of 1,000,000" in message
+
+
+def test_too_many_samples_for_a_speed_name_the_speed() -> None:
+    # Table 1's interpolant is 1,682 mm: at 50 mm/s about 34.6 s, 17,320 samples at 500 Hz.
+    inp = paper_input("paper-table1", fit="interpolate", max_samples=17_000)
+    with pytest.raises(PlanningError) as info:
+        plan_motion(inp)
+    (message,) = info.value.errors
+    assert message.startswith("rate_hz, v_max_m_per_s: 34.6 s at 500 Hz is 17,3")
+    assert "more than the limit of 17,000" in message
+    # At the cap exactly it plans, and the count is the whole grid's.
+    n = plan_trajectory(paper_input("paper-table1", fit="interpolate")).n_samples
+    assert plan_motion(paper_input("paper-table1", fit="interpolate", max_samples=n)).n_samples == n
+
+
+@pytest.mark.parametrize("cap", [0, -1, 5_000_001, 1.5, True])
+def test_the_cap_itself_must_be_a_count_within_the_planners_limit(cap: object) -> None:
+    errors = paper_input("paper-table1", max_samples=cap).validate()
+    assert [e for e in errors if e.startswith("max_samples: must be a whole number")]
