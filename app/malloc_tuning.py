@@ -10,6 +10,14 @@ resident size of a plan run did not change (66 MB either way).
 
 Only the service process calls it (``polishcell serve``): it is a process-wide setting, and a
 CLI run is too short to care.
+
+The same thresholds keep what a large request freed: the heap is trimmed only from its top,
+so one live allocation above a freed region pins it, and every threadpool thread allocates in
+an arena of its own. A 38 MB mesh upload through trimesh left ~1 GB resident that way.
+:func:`release_after_large_upload` calls ``malloc_trim(0)``, which returns the free pages of
+every arena (not only the top), after an upload of 8 MiB or more: uploads are rare, a trim
+costs a few milliseconds, and the plans' arrays are back in the heap after one plan. The
+thresholds stay, for the plans' latency; measured in ``benchmarks/bench_memory.py``.
 """
 
 from __future__ import annotations
@@ -25,16 +33,44 @@ M_MMAP_THRESHOLD = -3
 THRESHOLD_BYTES = 32 * 1024 * 1024
 
 
-def tune_malloc(threshold_bytes: int = THRESHOLD_BYTES) -> bool:
-    """Set glibc's mmap and trim thresholds; whether it took (False off glibc, e.g. musl)."""
+#: An upload at least this large is followed by a trim (:func:`release_after_large_upload`).
+RELEASE_AFTER_BYTES = 8 * 1024 * 1024
+
+
+def _glibc() -> ctypes.CDLL | None:
     if not sys.platform.startswith("linux"):
-        return False
+        return None
     try:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
     except OSError:
-        return False
+        return None
     if not hasattr(libc, "gnu_get_libc_version") or not hasattr(libc, "mallopt"):
-        return False  # not glibc: its parameters would mean something else, if anything
+        return None  # not glibc: its parameters would mean something else, if anything
+    return libc
+
+
+def release_free_memory() -> bool:
+    """Give the allocator's free pages back to the system (glibc ``malloc_trim(0)``);
+    whether any were (False off glibc)."""
+    libc = _glibc()
+    if libc is None or not hasattr(libc, "malloc_trim"):
+        return False
+    trim = libc.malloc_trim
+    trim.argtypes = [ctypes.c_size_t]
+    trim.restype = ctypes.c_int
+    return bool(trim(0) == 1)
+
+
+def release_after_large_upload(size_bytes: int) -> bool:
+    """:func:`release_free_memory` after an upload of :data:`RELEASE_AFTER_BYTES` or more."""
+    return size_bytes >= RELEASE_AFTER_BYTES and release_free_memory()
+
+
+def tune_malloc(threshold_bytes: int = THRESHOLD_BYTES) -> bool:
+    """Set glibc's mmap and trim thresholds; whether it took (False off glibc, e.g. musl)."""
+    libc = _glibc()
+    if libc is None:
+        return False
     mallopt = libc.mallopt
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int

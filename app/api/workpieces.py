@@ -16,6 +16,7 @@ from urllib.parse import quote
 from fastapi import APIRouter, Form, Header, Request, Response
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse
+from sqlalchemy.orm import Session
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
@@ -29,7 +30,8 @@ from app.api.workpiece_schemas import (
     WorkpieceUpdate,
 )
 from app.config import Settings
-from app.models import Workpiece
+from app.malloc_tuning import release_after_large_upload
+from app.models import User, Workpiece
 from app.services import workpieces as svc
 
 
@@ -82,6 +84,22 @@ def _disposition(filename: str) -> str:
     return value
 
 
+def _create(form: WorkpieceCreate, user: User, session: Session, settings: Settings) -> Workpiece:
+    # One byte past the limit is enough to know it is over.
+    data = form.file.file.read(settings.max_upload_bytes + 1)
+    return svc.create_workpiece(
+        session,
+        user,
+        data,
+        form.file.filename or "",
+        data_dir=settings.data_dir,
+        max_bytes=settings.max_upload_bytes,
+        max_faces=settings.max_mesh_faces,
+        name=form.name,
+        units=form.units,
+    )
+
+
 @router.post("", status_code=201, dependencies=[WRITE])
 def upload_workpiece(
     form: Annotated[WorkpieceCreate, Form(media_type="multipart/form-data")],
@@ -92,18 +110,11 @@ def upload_workpiece(
 ) -> WorkpiecePublic:
     """Upload a mesh as a new workpiece, posed at the base frame's origin."""
     settings = _settings(request)
-    # One byte past the limit is enough to know it is over.
-    data = form.file.file.read(settings.max_upload_bytes + 1)
-    wp = svc.create_workpiece(
-        session,
-        user,
-        data,
-        form.file.filename or "",
-        data_dir=settings.data_dir,
-        max_bytes=settings.max_upload_bytes,
-        name=form.name,
-        units=form.units,
-    )
+    try:
+        wp = _create(form, user, session, settings)
+    finally:
+        # The file and its arrays are freed by now; give large ones back to the system.
+        release_after_large_upload(form.file.size or 0)
     _etag(response, wp)
     response.headers["Location"] = f"{request.url.path}/{wp.id}"
     return WorkpiecePublic.of(wp)

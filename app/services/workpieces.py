@@ -40,18 +40,28 @@ from app.services.common import (
     page,
     require,
 )
+from app.services.mesh_facts import (
+    MeshError,
+    MeshFacts,
+    check_arrays,
+    declared_faces,
+    degenerate,
+    is_binary_stl,
+    mesh_facts,
+    read_binary_triangles,
+)
 from core.poses import MM_PER_M
 
 READ_ROLES = ("operator", "engineer", "admin", "mes")
 WRITE_ROLES = ("operator", "engineer", "admin")
+#: The most faces any stored mesh may have; an upload's own limit is
+#: ``Settings.max_mesh_faces`` (2 million by default), at most this.
 MAX_FACES = 5_000_000
 MAX_NAME_CHARS = 255
 MESH_DIR = "meshes"
 OBJECT_TYPE = "workpiece"
 # Ids are 32-bit columns: a larger one cannot exist, and PostgreSQL refuses to compare with it.
 _MAX_ID = 2**31 - 1
-_STL_HEADER_BYTES = 84
-_STL_FACE_BYTES = 50
 
 
 class WorkpieceNotFoundError(NotFoundError):
@@ -168,17 +178,10 @@ def _flush(session: Session, wp: Workpiece) -> None:
 # --- the mesh ---------------------------------------------------------------------------------
 
 
-def _is_binary_stl(data: bytes) -> bool:
-    if len(data) < _STL_HEADER_BYTES:
-        return False
-    count = int.from_bytes(data[80:_STL_HEADER_BYTES], "little")
-    return len(data) == _STL_HEADER_BYTES + count * _STL_FACE_BYTES
-
-
 def _undecodable(data: bytes, fmt: str) -> str | None:
     """Why text-only input is not text, else None (trimesh's own fallback needs a codec guesser
     this service does not install, and would only guess)."""
-    if fmt == "ply" or (fmt == "stl" and _is_binary_stl(data)):
+    if fmt == "ply" or (fmt == "stl" and is_binary_stl(data)):
         return None
     try:
         data.decode("utf-8")
@@ -197,8 +200,7 @@ def _reason(exc: Exception) -> str:
     return text or type(exc).__name__
 
 
-def parse_mesh(data: bytes, fmt: str) -> trimesh.Trimesh:
-    """The mesh in ``data`` (vertices merged, in the file's units), else InvalidInputError."""
+def _load_unprocessed(data: bytes, fmt: str) -> trimesh.Trimesh:
     unreadable = f"not a readable {fmt.upper()} mesh"
     why = _undecodable(data, fmt)
     if why is not None:
@@ -210,17 +212,62 @@ def parse_mesh(data: bytes, fmt: str) -> trimesh.Trimesh:
         raise _file_error(f"{unreadable}: {_reason(exc)}") from None
     if not isinstance(mesh, trimesh.Trimesh):
         raise _file_error(f"{unreadable}: it holds a {type(mesh).__name__}, not a triangle mesh")
+    return mesh
+
+
+def _mesh_error(exc: MeshError, fmt: str) -> InvalidInputError:
+    if exc.malformed:
+        return _file_error(f"not a readable {fmt.upper()} mesh: {exc}")
+    return _file_error(str(exc))
+
+
+def _check_declared(data: bytes, fmt: str, max_faces: int) -> None:
+    declared = declared_faces(data, fmt)
+    if declared is not None and declared > max_faces:
+        raise _file_error(
+            f"{declared:,} faces, more than the limit of {max_faces:,} (refused from the "
+            "file's header, before it was read)"
+        )
+
+
+def check_mesh(data: bytes, fmt: str, *, max_faces: int = MAX_FACES) -> MeshFacts:
+    """What an upload stores about the mesh in ``data`` (:class:`MeshFacts`, file units),
+    else InvalidInputError naming ``file``.
+
+    The face count the header declares is checked against ``max_faces`` before anything is
+    parsed. A binary PLY of triangles or a binary STL is read as views of ``data`` and
+    summarised without trimesh's tables (:mod:`app.services.mesh_facts`): the peak is about
+    twice the file. A mesh that is one point or has no area is refused.
+    """
+    _check_declared(data, fmt, max_faces)
+    try:
+        arrays = read_binary_triangles(data, fmt)
+        if arrays is None:
+            mesh = _load_unprocessed(data, fmt)
+            arrays = (np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces))
+            del mesh
+        vertices, faces = arrays
+        check_arrays(vertices, faces, max_faces)
+        facts = mesh_facts(vertices, faces)
+    except MeshError as exc:
+        raise _mesh_error(exc, fmt) from None
+    why = degenerate(facts)
+    if why is not None:
+        raise _file_error(f"not a surface: {why}")
+    return facts
+
+
+def parse_mesh(data: bytes, fmt: str, *, max_faces: int = MAX_FACES) -> trimesh.Trimesh:
+    """The mesh in ``data`` (vertices merged, in the file's units), else InvalidInputError."""
+    _check_declared(data, fmt, max_faces)
+    unreadable = f"not a readable {fmt.upper()} mesh"
+    mesh = _load_unprocessed(data, fmt)
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces)
-    if faces.shape[0] == 0:
-        raise _file_error(f"{unreadable}: it has no faces")
-    if faces.shape[0] > MAX_FACES:
-        raise _file_error(f"{faces.shape[0]} faces, more than the limit of {MAX_FACES}")
-    bad = np.flatnonzero(~np.isfinite(vertices).all(axis=1))
-    if bad.size:
-        raise _file_error(f"{bad.size} vertices are not finite (the first is vertex {bad[0]})")
-    if faces.min() < 0 or faces.max() >= vertices.shape[0]:
-        raise _file_error(f"{unreadable}: a face refers to a vertex that does not exist")
+    try:
+        check_arrays(vertices, faces, max_faces)
+    except MeshError as exc:
+        raise _mesh_error(exc, fmt) from None
     try:
         mesh.process()
     except Exception as exc:
@@ -228,9 +275,9 @@ def parse_mesh(data: bytes, fmt: str) -> trimesh.Trimesh:
     return mesh
 
 
-def _bounds_mm(mesh: trimesh.Trimesh, units: str) -> list[list[float]]:
+def _bounds_mm(bounds: np.ndarray, units: str) -> list[list[float]]:
     scale = MM_PER_M if units == "m" else 1.0
-    return [[float(v) * scale for v in row] for row in np.asarray(mesh.bounds)]
+    return [[float(v) * scale for v in row] for row in np.asarray(bounds)]
 
 
 def mesh_file(data_dir: Path, sha256: str, fmt: str) -> Path:
@@ -322,6 +369,7 @@ def create_workpiece(
     *,
     data_dir: Path,
     max_bytes: int,
+    max_faces: int = MAX_FACES,
     name: str | None = None,
     units: str = "mm",
 ) -> Workpiece:
@@ -335,7 +383,7 @@ def create_workpiece(
         raise invalid("units", f"must be one of {', '.join(MESH_UNITS)}, got {units!r}")
     if not data:
         raise _file_error("the file is empty")
-    mesh = parse_mesh(data, fmt)
+    facts = check_mesh(data, fmt, max_faces=max_faces)
     sha256 = hashlib.sha256(data).hexdigest()
     _store(mesh_file(data_dir, sha256, fmt), data)
     now = utcnow()
@@ -346,11 +394,11 @@ def create_workpiece(
         format=fmt,
         units=units,
         size_bytes=len(data),
-        n_vertices=len(mesh.vertices),
-        n_faces=len(mesh.faces),
-        watertight=bool(mesh.is_watertight),
+        n_vertices=facts.n_vertices,
+        n_faces=facts.n_faces,
+        watertight=facts.watertight,
         # The column is typed as a dict, but the models document (and store) [min, max] rows.
-        bounds_mm=_bounds_mm(mesh, units),
+        bounds_mm=_bounds_mm(facts.bounds, units),
         created_at=now,
         updated_at=now,
     )

@@ -300,7 +300,7 @@ def test_more_faces_than_the_limit_is_a_422(
     h: dict[str, dict[str, str]],
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    monkeypatch.setattr(svc, "MAX_FACES", 11)
+    settings.max_mesh_faces = 11
     before = _snapshot(db, settings)
     body = _problem(_upload(client, h["operator"], "box.stl", _bytes(_box(), "stl")), 422)
     assert _locs(body) == {("body", "file")}

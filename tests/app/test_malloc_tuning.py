@@ -46,3 +46,47 @@ def test_freed_arrays_are_reused_without_page_faults() -> None:
     assert result["took"] is True
     assert result["default"] > 200  # ~1,500 fresh pages a plan by default
     assert result["tuned"] < result["default"] / 10
+
+
+RELEASE_PROBE = """
+import json
+import numpy as np
+from app.malloc_tuning import release_after_large_upload, tune_malloc
+
+def rss_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+
+tune_malloc()
+start = rss_mb()
+# What an upload leaves: many arrays under the 32 MiB mmap threshold (heap memory), freed,
+# and one small allocation made after them that pins the heap's top.
+arrays = [np.ones(1 << 17) for _ in range(200)]  # 200 MiB
+pin = np.ones(1000)
+del arrays
+kept = rss_mb()
+small = release_after_large_upload(1024)
+after_small = rss_mb()
+large = release_after_large_upload(38 * 1024 * 1024)
+print(json.dumps({"start": start, "kept": kept, "small": small, "after_small": after_small,
+                  "large": large, "after": rss_mb()}))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's malloc_trim: Linux only")
+def test_memory_freed_after_a_large_upload_is_given_back() -> None:
+    """With the thresholds at 32 MiB, freed arrays stay resident behind one live allocation;
+    the trim after a large upload returns them, and a small upload does not trim."""
+    out = subprocess.run(
+        [sys.executable, "-c", RELEASE_PROBE],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+    )
+    r = json.loads(out.stdout)
+    assert r["kept"] - r["start"] > 150  # the tuning keeps them: what the issue saw
+    assert r["small"] is False and r["after_small"] > r["start"] + 150
+    assert r["large"] is True
+    assert r["after"] < r["start"] + 30

@@ -39,9 +39,10 @@ def test_the_stream_at_the_window_size_is_the_whole_text() -> None:
         inp = table1_input(rate_hz=rate)
         motion = plan_motion(inp)
         assert motion.n_samples in (n, n + 1)
-        assert b"".join(iter_trajectory_csv(motion)) == trajectory_csv_text(
-            plan_trajectory(inp)
-        ).encode()
+        assert (
+            b"".join(iter_trajectory_csv(motion))
+            == trajectory_csv_text(plan_trajectory(inp)).encode()
+        )
 
 
 def test_memory_does_not_grow_with_the_number_of_samples() -> None:
@@ -62,4 +63,3 @@ def test_memory_does_not_grow_with_the_number_of_samples() -> None:
     print(f"peak {peak / 1e6:.1f} MB for {sent / 1e6:.1f} MB sent")
     assert sent > 14e6
     assert peak < 8e6, f"peak {peak / 1e6:.1f} MB for {sent / 1e6:.1f} MB sent"
-
