@@ -22,7 +22,7 @@ The API process's ``VmRSS`` is sampled every 20 ms (``/proc/PID/status``) and ``
 at the end of each step: per step, the resident size before, its peak, and after (the last
 sample of the step's settling second). The worker's loop periods come from the job's own
 telemetry (``GET /jobs/{id}/telemetry``: every tick's ``loop_period_s``), cut into the steps by
-wall-clock time from the job's ``started_at`` (±20 ms: the first tick follows the transition).
+wall-clock time, the clocks matched where the stop request ends the polish phase (±a tick).
 
 Targets: two concurrent trajectories at the cap grow the peak by ≤ 100 MB in all (memory per
 request independent of the sample count); three concurrent uploads grow it by ≤ 4 × the file
@@ -36,12 +36,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -250,6 +250,7 @@ def measure(server: Server) -> dict[str, Any]:
     finally:
         stop.set()
         thread.join()
+        t_stop = time.time()
         http("POST", f"{server.base_url}{API}/jobs/{seed_data.job_id}/stop", server.operator)
     job = wait_end(server, seed_data.job_id)
     tel = fetch_telemetry(server, seed_data.job_id)
@@ -260,7 +261,9 @@ def measure(server: Server) -> dict[str, Any]:
         "job": job,
         "tel": tel,
         "rate_hz": float(cell["rate_hz"]),
+        "realtime": (cell.get("live") or {}).get("realtime"),
         "file_bytes": len(ply),
+        "t_stop": t_stop,
         "server_hwm_kb": proc_status_kb(server.pid, "VmHWM"),
     }
 
@@ -280,7 +283,10 @@ def judge(run: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     log: RssLog = run["log"]
     tel = run["tel"]
     nominal_s = 1.0 / run["rate_hz"]
-    started = datetime.fromisoformat(str(run["job"]["started_at"])).timestamp()
+    # The telemetry's clock starts at the job's first tick; the stop request, sent at t_stop,
+    # ends its polish phase within a tick or two (nothing else is in flight then).
+    polish = [i for i, ph in enumerate(tel.phase) if ph == "polish"]
+    started = run["t_stop"] - float(tel.t_s[polish[-1]]) if polish else math.nan
     file_mb = run["file_bytes"] / 2**20
     rows = []
     data_steps = []
@@ -348,7 +354,8 @@ def judge(run: dict[str, Any]) -> tuple[str, dict[str, Any]]:
         "# polishcell service memory under large requests (bench_memory)",
         "",
         f"- Job {run['job']['id']} polishing on the simulated cell at {run['rate_hz']:g} Hz "
-        f"(ended {run['job']['state']}: {run['job'].get('reason')}); API process VmRSS sampled "
+        f"(ended {run['job']['state']}: {run['job'].get('reason')}; worker real-time: "
+        f"{run['realtime']}); API process VmRSS sampled "
         f"every {1e3 * SAMPLE_EVERY_S:g} ms; VmHWM at the end "
         f"{mb(run['server_hwm_kb'] or 0):.0f} MB",
         f"- PLY file {run['file_bytes'] / 1e6:.1f} MB ({file_mb:.1f} MiB)",
