@@ -258,14 +258,28 @@ def check_mesh(data: bytes, fmt: str, *, max_faces: int = MAX_FACES) -> MeshFact
 
 
 def parse_mesh(data: bytes, fmt: str, *, max_faces: int = MAX_FACES) -> trimesh.Trimesh:
-    """The mesh in ``data`` (vertices merged, in the file's units), else InvalidInputError."""
+    """The mesh in ``data`` (vertices merged, in the file's units), else InvalidInputError.
+
+    A binary PLY of triangles or a binary STL is built from :func:`read_binary_triangles`:
+    trimesh's own PLY loader keeps the file's raw elements in ``metadata`` (354 MB for a
+    38 MB file of 2 million faces, and the scene caches four meshes); built from the
+    arrays it keeps 72 MB. Other files are loaded by trimesh, without that raw copy.
+    """
     _check_declared(data, fmt, max_faces)
     unreadable = f"not a readable {fmt.upper()} mesh"
-    mesh = _load_unprocessed(data, fmt)
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    faces = np.asarray(mesh.faces)
     try:
-        check_arrays(vertices, faces, max_faces)
+        arrays = read_binary_triangles(data, fmt)
+        if arrays is None:
+            mesh = _load_unprocessed(data, fmt)
+            mesh.metadata.pop("_ply_raw", None)
+        else:
+            mesh = trimesh.Trimesh(
+                np.asarray(arrays[0], dtype=np.float64),
+                np.asarray(arrays[1], dtype=np.int64),
+                process=False,
+            )
+        del arrays
+        check_arrays(np.asarray(mesh.vertices), np.asarray(mesh.faces), max_faces)
     except MeshError as exc:
         raise _mesh_error(exc, fmt) from None
     try:

@@ -202,3 +202,29 @@ def test_a_truncated_binary_ply_is_a_422_naming_what_is_missing() -> None:
     with pytest.raises(svc.InvalidInputError) as info:
         check_mesh(data[:-100], "ply")
     assert "not a readable PLY mesh: the file ends after" in str(info.value)
+
+
+@pytest.mark.parametrize(("name", "fmt", "make"), CASES, ids=[c[0] for c in CASES])
+def test_a_stored_mesh_loads_as_trimesh_loads_it(name: str, fmt: str, make: Any) -> None:
+    """The scene's and the simulated surface's mesh (parse_mesh): the same vertices and faces
+    as trimesh's loader gives, built from the arrays for the binary formats."""
+    data = make()
+    ours = svc.parse_mesh(data, fmt)
+    theirs = trimesh.load_mesh(trimesh.util.wrap_as_stream(data), file_type=fmt, process=True)
+    np.testing.assert_array_equal(ours.vertices, theirs.vertices)
+    np.testing.assert_array_equal(ours.faces, theirs.faces)
+    assert "_ply_raw" not in ours.metadata
+
+
+def test_a_loaded_binary_ply_keeps_no_copy_of_the_file() -> None:
+    """~200,000 faces: trimesh's loader kept ~9× the file (its raw elements); built from the
+    arrays, the mesh holds its vertices and faces, under 2.5× the file."""
+    data = grid_ply(317)
+    tracemalloc.start()
+    try:
+        mesh = svc.parse_mesh(data, "ply")
+        kept, _peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(mesh.faces) == 2 * 316**2
+    assert kept < 2.5 * len(data), f"kept {kept / len(data):.1f}× the file"
