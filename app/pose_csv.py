@@ -157,9 +157,9 @@ def iter_trajectory_csv(
     """:func:`trajectory_csv_text` of the sampled motion, as UTF-8, a window of samples at a
     time: the same bytes, in memory that does not grow with the number of samples.
 
-    Raises :class:`core.planner.PlanningError` from the window with a non-finite sample, after
-    the windows before it (a plan whose summary passed has none; a response already under way
-    then ends short).
+    Each window gets the planner's finite check: a non-finite sample raises
+    :class:`core.planner.PlanningError` after the windows before it were yielded (a response
+    under way then ends short, never with a NaN in it).
     """
     yield _TRAJECTORY_HEADER.encode()
     n = motion.n_samples
