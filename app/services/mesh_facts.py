@@ -152,7 +152,7 @@ def read_binary_triangles(
             offset=_STL_HEADER_BYTES,
         )
         vertices = rows["v"].reshape(-1, 3)
-        return vertices, np.arange(3 * count, dtype=np.int64).reshape(-1, 3)
+        return vertices, np.arange(3 * count, dtype=np.int32).reshape(-1, 3)
     if fmt == "ply":
         return _read_binary_ply(data)
     return None
@@ -251,29 +251,31 @@ def mesh_facts(vertices: npt.NDArray[np.floating], faces: npt.NDArray[np.integer
     referenced = np.zeros(n_all, dtype=bool)
     for chunk in _chunks(faces):
         referenced[chunk] = True
-    used = np.flatnonzero(referenced)
+    # Every vertex used (always so in an STL): no index array of them.
+    used = None if bool(referenced.all()) else np.flatnonzero(referenced)
+    n_used = n_all if used is None else used.size
     del referenced
+    index_type = np.int32 if n_used < 2**31 else np.int64
     bounds = np.empty((2, 3))
     keys = []
     for c in range(3):
-        col = np.asarray(vertices[used, c], dtype=np.float64)
+        col = np.asarray(vertices[:, c] if used is None else vertices[used, c], dtype=np.float64)
         bounds[0, c], bounds[1, c] = col.min(), col.max()
         keys.append(np.round(col * 10.0**MERGE_DIGITS).astype(np.int64))
         del col
     order = np.lexsort((keys[2], keys[1], keys[0]))
     # A merged vertex starts where the sorted keys change in any coordinate.
-    new = np.zeros(used.size, dtype=bool)
+    new = np.zeros(n_used, dtype=bool)
     new[0] = True
     for key in keys:
         ranked = key[order]
         new[1:] |= ranked[1:] != ranked[:-1]
         del ranked
     del keys
-    group = np.cumsum(new, dtype=np.int64) - 1
+    group = np.cumsum(new, dtype=index_type) - 1
     n_vertices = int(group[-1]) + 1
-    index_type = np.int32 if n_vertices < 2**31 else np.int64
     merged_of = np.zeros(n_all, dtype=index_type)
-    merged_of[used[order]] = group
+    merged_of[order if used is None else used[order]] = group
     del group, order, new, used
     merged = np.empty(faces.shape, dtype=index_type)
     for start, chunk in zip(range(0, faces.shape[0], CHUNK_FACES), _chunks(faces), strict=True):
