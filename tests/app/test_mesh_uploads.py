@@ -47,6 +47,18 @@ def grid_ply(n: int, *, endian: str = "<", vertex_type: str = "f4", normals: boo
     return header.encode() + v.tobytes() + face.tobytes()
 
 
+def grid_stl(n: int) -> bytes:
+    """The same grid as a binary STL: three vertices of its own per face."""
+    from app.services.mesh_facts import read_binary_triangles
+
+    arrays = read_binary_triangles(grid_ply(n), "ply")
+    assert arrays is not None
+    corners = np.asarray(arrays[0], dtype="<f4")[np.asarray(arrays[1])]
+    rows = np.zeros(len(corners), dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")])
+    rows["v"] = corners
+    return b"\0" * 80 + len(corners).to_bytes(4, "little") + rows.tobytes()
+
+
 def _trimesh_facts(data: bytes, fmt: str) -> tuple[int, int, bool, list[list[float]], float]:
     mesh = trimesh.load_mesh(trimesh.util.wrap_as_stream(data), file_type=fmt, process=True)
     return (
@@ -71,6 +83,7 @@ CASES: list[tuple[str, str, Any]] = [
     ("ascii ply, closed", "ply", lambda: _bytes(_ico(), "ply", encoding="ascii")),
     ("binary stl, open", "stl", lambda: _bytes(_open_box(), "stl")),
     ("binary ply grid", "ply", lambda: grid_ply(30)),
+    ("binary stl grid", "stl", lambda: grid_stl(30)),
     ("big-endian ply, double", "ply", lambda: grid_ply(20, endian=">", vertex_type="f8")),
     ("ply with normals", "ply", lambda: grid_ply(20, normals=True)),
 ]
@@ -117,6 +130,22 @@ def test_the_peak_memory_of_an_upload_is_a_small_multiple_of_the_file() -> None:
         tracemalloc.stop()
     assert facts.n_faces == 2 * 316**2
     assert peak < 3 * len(data), f"peak {peak / len(data):.1f}× the file"
+
+
+def test_the_peak_memory_of_a_binary_stl_upload_is_under_4x_the_file() -> None:
+    """An STL repeats every vertex in every face (merging makes the most work): 200,000
+    faces, 10 MB; trimesh's load, process and is_watertight peaked at ~11× (traced)."""
+    data = grid_stl(317)
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        facts = check_mesh(data, "stl")
+        _now, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert facts.n_faces == 2 * 316**2
+    assert facts.n_vertices == 317**2
+    assert peak < 4 * len(data), f"peak {peak / len(data):.1f}× the file"
 
 
 # --- refusals through the API -----------------------------------------------------------------
