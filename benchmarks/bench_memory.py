@@ -31,28 +31,30 @@ over-the-limit requests are 422. The loop's periods are reported beside the idle
 not judged (``bench_loop.py`` judges them, and on a shared 2-core machine they miss there too).
 Exit 0 whatever the numbers; 2 if the run itself broke.
 
-Measured (2 vCPU VM shared with other work, worker SCHED_FIFO granted, one run, ~2 min;
+Measured (2 vCPU VM shared with other work, worker SCHED_FIFO granted, one run, ~2.5 min;
 ``.venv/bin/python benchmarks/bench_memory.py``), API process RSS in MB and loop periods:
 
-=============================================  =====  =============  =====  ===========  =====
-step                                           s      RSS before →   after  p99 / max     > 4
-                                                      peak (growth)         period, ms    ms
-=============================================  =====  =============  =====  ===========  =====
-idle (job polishing)                           4.0    213 → 213 (+0)   213  2.26 / 102.2  6
-2 × trajectory.csv, 1,000,000 samples each     45.5   213 → 225 (+12)  225  2.79 / 46.7   135
-trajectory.csv, 490 s at 10 kHz: 422           0.1    225 → 225 (+0)   225  2.61 / 3.6    0
-3 × upload, PLY 37.9 MB, 1,996,002 faces       19.4   225 → 346 (+120) 193  3.44 / 23.9   77
-upload, PLY 2,004,002 faces: 422               0.8    193 → 232 (+39)  193  4.95 / 11.3   4
-after                                          4.0    193 → 193 (+0)   193  2.90 / 7.5    10
-=============================================  =====  =============  =====  ===========  =====
+=============================================  =====  ================  =====  ===========  ====
+step                                           s      RSS before →      after  p99 / max     > 4
+                                                      peak (growth)            period, ms    ms
+=============================================  =====  ================  =====  ===========  ====
+idle (job polishing)                           4.0    213 → 213 (+0)    213    2.16 / 4.1    1
+2 × trajectory.csv, 1,000,000 samples each     18.7   213 → 226 (+12)   226    2.19 / 17.5   17
+trajectory.csv, 490 s at 10 kHz: 422           0.0    226 → 226 (+0)    226    2.15 / 2.4    0
+3 × upload, PLY 37.9 MB, 1,996,002 faces       7.3    226 → 350 (+124)  193    2.16 / 9.3    4
+upload, PLY 2,004,002 faces: 422               0.3    193 → 226 (+34)   193    3.24 / 3.4    0
+after                                          4.0    193 → 193 (+0)    193    2.11 / 4.4    1
+=============================================  =====  ================  =====  ===========  ====
 
-All four targets met. Before (the issue): one such trajectory request ~3 GB, two 4.85 GB (the
-490 s one is now refused); one upload +500 MB and 1.06 GB kept, three 2.2 GB. The uploads run
-one after another (the service queues writes on SQLite), so the +120 MB is one upload's peak:
-3.3 × the file, the file itself included. The over-cap upload is refused from its header but
-after its 38 MB were read (+39 MB). The loop misses more periods while the API formats 2 × 159
-MB of CSV (~10 µs of CPU a sample, on a machine whose idle step alone stalls it for 102 ms):
-the cap bounds how long, not how hard; ``bench_loop.py`` judges the loop.
+All four targets met (two earlier runs, with the machine busier: the same memory figures
+within 10 MB; the trajectory step took 38-48 s and missed 95-219 periods). Before (the
+issue): one such trajectory request ~3 GB, two 4.85 GB (the 490 s one is now refused); one
+upload +500 MB and 1.06 GB kept, three 2.2 GB. The uploads run one after another (the service
+queues writes on SQLite), so the +124 MB is one upload's peak: 3.4 × the file, the file itself
+included. The over-cap upload is refused from its header, but after its 38 MB were read
+(+34 MB). The loop misses periods while the API formats 2 × 159 MB of CSV (~9 µs of CPU a
+sample, most of it formatting 13 numbers): the cap bounds how long, not how hard;
+``bench_loop.py`` judges the loop.
 """
 
 from __future__ import annotations

@@ -226,7 +226,7 @@ def _check_declared(data: bytes, fmt: str, max_faces: int) -> None:
     if declared is not None and declared > max_faces:
         raise _file_error(
             f"{declared:,} faces, more than the limit of {max_faces:,} (refused from the "
-            "file's header, before it was read)"
+            "file's header, before it was parsed)"
         )
 
 
