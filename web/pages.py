@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from typing import Annotated, Any
-from urllib.parse import quote
+from urllib.parse import quote, unquote, urlsplit
 
 from fastapi import Depends, HTTPException, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
@@ -134,11 +134,45 @@ async def page_error(request: Request, exc: Exception) -> Response:
 # --- pages ------------------------------------------------------------------------------------
 
 
+#: Longest ``next`` kept; a longer one goes home (it is an input, so it has a bound).
+MAX_NEXT_CHARS = 2048
+#: Percent-decodings tried: a target that still changes after this many is refused.
+_MAX_DECODINGS = 4
+
+
+def same_site_path(target: str) -> str:
+    """``target`` if it can only be a path on this site, else ``/``.
+
+    An open redirect would make the login page a phishing aid. Browsers read ``/\\host`` as
+    ``//host`` and drop tabs and newlines inside a URL, and a target may be percent-encoded
+    more than once, so every decoding must be a plain path: one leading ``/`` (not ``//``), no
+    backslash, control character or whitespace anywhere, and no scheme or host.
+    """
+    if not target or len(target) > MAX_NEXT_CHARS:
+        return "/"
+    decoded = target
+    for _ in range(_MAX_DECODINGS + 1):
+        if not _plain_path(decoded):
+            return "/"
+        once = unquote(decoded)
+        if once == decoded:
+            return target
+        decoded = once
+    return "/"
+
+
+def _plain_path(path: str) -> bool:
+    if not path.startswith("/") or path.startswith("//") or "\\" in path:
+        return False
+    if any(c.isspace() or not c.isprintable() for c in path):
+        return False
+    parts = urlsplit(path)
+    return not parts.scheme and not parts.netloc
+
+
 @router.get("/login", response_class=HTMLResponse, dependencies=[public()])
 def login_page(request: Request, next: str = "/") -> Response:
-    # Only a path on this site: an open redirect would make the login page a phishing aid.
-    target = next if next.startswith("/") and not next.startswith("//") else "/"
-    return render(request, "login.html", None, next=target)
+    return render(request, "login.html", None, next=same_site_path(next))
 
 
 @router.get("/", response_class=HTMLResponse)
