@@ -31,6 +31,8 @@ USERNAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 MIN_PASSWORD_CHARS = 8
 MAX_PASSWORD_CHARS = 1024
 TOKEN_BYTES = 32
+#: Roles of machines: they authenticate with API tokens only, never with a browser session.
+TOKEN_ONLY_ROLES = ("mes",)
 MAX_TOKEN_DAYS = 3650
 SESSION_LIFETIME = timedelta(hours=12)  # one shift
 # last_used_at / last_seen_at are refreshed at most this often: a write on every authenticated
@@ -318,16 +320,28 @@ def authenticate_web_session(
     row, user = found
     if row.revoked_at is not None or row.expires_at <= at:
         return None
-    if not user.active:
+    # A token-only role never holds a session, however it came to have one.
+    if not user.active or user.role in TOKEN_ONLY_ROLES:
         return None
     return user, row
 
 
 def revoke_user_sessions(session: Session, user: User, *, now: datetime | None = None) -> int:
-    """Revoke every open browser session of ``user`` (password change, deactivation)."""
+    """Revoke every open browser session of ``user`` (a new password or role, deactivation)."""
     at = now or utcnow()
     rows = session.scalars(
         select(WebSession).where(WebSession.user_id == user.id, WebSession.revoked_at.is_(None))
+    ).all()
+    for row in rows:
+        row.revoked_at = at
+    return len(rows)
+
+
+def revoke_user_tokens(session: Session, user: User, *, now: datetime | None = None) -> int:
+    """Revoke every live API token of ``user`` (a new role: its scopes were the old role's)."""
+    at = now or utcnow()
+    rows = session.scalars(
+        select(ApiToken).where(ApiToken.user_id == user.id, ApiToken.revoked_at.is_(None))
     ).all()
     for row in rows:
         row.revoked_at = at

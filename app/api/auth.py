@@ -13,6 +13,7 @@ from app.api.routing import api_router
 from app.api.schemas import LoginIn, LoginOut, MeOut, UserOut
 from app.models import WebSession, utcnow
 from app.security import (
+    TOKEN_ONLY_ROLES,
     audit,
     create_web_session,
     hash_password,
@@ -22,8 +23,6 @@ from app.security import (
 )
 
 router = api_router(prefix="/auth", tags=["auth"])
-
-TOKEN_ONLY_ROLES = ("mes",)
 
 
 @router.post("/login", dependencies=[public()])

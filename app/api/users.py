@@ -2,8 +2,9 @@
 
 A token is shown once, in the response that creates it; only its SHA-256 is stored. Revoking
 is idempotent. Deactivating a user or changing the password revokes the user's browser
-sessions. The last active admin cannot be demoted or deactivated (409): nobody could manage
-users any more.
+sessions; a new role revokes the sessions and the API tokens too (a token's scopes were chosen
+for the old role, so the admin issues new ones for the new). The last active admin cannot be
+demoted or deactivated (409): nobody could manage users any more.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from app.security import (
     hash_password,
     revoke_token,
     revoke_user_sessions,
+    revoke_user_tokens,
     user_by_name,
 )
 from app.services.common import ConflictError, InvalidInputError, NotFoundError, page
@@ -107,19 +109,23 @@ def update_user(
     stays_admin = (body.role in (None, "admin")) and body.active is not False
     if losing_admin and not stays_admin and _active_admins(session) <= 1:
         raise ConflictError(f"user {target.username!r} is the last active admin")
+    role_changed = body.role is not None and body.role != target.role
     if body.role is not None:
         target.role = body.role
     if body.active is not None:
         target.active = body.active
-    revoked = 0
+    revoked = tokens_revoked = 0
     if body.password is not None:
         target.password_hash = hash_password(body.password)
-    if body.password is not None or body.active is False:
+    if body.password is not None or body.active is False or role_changed:
         revoked = revoke_user_sessions(session, target)
+    if role_changed:
+        tokens_revoked = revoke_user_tokens(session, target)
     after: dict[str, object] = {
         **_state(target),
         "password_changed": body.password is not None,
         "sessions_revoked": revoked,
+        "tokens_revoked": tokens_revoked,
     }
     # Neither side ever holds the password or its hash.
     audit_change(session, actor, "user.update", "user", target.id, before, after)

@@ -141,6 +141,41 @@ def test_a_new_password_ends_the_old_sessions(
         )
 
 
+@pytest.mark.parametrize("role", ["mes", "engineer", "admin"])
+def test_a_new_role_ends_the_sessions_and_tokens_of_the_old(
+    client: TestClient, admin: dict[str, str], db: Engine, role: str
+) -> None:
+    """The session and the token were granted to an operator: after the change neither works,
+    not even for the few seconds the credential cache keeps an authenticated one."""
+    ada_token = _bearer(db, "ada")
+    r = client.post(f"{AUTH}/login", json={"username": "ada", "password": PASSWORD})
+    assert r.status_code == 200
+    # Both are in the credential cache now.
+    assert client.get(f"{AUTH}/me").json()["user"]["role"] == "operator"
+    assert client.get(f"{AUTH}/me", headers=ada_token).status_code == 200
+    r = client.patch(f"{USERS}/{_id(db, 'ada')}", json={"role": role}, headers=admin)
+    assert r.status_code == 200 and r.json()["role"] == role
+    assert client.get(f"{AUTH}/me").status_code == 401
+    assert client.get(f"{AUTH}/me", headers=ada_token).status_code == 401
+    with session_scope(db) as s:
+        row = s.scalars(select(AuditLog).where(AuditLog.action == "user.update")).one()
+        assert row.after is not None
+        assert (row.after["sessions_revoked"], row.after["tokens_revoked"]) == (1, 1)
+        ada_tokens = s.scalars(select(ApiToken).where(ApiToken.user_id == _id(db, "ada")))
+        assert all(t.revoked_at is not None for t in ada_tokens)
+
+
+def test_the_same_role_again_ends_nothing(
+    client: TestClient, admin: dict[str, str], db: Engine
+) -> None:
+    ada_token = _bearer(db, "ada")
+    client.post(f"{AUTH}/login", json={"username": "ada", "password": PASSWORD})
+    r = client.patch(f"{USERS}/{_id(db, 'ada')}", json={"role": "operator"}, headers=admin)
+    assert r.status_code == 200
+    assert client.get(f"{AUTH}/me").status_code == 200
+    assert client.get(f"{AUTH}/me", headers=ada_token).status_code == 200
+
+
 def test_the_last_active_admin_cannot_be_demoted_or_deactivated(
     client: TestClient, admin: dict[str, str], db: Engine
 ) -> None:

@@ -113,6 +113,9 @@ def test_a_new_role_or_deactivation_through_the_api_is_seen_at_once(
     ada = _ada_url(client, h["admin"])
     r = client.patch(ada, json={"role": "engineer"}, headers=h["admin"])
     assert r.status_code == 200, r.text
+    # A new role revokes the tokens issued for the old one.
+    assert client.get(ME, headers=headers).status_code == 401
+    headers = _token(db)
     assert client.get(ME, headers=headers).json()["user"]["role"] == "engineer"
     r = client.patch(ada, json={"active": False}, headers=h["admin"])
     assert r.status_code == 200, r.text
