@@ -2,13 +2,22 @@
 
 A login creates a server-side session (:class:`app.models.WebSession`); the cookie carries only
 its random id. ``mes`` accounts are machines: they authenticate with API tokens only.
+
+Failed logins are throttled per account and per client address (:mod:`app.api.login_throttle`):
+a locked login answers 429 with ``Retry-After`` before its password is checked, so it costs no
+hash and writes nothing. Each failure is audited (``login.failed``, with the address and the
+lock it started); a refused attempt is not, or a guesser would grow the audit log at will.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import HTTPException, Request, Response
 
 from app.api.deps import SESSION_ID, CurrentUser, SessionDep, authenticated, public
+from app.api.login_throttle import login_throttle
+from app.api.problems import PROBLEM_JSON
 from app.api.routing import api_router
 from app.api.schemas import LoginIn, LoginOut, MeOut, UserOut
 from app.models import WebSession, utcnow
@@ -24,19 +33,54 @@ from app.security import (
 
 router = api_router(prefix="/auth", tags=["auth"])
 
+_THROTTLED: dict[int | str, dict[str, Any]] = {
+    429: {
+        "description": "too many failed logins for this account or from this address; "
+        "Retry-After says in how many seconds to try again",
+        "headers": {"Retry-After": {"schema": {"type": "integer"}, "description": "seconds"}},
+        "content": {PROBLEM_JSON: {"schema": {"$ref": "#/components/schemas/Problem"}}},
+    }
+}
 
-@router.post("/login", dependencies=[public()])
+
+def _client(request: Request) -> str:
+    return request.client.host if request.client is not None else "unknown"
+
+
+def _throttled(wait_s: int) -> HTTPException:
+    return HTTPException(
+        429,
+        f"too many failed logins: try again in {wait_s} s",
+        headers={"Retry-After": str(wait_s)},
+    )
+
+
+@router.post("/login", dependencies=[public()], responses=_THROTTLED)
 def login(body: LoginIn, request: Request, session: SessionDep) -> LoginOut:
-    """Log in with a password: sets the session cookie and returns the CSRF token."""
+    """Log in with a password: sets the session cookie and returns the CSRF token.
+
+    After repeated failures the account or the address is locked for a while (429 with
+    ``Retry-After``); during the lock the right password is refused too."""
+    throttle = login_throttle(request.app)
+    client = _client(request)
+    wait_s = throttle.retry_after_s(body.username, client)
+    if wait_s > 0:
+        raise _throttled(wait_s)
     user = user_by_name(session, body.username)
     ok = verify_password(user.password_hash if user else None, body.password)
     if user is None or not ok or not user.active:
+        failure = throttle.failed(body.username, client)
         audit(
             session,
             "login.failed",
             "user",
             user.id if user else None,
-            after={"username": body.username},
+            after={
+                "username": body.username,
+                "client": client,
+                "failures": failure.account_failures,
+                "locked_for_s": failure.locked_for_s,
+            },
         )
         session.commit()
         raise HTTPException(
@@ -46,6 +90,7 @@ def login(body: LoginIn, request: Request, session: SessionDep) -> LoginOut:
         audit(session, "login.refused", "user", user.id, after={"reason": "token-only role"})
         session.commit()
         raise HTTPException(403, f"role {user.role!r} authenticates with API tokens, not a login")
+    throttle.succeeded(body.username)
     if password_needs_rehash(user.password_hash):
         user.password_hash = hash_password(body.password)
     row, sid = create_web_session(session, user)
