@@ -61,9 +61,7 @@ def test_fifty_wrong_passwords_then_the_right_one_is_refused(
     assert last["locked_for_s"] >= 1
 
 
-def test_another_account_from_another_address_is_not_locked(
-    client: TestClient, db: Engine
-) -> None:
+def test_another_account_from_another_address_is_not_locked(client: TestClient, db: Engine) -> None:
     for i in range(ACCOUNT_POLICY.free_failures + 1):
         _login(client, f"wrong guess {i}")
     assert _login(client, PASSWORD) == 429
