@@ -13,6 +13,7 @@ import hmac
 import logging
 import re
 import secrets
+import threading
 from datetime import datetime, timedelta
 from functools import lru_cache
 from typing import Any
@@ -28,8 +29,14 @@ from app.scopes import ROLE_SCOPES, ScopeError, check_scopes
 from app.services.common import has_control_characters
 
 USERNAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
-MIN_PASSWORD_CHARS = 8
+MIN_PASSWORD_CHARS = 12
 MAX_PASSWORD_CHARS = 1024
+#: zxcvbn's score a password needs (0–4): 3 is "safely unguessable", about 10⁸ guesses and more
+#: (an online guesser, throttled, gets a few thousand a day; argon2 slows an offline one).
+MIN_PASSWORD_SCORE = 3
+#: zxcvbn refuses longer input (its matching is quadratic): a password strong in its first 72
+#: characters is strong.
+PASSWORD_CHECKED_CHARS = 72
 TOKEN_BYTES = 32
 #: Roles of machines: they authenticate with API tokens only, never with a browser session.
 TOKEN_ONLY_ROLES = ("mes",)
@@ -45,6 +52,8 @@ TOUCH_ONLY = "polishcell_touch_only"
 
 _hasher = PasswordHasher()
 log = logging.getLogger("polishcell.security")
+# zxcvbn keeps the user inputs of a call in a module-wide dictionary: one call at a time.
+_zxcvbn_lock = threading.Lock()
 
 
 class SecurityError(ValueError):
@@ -91,12 +100,34 @@ def check_username(username: str) -> str:
     return username
 
 
-def check_password(password: str) -> str:
+def password_guess_estimate(password: str, user_inputs: tuple[str, ...] = ()) -> dict[str, Any]:
+    """zxcvbn's estimate of ``password``'s first :data:`PASSWORD_CHECKED_CHARS` characters
+    (``score`` 0–4, ``guesses_log10``, ``feedback``); ``user_inputs`` count as known words."""
+    from zxcvbn import zxcvbn  # 30 ms of dictionaries: only where a password is set
+
+    with _zxcvbn_lock:
+        result: dict[str, Any] = zxcvbn(
+            password[:PASSWORD_CHECKED_CHARS], user_inputs=list(user_inputs)
+        )
+    return result
+
+
+def check_password(password: str, username: str | None = None) -> str:
+    """``password`` if it is long enough and hard to guess (never echoed in the message)."""
     if not MIN_PASSWORD_CHARS <= len(password) <= MAX_PASSWORD_CHARS:
         raise SecurityError(
             f"password: must be {MIN_PASSWORD_CHARS}–{MAX_PASSWORD_CHARS} characters, "
             f"got {len(password)}"
         )
+    inputs = ("polishcell", "polish", "cell") + (() if username is None else (username,))
+    estimate = password_guess_estimate(password, inputs)
+    if int(estimate["score"]) < MIN_PASSWORD_SCORE:
+        feedback = estimate.get("feedback") or {}
+        hints = [str(feedback.get("warning") or "")] + [
+            str(s) for s in feedback.get("suggestions") or ()
+        ]
+        why = " ".join(h.rstrip(".") + "." for h in hints if h) or "Add another word or two."
+        raise SecurityError(f"password: too easy to guess (common or patterned). {why}")
     return password
 
 
@@ -142,7 +173,7 @@ def create_user(
     """A new user with an argon2 password hash, audited in the same transaction."""
     check_username(username)
     check_role(role)
-    check_password(password)
+    check_password(password, username)
     if user_by_name(session, username) is not None:
         raise SecurityError(f"username: {username!r} already exists")
     user = User(username=username, role=role, password_hash=hash_password(password))

@@ -22,9 +22,11 @@ from app.config import Settings
 from app.db import make_engine, session_scope
 from app.malloc_tuning import tune_malloc
 from app.plan_command import UsageError
-from app.security import count_users, create_user
+from app.security import SecurityError, check_password, count_users, create_user
 
 ADMIN_USERNAME = "admin"
+#: Random bytes of the first admin's password (24 characters of base64url).
+ADMIN_PASSWORD_BYTES = 18
 
 
 def add_parser(sub: Any) -> None:
@@ -66,9 +68,21 @@ def bootstrap_admin(engine: Engine) -> str | None:
     with session_scope(engine) as session:
         if count_users(session) > 0:
             return None
-        password = secrets.token_urlsafe(18)
+        password = first_admin_password()
         create_user(session, ADMIN_USERNAME, "admin", password)
         return password
+
+
+def first_admin_password(attempts: int = 8) -> str:
+    """A random password that passes :func:`app.security.check_password` (any 24 random
+    characters all but always do; an unlucky draw, a word or a run, is drawn again)."""
+    for _ in range(attempts):
+        password = secrets.token_urlsafe(ADMIN_PASSWORD_BYTES)
+        try:
+            return check_password(password, ADMIN_USERNAME)
+        except SecurityError:
+            continue
+    raise RuntimeError(f"no random password passed the password check in {attempts} draws")
 
 
 def prepare(settings: Settings) -> Engine:

@@ -102,7 +102,7 @@ def update_user(
         if body.role is not None:
             check_role(body.role)
         if body.password is not None:
-            check_password(body.password)
+            check_password(body.password, target.username)
     except SecurityError as exc:
         raise _invalid(exc) from None
     losing_admin = target.role == "admin" and target.active

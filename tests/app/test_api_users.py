@@ -63,6 +63,14 @@ def test_create_list_get_user(client: TestClient, admin: dict[str, str], db: Eng
         ({"username": "has space", "role": "mes", "password": PASSWORD}, "username"),
         ({"username": "bob", "role": "root", "password": PASSWORD}, "role"),
         ({"username": "bob", "role": "mes", "password": "short"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "12345678"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "password"}, "password"),
+        ({"username": "bob", "role": "mes", "password": " " * 8}, "password"),
+        ({"username": "bob", "role": "mes", "password": " " * 12}, "password"),
+        ({"username": "bob", "role": "mes", "password": "password1234"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "123456789012"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "qwertyuiopasdf"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "bob-bob-bob-bob"}, "password"),
         ({"username": "bob", "role": "mes"}, "password"),
         ({"username": "bob", "role": "mes", "password": PASSWORD, "x": 1}, "x"),
     ],
@@ -75,6 +83,9 @@ def test_bad_users_are_422_naming_the_field(
     assert r.status_code == 422
     assert r.headers["content-type"] == "application/problem+json"
     assert ["body", field] in [e["loc"] for e in r.json()["errors"]]
+    secret = body.get("password", "")
+    if len(secret) >= 8 and secret != "password":  # the answer never echoes it
+        assert secret not in r.text
     assert _actions(db) == before
 
 
@@ -174,6 +185,25 @@ def test_the_same_role_again_ends_nothing(
     assert r.status_code == 200
     assert client.get(f"{AUTH}/me").status_code == 200
     assert client.get(f"{AUTH}/me", headers=ada_token).status_code == 200
+
+
+def test_a_new_password_must_be_hard_to_guess_too(
+    client: TestClient, admin: dict[str, str], db: Engine
+) -> None:
+    ada = f"{USERS}/{_id(db, 'ada')}"
+    for weak in ("password1234", "ada-ada-ada-ada", " " * 16):
+        r = client.patch(ada, json={"password": weak}, headers=admin)
+        assert r.status_code == 422, weak
+        (error,) = r.json()["errors"]
+        assert error["loc"] == ["body", "password"]
+        assert "easy to guess" in error["msg"]
+    # The old password still works: the refusal changed nothing.
+    assert _login_status(client, "ada", PASSWORD) == 200
+
+
+def _login_status(client: TestClient, username: str, password: str) -> int:
+    r = client.post(f"{AUTH}/login", json={"username": username, "password": password})
+    return r.status_code
 
 
 def test_the_last_active_admin_cannot_be_demoted_or_deactivated(

@@ -69,6 +69,11 @@ def test_passwords_are_stored_as_argon2_hashes(db: Engine) -> None:
         ("bad name", "operator", PASSWORD, "username"),
         ("bob", "root", PASSWORD, "role"),
         ("bob", "operator", "short", "password"),
+        ("bob", "operator", "12345678", "password"),
+        ("bob", "operator", "password", "password"),
+        ("bob", "operator", " " * 8, "password"),
+        ("bob", "operator", "password1234", "password"),
+        ("bob", "operator", "bob-bob-bob-bob", "password"),
         ("ada", "operator", PASSWORD, "username"),
     ],
 )

@@ -14,7 +14,7 @@ from app import cli, serve_command
 from app.config import Settings
 from app.db import make_engine, session_scope
 from app.models import ApiToken, AuditLog, User
-from app.security import hash_token, verify_password
+from app.security import check_password, hash_token, verify_password
 
 PASSWORD_LINE = re.compile(r"created user 'admin' with password (\S+) ")
 
@@ -102,6 +102,7 @@ def test_first_start_creates_admin_and_prints_the_password_once(
     assert (admin.username, admin.role) == ("admin", "admin")
     assert admin.password_hash.startswith("$argon2")
     assert verify_password(admin.password_hash, match.group(1))
+    assert check_password(match.group(1), "admin")
     assert served[0]["host"] == "127.0.0.1"
     assert served[0]["port"] == 8123
 
@@ -169,6 +170,9 @@ def test_user_create_reads_the_password_from_stdin(
         (["eve", "--role", "root", "--password-stdin"], "s3cret-passw0rd\n", "--role"),
         (["eve", "--role", "operator"], "s3cret-passw0rd\n", "--password-stdin"),
         (["eve", "--role", "operator", "--password-stdin"], "short\n", "password:"),
+        (["eve", "--role", "operator", "--password-stdin"], "12345678\n", "12–1024 characters"),
+        (["eve", "--role", "operator", "--password-stdin"], "password1234\n", "easy to guess"),
+        (["eve", "--role", "operator", "--password-stdin"], " " * 12 + "\n", "easy to guess"),
         (["eve", "--role", "operator", "--password-stdin"], "", "no password"),
         (["admin", "--role", "operator", "--password-stdin"], "s3cret-passw0rd\n", "exists"),
         (["b d", "--role", "operator", "--password-stdin"], "s3cret-passw0rd\n", "username"),
