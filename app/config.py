@@ -2,7 +2,8 @@
 
 Development runs on the embedded defaults. Any other environment refuses the two defaults that
 are only safe on a developer's machine: the placeholder secret key and a bind address open to
-every interface.
+every interface. It also refuses a weak secret key (it signs the session cookie): shorter than
+:data:`MIN_SECRET_KEY_CHARS`, or guessable (a repeat, a run, a few words) by zxcvbn's estimate.
 """
 
 from __future__ import annotations
@@ -19,6 +20,11 @@ DEV_SECRET_KEY = "polishcell-development-secret-key-do-not-use-in-production"
 OPEN_HOSTS = frozenset({"0.0.0.0", "::", "[::]"})
 DATABASE_FILE = "polishcell.sqlite3"
 MIB = 1024 * 1024
+MIN_SECRET_KEY_CHARS = 32
+#: zxcvbn's log10 of the guesses a production key needs: 24 is about 80 bits. Every key of
+#: ``secrets.token_hex(16)`` or longer passes; "a" * 40 or a word repeated (about 1) does not.
+MIN_SECRET_KEY_GUESSES_LOG10 = 24.0
+MAKE_SECRET_KEY = 'python -c "import secrets; print(secrets.token_urlsafe(48))"'
 
 
 def sqlite_url(path: Path) -> str:
@@ -59,12 +65,31 @@ class Settings(BaseSettings):
                     f"secret_key: the development placeholder is refused in {self.environment}; "
                     f"set {ENV_PREFIX}SECRET_KEY"
                 )
+            _check_secret_key(self.secret_key.get_secret_value(), self.environment)
             if self.host.strip() in OPEN_HOSTS:
                 raise ValueError(
                     f"host: binding {self.host} (every interface) is refused in "
                     f"{self.environment}; set {ENV_PREFIX}HOST to the cell network's address"
                 )
         return self
+
+
+def _check_secret_key(key: str, environment: str) -> None:
+    """Refuse a short or guessable key outside development (the message never holds it)."""
+    make = f"make one with: {MAKE_SECRET_KEY}"
+    if len(key) < MIN_SECRET_KEY_CHARS:
+        raise ValueError(
+            f"secret_key: {ENV_PREFIX}SECRET_KEY must be at least {MIN_SECRET_KEY_CHARS} "
+            f"characters in {environment}, got {len(key)}; {make}"
+        )
+    # Imported here: app.security needs the models, which need this module.
+    from app.security import password_guess_estimate
+
+    if float(password_guess_estimate(key)["guesses_log10"]) < MIN_SECRET_KEY_GUESSES_LOG10:
+        raise ValueError(
+            f"secret_key: {ENV_PREFIX}SECRET_KEY is too easy to guess (a repeat, a run of "
+            f"characters or a few words); {make}"
+        )
 
 
 @lru_cache(maxsize=1)

@@ -7,6 +7,7 @@ transaction begins ``BEGIN IMMEDIATE``, after this process's earlier writers (:c
 
 from __future__ import annotations
 
+import os
 import sqlite3
 import threading
 import weakref
@@ -147,6 +148,30 @@ def _sqlite_file(url: URL) -> Path | None:
     return Path(database)
 
 
+#: Modes of what the service creates under its data dir: the SQLite file holds the password
+#: hashes and the sessions, so only the service's user may read it.
+PRIVATE_DIR_MODE = 0o700
+PRIVATE_FILE_MODE = 0o600
+
+
+def private_dir(path: Path) -> None:
+    """Create ``path`` (and its parents) if missing, the last readable by the owner only; an
+    existing directory keeps its mode (someone chose it)."""
+    path.mkdir(mode=PRIVATE_DIR_MODE, parents=True, exist_ok=True)
+
+
+def _private_sqlite_file(path: Path) -> None:
+    """Create the database file empty with mode 0600 before SQLite opens it (an empty file is
+    an empty database): SQLite would create it 0644, and it gives its ``-wal`` and ``-shm``
+    files the database file's mode. An existing file is left as it is."""
+    private_dir(path.parent)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, PRIVATE_FILE_MODE)
+    except FileExistsError:
+        return
+    os.close(fd)
+
+
 def make_engine(url: str | URL, **kwargs: Any) -> Engine:
     """An engine for ``url``; raises :class:`sqlalchemy.exc.ArgumentError` for a malformed URL."""
     parsed = make_url(url)
@@ -154,7 +179,7 @@ def make_engine(url: str | URL, **kwargs: Any) -> Engine:
     if backend == "sqlite":
         path = _sqlite_file(parsed)
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
+            _private_sqlite_file(path)
         if parsed.database not in (None, "", ":memory:") and "poolclass" not in kwargs:
             kwargs.setdefault("pool_size", POOL_SIZE)
             kwargs.setdefault("max_overflow", POOL_OVERFLOW)

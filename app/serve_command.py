@@ -19,7 +19,7 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 
 from app import db_command
 from app.config import Settings
-from app.db import make_engine, session_scope
+from app.db import make_engine, private_dir, session_scope
 from app.malloc_tuning import tune_malloc
 from app.plan_command import UsageError
 from app.security import SecurityError, check_password, count_users, create_user
@@ -86,7 +86,14 @@ def first_admin_password(attempts: int = 8) -> str:
 
 
 def prepare(settings: Settings) -> Engine:
-    """Migrate and bootstrap; prints the first admin password (once) to stderr."""
+    """Migrate and bootstrap; prints the first admin password (once) to stderr.
+
+    The data dir is created readable by the owner only, also when the database is elsewhere
+    (it holds the meshes)."""
+    try:
+        private_dir(settings.data_dir)
+    except OSError as exc:
+        raise UsageError(f"--data-dir: {exc.strerror or exc}") from None
     engine = open_engine(settings)
     try:
         db_command.upgrade(engine)

@@ -15,6 +15,7 @@ from app.config import Settings
 from app.db import make_engine, session_scope
 from app.models import ApiToken, AuditLog, User
 from app.security import check_password, hash_token, verify_password
+from tests.app.test_config import STRONG_KEY
 
 PASSWORD_LINE = re.compile(r"created user 'admin' with password (\S+) ")
 
@@ -82,10 +83,27 @@ def test_serve_refuses_open_host_in_production_in_one_line(
     served: list[Any],
 ) -> None:
     monkeypatch.setenv("POLISHCELL_ENVIRONMENT", "production")
-    monkeypatch.setenv("POLISHCELL_SECRET_KEY", "s" * 40)
+    monkeypatch.setenv("POLISHCELL_SECRET_KEY", STRONG_KEY)
     assert cli.main(["serve", "--host", "0.0.0.0", "--data-dir", str(tmp_path)]) == 2
     assert "host: binding 0.0.0.0" in _one_line_error(capsys, "polishcell serve: error:")
     assert served == []
+
+
+@pytest.mark.parametrize("key", ["", "x", "s" * 40])
+def test_serve_refuses_a_weak_secret_key_in_production_in_one_line(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    served: list[Any],
+    key: str,
+) -> None:
+    monkeypatch.setenv("POLISHCELL_ENVIRONMENT", "production")
+    monkeypatch.setenv("POLISHCELL_SECRET_KEY", key)
+    assert cli.main(["serve", "--host", "10.0.0.5", "--data-dir", str(tmp_path / "d")]) == 2
+    error = _one_line_error(capsys, "polishcell serve: error:")
+    assert "secret_key" in error and "token_urlsafe(48)" in error
+    assert served == []
+    assert not (tmp_path / "d").exists()
 
 
 def test_first_start_creates_admin_and_prints_the_password_once(

@@ -7,7 +7,10 @@ from pathlib import Path
 import pytest
 from pydantic import SecretStr, ValidationError
 
-from app.config import DEV_SECRET_KEY, Settings, get_settings
+from app.config import DEV_SECRET_KEY, MIN_SECRET_KEY_CHARS, Settings, get_settings
+
+#: As docs/docker README make one: secrets.token_urlsafe(48).
+STRONG_KEY = "VSkcEw6fINC_DtnE67WEVq6oI4xoD0wO4zgK5tWLtvQoFiVn_0wHhPVZVY_q6-YT"
 
 
 @pytest.fixture(autouse=True)
@@ -52,14 +55,47 @@ def test_production_refuses_the_default_secret_key() -> None:
 @pytest.mark.parametrize("host", ["0.0.0.0", "::"])
 def test_production_refuses_an_open_bind_address(host: str) -> None:
     with pytest.raises(ValidationError, match="host"):
-        Settings(environment="production", secret_key=SecretStr("s3cret-from-the-vault"), host=host)
+        Settings(environment="production", secret_key=SecretStr(STRONG_KEY), host=host)
 
 
 def test_production_with_a_real_key_and_address() -> None:
-    s = Settings(
-        environment="production", secret_key=SecretStr("s3cret-from-the-vault"), host="10.0.0.5"
-    )
+    s = Settings(environment="production", secret_key=SecretStr(STRONG_KEY), host="10.0.0.5")
     assert s.environment == "production"
+
+
+@pytest.mark.parametrize(
+    ("key", "why"),
+    [
+        ("", f"at least {MIN_SECRET_KEY_CHARS} characters"),
+        ("x", f"at least {MIN_SECRET_KEY_CHARS} characters"),
+        (STRONG_KEY[: MIN_SECRET_KEY_CHARS - 1], f"at least {MIN_SECRET_KEY_CHARS} characters"),
+        ("s" * 40, "too easy to guess"),
+        ("passwordpasswordpasswordpassword", "too easy to guess"),
+        ("abcdefghijklmnopqrstuvwxyz0123456789", "too easy to guess"),
+        ("0123456789" * 4, "too easy to guess"),
+        ("qwertyuiopasdfghjklzxcvbnm1234567890", "too easy to guess"),
+    ],
+)
+def test_production_refuses_a_short_or_guessable_secret_key(key: str, why: str) -> None:
+    with pytest.raises(ValidationError) as exc:
+        Settings(environment="production", secret_key=SecretStr(key), host="10.0.0.5")
+    message = str(exc.value)
+    assert "secret_key" in message and why in message
+    assert "secrets.token_urlsafe(48)" in message  # how to make a good one
+    if len(key) > 1:
+        assert key not in message
+
+
+def test_random_keys_as_the_docs_make_them_pass() -> None:
+    import secrets
+
+    for _ in range(50):
+        for key in (secrets.token_urlsafe(48), secrets.token_hex(16)):
+            Settings(environment="production", secret_key=SecretStr(key), host="10.0.0.5")
+
+
+def test_development_takes_any_key() -> None:
+    assert Settings(secret_key=SecretStr("x")).secret_key.get_secret_value() == "x"
 
 
 def test_unknown_environment_is_refused() -> None:
@@ -71,7 +107,7 @@ def test_environment_variables_with_the_prefix(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
     monkeypatch.setenv("POLISHCELL_ENVIRONMENT", "production")
-    monkeypatch.setenv("POLISHCELL_SECRET_KEY", "from-env")
+    monkeypatch.setenv("POLISHCELL_SECRET_KEY", STRONG_KEY)
     monkeypatch.setenv("POLISHCELL_HOST", "192.168.1.20")
     monkeypatch.setenv("POLISHCELL_PORT", "9000")
     monkeypatch.setenv("POLISHCELL_DATA_DIR", str(tmp_path))
@@ -79,7 +115,7 @@ def test_environment_variables_with_the_prefix(
     monkeypatch.setenv("PORT", "1")  # unprefixed: ignored
     s = get_settings()
     assert s.environment == "production"
-    assert s.secret_key.get_secret_value() == "from-env"
+    assert s.secret_key.get_secret_value() == STRONG_KEY
     assert (s.host, s.port, s.max_upload_bytes) == ("192.168.1.20", 9000, 1024)
     assert s.database_url == f"sqlite:///{tmp_path / 'polishcell.sqlite3'}"
     assert get_settings() is s
