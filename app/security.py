@@ -32,7 +32,8 @@ USERNAME_RE = re.compile(r"[A-Za-z0-9_.-]{1,64}")
 MIN_PASSWORD_CHARS = 12
 MAX_PASSWORD_CHARS = 1024
 #: zxcvbn's score a password needs (0–4): 3 is "safely unguessable", about 10⁸ guesses and more
-#: (an online guesser, throttled, gets a few thousand a day; argon2 slows an offline one).
+#: (the login throttle lets an online guesser about 300 a day per account,
+#: benchmarks/bench_login.py; argon2 slows an offline one).
 MIN_PASSWORD_SCORE = 3
 #: zxcvbn refuses longer input (its matching is quadratic): a password strong in its first 72
 #: characters is strong.
