@@ -292,6 +292,20 @@ def test_mes_accounts_may_not_log_in_with_a_password(client: TestClient, db: Eng
     assert _actions(db)[-1] == "login.refused"
 
 
+def test_a_session_never_works_for_a_token_only_role(client: TestClient, db: Engine) -> None:
+    """Even a session nobody revoked (a role changed by hand in the database) is refused once
+    its user is ``mes``."""
+    _login(client)
+    assert client.get(f"{AUTH}/me").status_code == 200
+    with session_scope(db) as s:
+        ada = user_by_name(s, "ada")
+        assert ada is not None
+        ada.role = "mes"
+    assert client.get(f"{AUTH}/me").status_code == 401
+    with session_scope(db) as s:
+        assert s.scalars(select(WebSession).where(WebSession.revoked_at.is_(None))).all()
+
+
 # --- token scopes -----------------------------------------------------------------------------
 
 
