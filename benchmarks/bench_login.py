@@ -47,10 +47,11 @@ def guesses_within(horizon_s: float, accounts: int) -> int:
         if wait > 0:
             clock.now += wait
             continue
-        throttle.failed(account, "10.0.0.66")
+        attempt = throttle.begin(account, "10.0.0.66")
         checked += 1
         turn += 1
         clock.now += 0.05  # one argon2 verification, about
+        throttle.failed(attempt)
     return checked
 
 
@@ -105,9 +106,7 @@ def memory_table() -> None:
     tracemalloc.start()
     before = tracemalloc.take_snapshot()
     for i in range(3 * MAX_KEYS):
-        throttle.failed(
-            f"guessed-user-{i:08d}", f"10.{i // 65536 % 256}.{i // 256 % 256}.{i % 256}"
-        )
+        throttle.begin(f"guessed-user-{i:08d}", f"10.{i // 65536 % 256}.{i // 256 % 256}.{i % 256}")
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
     held = sum(s.size_diff for s in after.compare_to(before, "filename"))

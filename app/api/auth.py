@@ -62,14 +62,13 @@ def login(body: LoginIn, request: Request, session: SessionDep) -> LoginOut:
     After repeated failures the account or the address is locked for a while (429 with
     ``Retry-After``); during the lock the right password is refused too."""
     throttle = login_throttle(request.app)
-    client = _client(request)
-    wait_s = throttle.retry_after_s(body.username, client)
-    if wait_s > 0:
-        raise _throttled(wait_s)
+    attempt = throttle.begin(body.username, _client(request))
+    if attempt.retry_after_s > 0:
+        raise _throttled(attempt.retry_after_s)
     user = user_by_name(session, body.username)
     ok = verify_password(user.password_hash if user else None, body.password)
     if user is None or not ok or not user.active:
-        failure = throttle.failed(body.username, client)
+        throttle.failed(attempt)
         audit(
             session,
             "login.failed",
@@ -77,9 +76,9 @@ def login(body: LoginIn, request: Request, session: SessionDep) -> LoginOut:
             user.id if user else None,
             after={
                 "username": body.username,
-                "client": client,
-                "failures": failure.account_failures,
-                "locked_for_s": failure.locked_for_s,
+                "client": attempt.client,
+                "failures": attempt.account_failures,
+                "locked_for_s": attempt.locked_for_s,
             },
         )
         session.commit()
@@ -90,7 +89,7 @@ def login(body: LoginIn, request: Request, session: SessionDep) -> LoginOut:
         audit(session, "login.refused", "user", user.id, after={"reason": "token-only role"})
         session.commit()
         raise HTTPException(403, f"role {user.role!r} authenticates with API tokens, not a login")
-    throttle.succeeded(body.username)
+    throttle.succeeded(attempt)
     if password_needs_rehash(user.password_hash):
         user.password_hash = hash_password(body.password)
     row, sid = create_web_session(session, user)

@@ -3,10 +3,12 @@
 A few wrong passwords are free (a typo); after that each further failure locks the account (or
 the address) for twice as long as the last, up to :attr:`Policy.max_lock_s`. During a lock
 every attempt is refused before its password is looked at, the right one too: otherwise a
-guesser would learn the password the moment it comes up. A successful login clears its
-account's count; an address's count is not cleared by a success, or a guesser with one
-account of its own could reset it between guesses. A count is forgotten
-:attr:`Policy.forget_s` after its last failure.
+guesser would learn the password the moment it comes up. An attempt counts as a failure from
+the moment it is let in (:meth:`LoginThrottle.begin`), before its password is checked: fifty
+guesses sent at once would otherwise all pass the gate while the first is still hashing. A
+successful login takes its own count back and clears its account's; an address's earlier
+failures stay, or a guesser with one account of its own could reset them between guesses. A
+count is forgotten :attr:`Policy.forget_s` after its last failure.
 
 Why not a library: the rate limiters at hand (``limits``, ``pyrate-limiter``) count requests
 in fixed or moving windows; neither has a back-off that grows with each failure nor a reset
@@ -87,11 +89,13 @@ class _Table:
         count = self._live(key, now)
         return 0.0 if count is None else max(0.0, count.locked_until - now)
 
-    def fail(self, key: str, now: float) -> tuple[int, float]:
-        """Count a failure; returns the failures in a row and the lock it starts (s)."""
+    def fail(self, key: str, now: float) -> tuple[int, float, float, float]:
+        """Count a failure; returns the failures in a row, the lock it starts (s), and the
+        lock's end before and after (for :meth:`undo`)."""
         count = self._live(key, now)
         if count is None:
             count = self._counts[key] = _Count(0, now, now)
+        before = count.locked_until
         count.failures += 1
         count.last_failure = now
         lock = self.policy.lock_s(count.failures)
@@ -99,19 +103,44 @@ class _Table:
         self._counts.move_to_end(key)
         while len(self._counts) > self.max_keys:
             self._counts.popitem(last=False)
-        return count.failures, lock
+        return count.failures, lock, before, count.locked_until
+
+    def undo(self, key: str, before: float, after: float) -> None:
+        """Take back one failure, and the lock it started unless a later one moved it."""
+        count = self._counts.get(key)
+        if count is None:
+            return
+        count.failures = max(0, count.failures - 1)
+        if count.locked_until == after:
+            count.locked_until = before
+
+    def hold(self, key: str, until: float) -> None:
+        """Keep ``key`` locked at least until ``until``."""
+        count = self._counts.get(key)
+        if count is not None:
+            count.locked_until = max(count.locked_until, until)
 
     def clear(self, key: str) -> None:
         self._counts.pop(key, None)
 
 
 @dataclass(frozen=True, slots=True)
-class Failure:
-    """A failure as counted: for the audit row and the answer."""
+class Attempt:
+    """One login let in or refused, as counted: for the answer and the audit row.
 
-    account_failures: int
-    client_failures: int
-    locked_for_s: float
+    ``retry_after_s`` > 0: refused (locked), nothing counted; else the attempt is counted as a
+    failure until :meth:`LoginThrottle.succeeded` takes it back.
+    """
+
+    account: str
+    client: str
+    retry_after_s: int
+    account_failures: int = 0
+    client_failures: int = 0
+    locked_for_s: float = 0.0
+    account_lock_s: float = 0.0
+    client_lock_s: float = 0.0
+    client_lock: tuple[float, float] = (0.0, 0.0)
 
 
 class LoginThrottle:
@@ -139,20 +168,49 @@ class LoginThrottle:
     def retry_after_s(self, account: str, client: str) -> int:
         """Whole seconds until ``account`` from ``client`` may try again (0: now)."""
         with self._lock:
-            now = self._clock()
-            wait = max(self._accounts.wait_s(account, now), self._clients.wait_s(client, now))
+            return self._wait_s(account, client, self._clock())
+
+    def _wait_s(self, account: str, client: str, now: float) -> int:
+        wait = max(self._accounts.wait_s(account, now), self._clients.wait_s(client, now))
         return math.ceil(wait)
 
-    def failed(self, account: str, client: str) -> Failure:
+    def begin(self, account: str, client: str) -> Attempt:
+        """Let an attempt in (counted as a failure at once) or refuse it (locked)."""
         with self._lock:
             now = self._clock()
-            account_failures, account_lock = self._accounts.fail(account, now)
-            client_failures, client_lock = self._clients.fail(client, now)
-        return Failure(account_failures, client_failures, max(account_lock, client_lock))
+            wait_s = self._wait_s(account, client, now)
+            if wait_s > 0:
+                return Attempt(account, client, wait_s)
+            account_failures, account_lock, _, _ = self._accounts.fail(account, now)
+            client_failures, client_lock, before, after = self._clients.fail(client, now)
+        return Attempt(
+            account,
+            client,
+            0,
+            account_failures,
+            client_failures,
+            max(account_lock, client_lock),
+            account_lock,
+            client_lock,
+            (before, after),
+        )
 
-    def succeeded(self, account: str) -> None:
+    def failed(self, attempt: Attempt) -> None:
+        """The attempt's password was wrong: the lock it started runs from now, not from when
+        it was let in (a slow hash would otherwise use the lock up before the answer)."""
         with self._lock:
-            self._accounts.clear(account)
+            now = self._clock()
+            if attempt.account_lock_s > 0:
+                self._accounts.hold(attempt.account, now + attempt.account_lock_s)
+            if attempt.client_lock_s > 0:
+                self._clients.hold(attempt.client, now + attempt.client_lock_s)
+
+    def succeeded(self, attempt: Attempt) -> None:
+        """The attempt's password was right: clear its account, take its count back from the
+        address (the address's earlier failures stay)."""
+        with self._lock:
+            self._accounts.clear(attempt.account)
+            self._clients.undo(attempt.client, *attempt.client_lock)
 
 
 def login_throttle(app: Any) -> LoginThrottle:

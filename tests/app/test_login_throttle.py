@@ -4,6 +4,7 @@ clearing its account, the audit rows, and a bounded memory."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import pytest
@@ -68,40 +69,105 @@ def test_another_account_from_another_address_is_not_locked(client: TestClient, 
     assert _login(client, PASSWORD, username="root") == 200
 
 
+def _wait_out(throttle: LoginThrottle, clock: Clock, account: str, client: str) -> None:
+    clock.now += throttle.retry_after_s(account, client)
+
+
 def test_the_lock_grows_with_each_failure_and_ends() -> None:
     clock = Clock()
     throttle = LoginThrottle(clock=clock)
-    locks = [throttle.failed("ada", "10.0.0.5").locked_for_s for _ in range(8)]
+    locks = []
+    for _ in range(8):
+        _wait_out(throttle, clock, "ada", "10.0.0.5")
+        attempt = throttle.begin("ada", "10.0.0.5")
+        assert attempt.retry_after_s == 0
+        locks.append(attempt.locked_for_s)
     assert locks == [0, 0, 0, 0, 0, 1, 2, 4]
     assert throttle.retry_after_s("ada", "10.0.0.5") == 4
     # Another address is locked out of this account too, and this address out of no other.
     assert throttle.retry_after_s("ada", "10.0.0.6") == 4
     assert throttle.retry_after_s("bob", "10.0.0.5") == 0
+    # During the lock an attempt is refused and not counted.
+    refused = throttle.begin("ada", "10.0.0.6")
+    assert refused.retry_after_s == 4 and refused.account_failures == 0
     clock.now += 4.0
     assert throttle.retry_after_s("ada", "10.0.0.5") == 0
     # The count stays: the next failure doubles the lock again.
-    assert throttle.failed("ada", "10.0.0.5").locked_for_s == 8
+    assert throttle.begin("ada", "10.0.0.5").locked_for_s == 8
     assert ACCOUNT_POLICY.lock_s(10_000) == ACCOUNT_POLICY.max_lock_s
+
+
+def test_guesses_sent_at_once_are_counted_before_any_is_checked() -> None:
+    """Fifty guesses in flight together: each is counted as it is let in, so only the free
+    ones and the one that starts the lock get their password checked."""
+    throttle = LoginThrottle(clock=Clock())
+    attempts = [throttle.begin("ada", f"10.0.0.{i}") for i in range(50)]
+    let_in = [a for a in attempts if a.retry_after_s == 0]
+    assert len(let_in) == ACCOUNT_POLICY.free_failures + 1
+
+
+def test_guesses_from_many_threads_are_counted_once_each() -> None:
+    throttle = LoginThrottle(clock=Clock())
+    barrier = threading.Barrier(16)
+    let_in: list[bool] = []
+
+    def guess(i: int) -> None:
+        barrier.wait()
+        let_in.append(throttle.begin("ada", f"10.0.1.{i}").retry_after_s == 0)
+
+    threads = [threading.Thread(target=guess, args=(i,)) for i in range(16)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert let_in.count(True) == ACCOUNT_POLICY.free_failures + 1
+
+
+def test_a_lock_runs_from_the_wrong_answer_not_from_the_start_of_its_check() -> None:
+    clock = Clock()
+    throttle = LoginThrottle(clock=clock)
+    for _ in range(ACCOUNT_POLICY.free_failures):
+        throttle.begin("ada", "10.0.0.5")
+    attempt = throttle.begin("ada", "10.0.0.5")
+    assert attempt.locked_for_s == 1
+    clock.now += 1.5  # a slow password hash
+    throttle.failed(attempt)
+    assert throttle.retry_after_s("ada", "10.0.0.5") == 1
 
 
 def test_a_success_clears_the_account_but_not_the_address() -> None:
     clock = Clock()
     throttle = LoginThrottle(clock=clock)
     for _ in range(ACCOUNT_POLICY.free_failures):
-        throttle.failed("ada", "10.0.0.5")
-    throttle.succeeded("ada")
+        throttle.begin("ada", "10.0.0.5")
+    throttle.succeeded(throttle.begin("ada", "10.0.0.5"))
     # The count starts again: the free failures are free again.
-    assert throttle.failed("ada", "10.0.0.5").locked_for_s == 0
-    assert throttle.failed("ada", "10.0.0.5").account_failures == 2
-    # The address kept counting across the success (a guesser's own account cannot reset it).
-    assert throttle.failed("bob", "10.0.0.5").client_failures == ACCOUNT_POLICY.free_failures + 3
+    assert throttle.begin("ada", "10.0.0.5").locked_for_s == 0
+    assert throttle.begin("ada", "10.0.0.5").account_failures == 2
+    # The address kept its failures across the success (a guesser's own account cannot reset
+    # them); the successful attempt itself was taken back.
+    free = ACCOUNT_POLICY.free_failures
+    assert throttle.begin("bob", "10.0.0.5").client_failures == free + 3
+
+
+def test_a_success_takes_back_the_address_lock_it_started() -> None:
+    """The address's 21st attempt starts its lock when let in; if its password is right, the
+    lock goes again (the operator at a shared terminal is not locked out by a colleague)."""
+    throttle = LoginThrottle(clock=Clock())
+    for i in range(CLIENT_POLICY.free_failures):
+        throttle.begin(f"user{i}", "10.0.0.5")
+    attempt = throttle.begin("ada", "10.0.0.5")
+    assert attempt.retry_after_s == 0 and attempt.locked_for_s == 1
+    assert throttle.retry_after_s("eve", "10.0.0.5") == 1
+    throttle.succeeded(attempt)
+    assert throttle.retry_after_s("eve", "10.0.0.5") == 0
 
 
 def test_an_address_is_locked_across_accounts() -> None:
     throttle = LoginThrottle(clock=Clock())
     for i in range(CLIENT_POLICY.free_failures):
-        assert throttle.failed(f"user{i}", "10.0.0.5").locked_for_s == 0
-    assert throttle.failed("another", "10.0.0.5").locked_for_s == 1
+        assert throttle.begin(f"user{i}", "10.0.0.5").locked_for_s == 0
+    assert throttle.begin("another", "10.0.0.5").locked_for_s == 1
     assert throttle.retry_after_s("never-tried", "10.0.0.5") == 1
     assert throttle.retry_after_s("never-tried", "10.0.0.6") == 0
 
@@ -110,17 +176,17 @@ def test_a_count_is_forgotten_a_while_after_the_last_failure() -> None:
     clock = Clock()
     throttle = LoginThrottle(clock=clock)
     for _ in range(ACCOUNT_POLICY.free_failures + 1):
-        throttle.failed("ada", "10.0.0.5")
+        throttle.begin("ada", "10.0.0.5")
     clock.now += ACCOUNT_POLICY.forget_s
     assert throttle.retry_after_s("ada", "10.0.0.5") == 0
-    assert throttle.failed("ada", "10.0.0.5").account_failures == 1
+    assert throttle.begin("ada", "10.0.0.5").account_failures == 1
 
 
 def test_the_memory_is_bounded() -> None:
     """Every guessed name and address is a key: the oldest go first beyond the bound."""
     throttle = LoginThrottle(clock=Clock(), max_keys=100)
     for i in range(1000):
-        throttle.failed(f"user{i}", f"10.0.{i // 256}.{i % 256}")
+        throttle.begin(f"user{i}", f"10.0.{i // 256}.{i % 256}")
     assert throttle.sizes() == (100, 100)
 
 
