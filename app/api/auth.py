@@ -16,7 +16,7 @@ from typing import Any
 from fastapi import HTTPException, Request, Response
 
 from app.api.deps import SESSION_ID, CurrentUser, SessionDep, authenticated, public
-from app.api.login_throttle import login_throttle
+from app.api.login_throttle import client_key, login_throttle
 from app.api.problems import PROBLEM_JSON
 from app.api.routing import api_router
 from app.api.schemas import LoginIn, LoginOut, MeOut, UserOut
@@ -44,7 +44,7 @@ _THROTTLED: dict[int | str, dict[str, Any]] = {
 
 
 def _client(request: Request) -> str:
-    return request.client.host if request.client is not None else "unknown"
+    return client_key(request.client.host) if request.client is not None else "unknown"
 
 
 def _throttled(wait_s: int) -> HTTPException:

@@ -21,6 +21,7 @@ ago goes first.
 
 from __future__ import annotations
 
+import ipaddress
 import math
 import threading
 import time
@@ -31,6 +32,9 @@ from typing import Any
 
 #: Keys kept per table (accounts, addresses): a few hundred bytes each.
 MAX_KEYS = 10_000
+#: An IPv6 client is counted by its /64: one host is given a whole /64 and picks any address
+#: in it, so counting single addresses would give it 2⁶⁴ fresh counts.
+IPV6_PREFIX = 64
 _APP_LOCK = threading.Lock()
 
 
@@ -211,6 +215,20 @@ class LoginThrottle:
         with self._lock:
             self._accounts.clear(attempt.account)
             self._clients.undo(attempt.client, *attempt.client_lock)
+
+
+def client_key(host: str) -> str:
+    """The address a client is counted under: an IPv4 address (also an IPv4-mapped IPv6 one)
+    as it is, an IPv6 address by its /64, anything else (a test client's name) as given."""
+    try:
+        address = ipaddress.ip_address(host)
+    except ValueError:
+        return host
+    if isinstance(address, ipaddress.IPv6Address):
+        if address.ipv4_mapped is not None:
+            return str(address.ipv4_mapped)
+        return str(ipaddress.ip_network(f"{address}/{IPV6_PREFIX}", strict=False))
+    return str(address)
 
 
 def login_throttle(app: Any) -> LoginThrottle:

@@ -11,7 +11,13 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, select
 
-from app.api.login_throttle import ACCOUNT_POLICY, CLIENT_POLICY, LoginThrottle, Policy
+from app.api.login_throttle import (
+    ACCOUNT_POLICY,
+    CLIENT_POLICY,
+    LoginThrottle,
+    Policy,
+    client_key,
+)
 from app.db import session_scope
 from app.main import API_PREFIX
 from app.models import AuditLog
@@ -193,3 +199,18 @@ def test_the_memory_is_bounded() -> None:
 @pytest.mark.parametrize("failures", [0, 5])
 def test_the_policy_has_no_lock_within_the_free_failures(failures: int) -> None:
     assert Policy(5, 1.0, 300.0, 900.0).lock_s(failures) == 0.0
+
+
+@pytest.mark.parametrize(
+    ("host", "key"),
+    [
+        ("10.0.0.5", "10.0.0.5"),
+        ("::ffff:10.0.0.5", "10.0.0.5"),
+        ("2001:db8:1:2:aaaa::1", "2001:db8:1:2::/64"),
+        ("2001:db8:1:2:ffff:ffff:ffff:ffff", "2001:db8:1:2::/64"),
+        ("testclient", "testclient"),
+    ],
+)
+def test_an_ipv6_client_is_counted_by_its_64(host: str, key: str) -> None:
+    """A host picks any address in its /64: one count for all of them."""
+    assert client_key(host) == key
