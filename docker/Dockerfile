@@ -14,9 +14,11 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 # A fixed uid, so a bind-mounted data directory or secret file can be given to it on the host.
+# The data dir is the service user's only (0700, as the service makes one): the database in it
+# holds the password hashes.
 RUN useradd --system --uid 10001 --user-group --home-dir /var/lib/polishcell --create-home \
         --shell /usr/sbin/nologin polishcell \
-    && install -d -o polishcell -g polishcell -m 0750 /data
+    && install -d -o polishcell -g polishcell -m 0700 /data
 
 # The entrypoint runs in front of every command, `docker compose run` ones included;
 # `docker compose exec` skips it, so name it there:
