@@ -21,12 +21,14 @@ from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 
 from app import db_command
 from app.config import Settings
-from app.db import make_engine, session_scope
+from app.db import make_engine, private_dir, session_scope
 from app.malloc_tuning import tune_malloc
 from app.plan_command import UsageError
-from app.security import count_users, create_user
+from app.security import SecurityError, check_password, count_users, create_user
 
 ADMIN_USERNAME = "admin"
+#: Random bytes of the first admin's password (24 characters of base64url).
+ADMIN_PASSWORD_BYTES = 18
 
 
 def add_parser(sub: Any) -> None:
@@ -68,13 +70,32 @@ def bootstrap_admin(engine: Engine) -> str | None:
     with session_scope(engine) as session:
         if count_users(session) > 0:
             return None
-        password = secrets.token_urlsafe(18)
+        password = first_admin_password()
         create_user(session, ADMIN_USERNAME, "admin", password)
         return password
 
 
+def first_admin_password(attempts: int = 8) -> str:
+    """A random password that passes :func:`app.security.check_password` (any 24 random
+    characters all but always do; an unlucky draw, a word or a run, is drawn again)."""
+    for _ in range(attempts):
+        password = secrets.token_urlsafe(ADMIN_PASSWORD_BYTES)
+        try:
+            return check_password(password, ADMIN_USERNAME)
+        except SecurityError:
+            continue
+    raise RuntimeError(f"no random password passed the password check in {attempts} draws")
+
+
 def prepare(settings: Settings) -> Engine:
-    """Migrate and bootstrap; prints the first admin password (once) to stderr."""
+    """Migrate and bootstrap; prints the first admin password (once) to stderr.
+
+    The data dir is created readable by the owner only, also when the database is elsewhere
+    (it holds the meshes)."""
+    try:
+        private_dir(settings.data_dir)
+    except OSError as exc:
+        raise UsageError(f"--data-dir: {exc.strerror or exc}") from None
     engine = open_engine(settings)
     try:
         db_command.upgrade(engine)

@@ -63,6 +63,14 @@ def test_create_list_get_user(client: TestClient, admin: dict[str, str], db: Eng
         ({"username": "has space", "role": "mes", "password": PASSWORD}, "username"),
         ({"username": "bob", "role": "root", "password": PASSWORD}, "role"),
         ({"username": "bob", "role": "mes", "password": "short"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "12345678"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "password"}, "password"),
+        ({"username": "bob", "role": "mes", "password": " " * 8}, "password"),
+        ({"username": "bob", "role": "mes", "password": " " * 12}, "password"),
+        ({"username": "bob", "role": "mes", "password": "password1234"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "123456789012"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "qwertyuiopasdf"}, "password"),
+        ({"username": "bob", "role": "mes", "password": "bob-bob-bob-bob"}, "password"),
         ({"username": "bob", "role": "mes"}, "password"),
         ({"username": "bob", "role": "mes", "password": PASSWORD, "x": 1}, "x"),
     ],
@@ -75,6 +83,9 @@ def test_bad_users_are_422_naming_the_field(
     assert r.status_code == 422
     assert r.headers["content-type"] == "application/problem+json"
     assert ["body", field] in [e["loc"] for e in r.json()["errors"]]
+    secret = body.get("password", "")
+    if len(secret) >= 8 and secret != "password":  # the answer never echoes it
+        assert secret not in r.text
     assert _actions(db) == before
 
 
@@ -139,6 +150,60 @@ def test_a_new_password_ends_the_old_sessions(
             browser.post(f"{AUTH}/login", json={"username": "ada", "password": new}).status_code
             == 200
         )
+
+
+@pytest.mark.parametrize("role", ["mes", "engineer", "admin"])
+def test_a_new_role_ends_the_sessions_and_tokens_of_the_old(
+    client: TestClient, admin: dict[str, str], db: Engine, role: str
+) -> None:
+    """The session and the token were granted to an operator: after the change neither works,
+    not even for the few seconds the credential cache keeps an authenticated one."""
+    ada_token = _bearer(db, "ada")
+    r = client.post(f"{AUTH}/login", json={"username": "ada", "password": PASSWORD})
+    assert r.status_code == 200
+    # Both are in the credential cache now.
+    assert client.get(f"{AUTH}/me").json()["user"]["role"] == "operator"
+    assert client.get(f"{AUTH}/me", headers=ada_token).status_code == 200
+    r = client.patch(f"{USERS}/{_id(db, 'ada')}", json={"role": role}, headers=admin)
+    assert r.status_code == 200 and r.json()["role"] == role
+    assert client.get(f"{AUTH}/me").status_code == 401
+    assert client.get(f"{AUTH}/me", headers=ada_token).status_code == 401
+    with session_scope(db) as s:
+        row = s.scalars(select(AuditLog).where(AuditLog.action == "user.update")).one()
+        assert row.after is not None
+        assert (row.after["sessions_revoked"], row.after["tokens_revoked"]) == (1, 1)
+        ada_tokens = s.scalars(select(ApiToken).where(ApiToken.user_id == _id(db, "ada")))
+        assert all(t.revoked_at is not None for t in ada_tokens)
+
+
+def test_the_same_role_again_ends_nothing(
+    client: TestClient, admin: dict[str, str], db: Engine
+) -> None:
+    ada_token = _bearer(db, "ada")
+    client.post(f"{AUTH}/login", json={"username": "ada", "password": PASSWORD})
+    r = client.patch(f"{USERS}/{_id(db, 'ada')}", json={"role": "operator"}, headers=admin)
+    assert r.status_code == 200
+    assert client.get(f"{AUTH}/me").status_code == 200
+    assert client.get(f"{AUTH}/me", headers=ada_token).status_code == 200
+
+
+def test_a_new_password_must_be_hard_to_guess_too(
+    client: TestClient, admin: dict[str, str], db: Engine
+) -> None:
+    ada = f"{USERS}/{_id(db, 'ada')}"
+    for weak in ("password1234", "ada-ada-ada-ada", " " * 16):
+        r = client.patch(ada, json={"password": weak}, headers=admin)
+        assert r.status_code == 422, weak
+        (error,) = r.json()["errors"]
+        assert error["loc"] == ["body", "password"]
+        assert "easy to guess" in error["msg"]
+    # The old password still works: the refusal changed nothing.
+    assert _login_status(client, "ada", PASSWORD) == 200
+
+
+def _login_status(client: TestClient, username: str, password: str) -> int:
+    r = client.post(f"{AUTH}/login", json={"username": username, "password": password})
+    return r.status_code
 
 
 def test_the_last_active_admin_cannot_be_demoted_or_deactivated(

@@ -15,7 +15,8 @@ from app import cli, serve_command
 from app.config import Settings
 from app.db import make_engine, session_scope
 from app.models import ApiToken, AuditLog, User
-from app.security import hash_token, verify_password
+from app.security import check_password, hash_token, verify_password
+from tests.app.test_config import STRONG_KEY
 
 PASSWORD_LINE = re.compile(r"created user 'admin' with password (\S+) ")
 
@@ -83,10 +84,27 @@ def test_serve_refuses_open_host_in_production_in_one_line(
     served: list[Any],
 ) -> None:
     monkeypatch.setenv("POLISHCELL_ENVIRONMENT", "production")
-    monkeypatch.setenv("POLISHCELL_SECRET_KEY", "s" * 40)
+    monkeypatch.setenv("POLISHCELL_SECRET_KEY", STRONG_KEY)
     assert cli.main(["serve", "--host", "0.0.0.0", "--data-dir", str(tmp_path)]) == 2
     assert "host: binding 0.0.0.0" in _one_line_error(capsys, "polishcell serve: error:")
     assert served == []
+
+
+@pytest.mark.parametrize("key", ["", "x", "s" * 40])
+def test_serve_refuses_a_weak_secret_key_in_production_in_one_line(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    served: list[Any],
+    key: str,
+) -> None:
+    monkeypatch.setenv("POLISHCELL_ENVIRONMENT", "production")
+    monkeypatch.setenv("POLISHCELL_SECRET_KEY", key)
+    assert cli.main(["serve", "--host", "10.0.0.5", "--data-dir", str(tmp_path / "d")]) == 2
+    error = _one_line_error(capsys, "polishcell serve: error:")
+    assert "secret_key" in error and "token_urlsafe(48)" in error
+    assert served == []
+    assert not (tmp_path / "d").exists()
 
 
 def test_first_start_creates_admin_and_prints_the_password_once(
@@ -103,6 +121,7 @@ def test_first_start_creates_admin_and_prints_the_password_once(
     assert (admin.username, admin.role) == ("admin", "admin")
     assert admin.password_hash.startswith("$argon2")
     assert verify_password(admin.password_hash, match.group(1))
+    assert check_password(match.group(1), "admin")
     assert served[0]["host"] == "127.0.0.1"
     assert served[0]["port"] == 8123
 
@@ -170,6 +189,9 @@ def test_user_create_reads_the_password_from_stdin(
         (["eve", "--role", "root", "--password-stdin"], "s3cret-passw0rd\n", "--role"),
         (["eve", "--role", "operator"], "s3cret-passw0rd\n", "--password-stdin"),
         (["eve", "--role", "operator", "--password-stdin"], "short\n", "password:"),
+        (["eve", "--role", "operator", "--password-stdin"], "12345678\n", "12–1024 characters"),
+        (["eve", "--role", "operator", "--password-stdin"], "password1234\n", "easy to guess"),
+        (["eve", "--role", "operator", "--password-stdin"], " " * 12 + "\n", "easy to guess"),
         (["eve", "--role", "operator", "--password-stdin"], "", "no password"),
         (["admin", "--role", "operator", "--password-stdin"], "s3cret-passw0rd\n", "exists"),
         (["b d", "--role", "operator", "--password-stdin"], "s3cret-passw0rd\n", "username"),
