@@ -70,14 +70,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import httpx2 as httpx  # the dev lock's HTTP client (Starlette 1.x's), httpx's API
 import numpy as np
-
-try:
-    import httpx
-except ModuleNotFoundError:  # the dev lock installs httpx2, the same API, for Starlette 1.x
-    import httpx2 as httpx  # type: ignore[no-redef]
-
-    sys.modules["httpx"] = httpx  # bench_loop, imported next, asks for httpx
 from bench_loop import (
     API,
     Server,
