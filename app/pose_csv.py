@@ -9,8 +9,6 @@ Output: ``t,x,y,z,rx,ry,rz,qw,qx,qy,qz,s,v`` with t in s, position and s in mm, 
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import os
 import tempfile
@@ -19,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from app.csv_rows import CsvSyntaxError, csv_rows
 from core.planner import Trajectory
 from core.poses import MM_PER_M
 
@@ -43,47 +42,51 @@ def parse_ur_poses_csv(text: str) -> FloatArray:
     Raises
     ------
     CsvFormatError
-        Missing columns, a value that is not a number or not finite, an empty file, or the same
-        point on two consecutive rows. Rows are numbered as lines of the file (header = 1).
+        Missing columns, a value that is not a number or not finite, an empty file, the same
+        point on two consecutive rows, or text the csv module refuses (a field over its
+        128 KiB limit, a bare carriage return). Rows are numbered as lines of the file (header = 1).
     """
-    reader = csv.reader(io.StringIO(text.lstrip("\ufeff")))
     header: list[str] | None = None
     rows: list[list[float]] = []
     lines: list[int] = []
-    for row in reader:
-        if not row or all(not cell.strip() for cell in row):
-            continue
-        if header is None:
-            header = [cell.strip().lower() for cell in row]
-            missing = [c for c in POSE_COLUMNS if c not in header]
-            if missing:
+    index: list[int] = []
+    try:
+        for line, row in csv_rows(text):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            if header is None:
+                header = [cell.strip().lower() for cell in row]
+                missing = [c for c in POSE_COLUMNS if c not in header]
+                if missing:
+                    raise CsvFormatError(
+                        f"header: missing column{'s' if len(missing) > 1 else ''} "
+                        f"{', '.join(missing)} (need {','.join(POSE_COLUMNS)})"
+                    )
+                index = [header.index(c) for c in POSE_COLUMNS]
+                continue
+            values: list[float] = []
+            for name, i in zip(POSE_COLUMNS, index, strict=True):
+                cell = row[i].strip() if i < len(row) else ""
+                if cell == "":
+                    raise CsvFormatError(f"row {line}, column {name}: missing value")
+                try:
+                    value = float(cell)
+                except ValueError:
+                    raise CsvFormatError(
+                        f"row {line}, column {name}: {cell!r} is not a number"
+                    ) from None
+                if not math.isfinite(value):
+                    raise CsvFormatError(f"row {line}, column {name}: {cell!r} is not finite")
+                values.append(value)
+            if rows and values[:3] == rows[-1][:3]:
                 raise CsvFormatError(
-                    f"header: missing column{'s' if len(missing) > 1 else ''} "
-                    f"{', '.join(missing)} (need {','.join(POSE_COLUMNS)})"
+                    f"row {line}: same position as row {lines[-1]} (consecutive duplicate point)"
                 )
-            index = [header.index(c) for c in POSE_COLUMNS]
-            continue
-        line = reader.line_num
-        values: list[float] = []
-        for name, i in zip(POSE_COLUMNS, index, strict=True):
-            cell = row[i].strip() if i < len(row) else ""
-            if cell == "":
-                raise CsvFormatError(f"row {line}, column {name}: missing value")
-            try:
-                value = float(cell)
-            except ValueError:
-                raise CsvFormatError(
-                    f"row {line}, column {name}: {cell!r} is not a number"
-                ) from None
-            if not math.isfinite(value):
-                raise CsvFormatError(f"row {line}, column {name}: {cell!r} is not finite")
-            values.append(value)
-        if rows and values[:3] == rows[-1][:3]:
-            raise CsvFormatError(
-                f"row {line}: same position as row {lines[-1]} (consecutive duplicate point)"
-            )
-        rows.append(values)
-        lines.append(line)
+            rows.append(values)
+            lines.append(line)
+    except CsvSyntaxError as exc:
+        # A field past the csv module's limit, a bare carriage return: the row, not a crash.
+        raise CsvFormatError(exc.describe(header)) from None
     if header is None:
         raise CsvFormatError(f"header: the file is empty (need {','.join(POSE_COLUMNS)})")
     return np.array(rows, dtype=np.float64).reshape(-1, 6)

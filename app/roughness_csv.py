@@ -25,8 +25,6 @@ file, header = 1) or column and the reason.
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import os
 from collections.abc import Iterator
@@ -36,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from app.csv_rows import CsvSyntaxError, csv_rows
 from core.removal import Removal, removal
 from core.roughness import METRICS, MIN_SAMPLES, STAGES, check_roughness_input
 
@@ -62,9 +61,17 @@ class RoughnessCsvError(ValueError):
 
 def _rows(text: str, columns: tuple[str, ...]) -> Iterator[tuple[int, list[str]]]:
     """``(line, cells of columns)`` for each non-blank data row; checks the header."""
-    reader = csv.reader(io.StringIO(text.lstrip("\ufeff")))
     index: list[int] | None = None
-    for row in reader:
+    header: list[str] | None = None
+    rows = csv_rows(text)
+    while True:
+        try:
+            line, row = next(rows)
+        except StopIteration:
+            break
+        except CsvSyntaxError as exc:
+            # A field past the csv module's limit, a bare carriage return: the row, not a crash.
+            raise RoughnessCsvError(exc.describe(header)) from None
         if not row or all(not cell.strip() for cell in row):
             continue
         if index is None:
@@ -81,9 +88,9 @@ def _rows(text: str, columns: tuple[str, ...]) -> Iterator[tuple[int, list[str]]
         for name, i in zip(columns, index, strict=True):
             cell = row[i].strip() if i < len(row) else ""
             if cell == "":
-                raise RoughnessCsvError(f"row {reader.line_num}, column {name}: missing value")
+                raise RoughnessCsvError(f"row {line}, column {name}: missing value")
             cells.append(cell)
-        yield reader.line_num, cells
+        yield line, cells
     if index is None:
         raise RoughnessCsvError(f"header: the file is empty (need {','.join(columns)})")
 

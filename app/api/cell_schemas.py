@@ -5,14 +5,18 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from app.services.jobs import MAX_ID
 
 #: Far above any jog limit (250 mm/s, 0.5 rad/s by default): the cell's own limit is checked
 #: with a message naming it; this bound keeps the arithmetic finite.
 MAX_COMPONENT = 10_000.0
-Component = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COMPONENT, le=MAX_COMPONENT)]
+#: Strict: a body that moves the robot says what it means. ``true`` is not 1 mm/s and ``"20"``
+#: is not a speed; a client that sends them has a bug the robot should not act on.
+Component = Annotated[
+    float, Field(strict=True, allow_inf_nan=False, ge=-MAX_COMPONENT, le=MAX_COMPONENT)
+]
 Vector3 = Annotated[tuple[Component, Component, Component], Field(description="x, y, z")]
 
 
@@ -105,7 +109,8 @@ class JogBody(BaseModel):
 class FreedriveBody(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"on": True}]})
 
-    on: bool
+    #: JSON true or false only: lax parsing would switch freedrive on for "yes", 1 or "true".
+    on: StrictBool
 
 
 class RecordBody(BaseModel):
