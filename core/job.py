@@ -50,6 +50,25 @@ PHASE_RETRACT = "retract"
 PHASE_DONE = "done"
 PHASE_FAILED = "failed"
 
+# Bounds on every time a recipe lets the tool stay in contact without moving along the path, or
+# creep towards or away from it: past them a recipe is a typing slip (a ramp of 1e9 s), not a
+# process, and the job would sit at one spot for as long as they allow.
+#: Longest force ramp, up or down, s (``ramp_s``, ``ramp_down_s``).
+MAX_RAMP_S = 10.0
+#: Longest time in the ramp phase, the ramp itself included, s (``ramp_timeout_s``).
+MAX_RAMP_TIMEOUT_S = 30.0
+#: Longest guarded contact search, ``max_search_m / contact_speed_m_per_s``, s.
+MAX_CONTACT_SEARCH_S = 60.0
+#: Longest search distance past the standoff point and the longest standoff, m.
+MAX_SEARCH_M = 0.1
+MAX_STANDOFF_M = 0.1
+#: Longest confirmation of a contact (the tool presses on while it waits), s.
+MAX_CONTACT_CONFIRM_S = 0.5
+#: Shortest retract: less leaves the tool touching the part where the force reached zero, m.
+MIN_RETRACT_M = 0.001
+#: Longest retract, ``retract_m / retract_speed_m_per_s``, s.
+MAX_RETRACT_S = 60.0
+
 
 @dataclass(frozen=True)
 class JobRecipe:
@@ -97,19 +116,56 @@ class JobRecipe:
             message = positive_number_error(name, getattr(self, name))
             if message is not None:
                 errors.append(message)
-        for name in ("standoff_m", "retract_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                errors.append(f"{name}: must be ≥ 0 and finite (got {value})")
+        value = self.standoff_m
+        if not (math.isfinite(value) and value >= 0):
+            errors.append(f"standoff_m: must be ≥ 0 and finite (got {value})")
+        value = self.retract_m
+        if not (math.isfinite(value) and value >= MIN_RETRACT_M):
+            errors.append(
+                f"retract_m: must be at least {MIN_RETRACT_M:g} m, or the tool stays on the "
+                f"part (got {value})"
+            )
         if self.contact_speed_m_per_s > 0.010:
             errors.append(
                 f"contact_speed_m_per_s: at most 0.010 m/s for a guarded contact "
                 f"(got {self.contact_speed_m_per_s:g})"
             )
+        if not errors:
+            errors.extend(self._dwell_errors())
         if not errors and self.contact_threshold_n >= self.force_n:
             errors.append(
                 f"contact_threshold_n: {self.contact_threshold_n:g} N must be below force_n "
                 f"{self.force_n:g} N"
+            )
+        return errors
+
+    def _dwell_errors(self) -> list[str]:
+        """The bounds on time spent at one spot or creeping (the module's ``MAX_*``)."""
+        errors = []
+        for name, most, unit in (
+            ("ramp_s", MAX_RAMP_S, "s"),
+            ("ramp_down_s", MAX_RAMP_S, "s"),
+            ("ramp_timeout_s", MAX_RAMP_TIMEOUT_S, "s"),
+            ("contact_confirm_s", MAX_CONTACT_CONFIRM_S, "s"),
+            ("max_search_m", MAX_SEARCH_M, "m"),
+            ("standoff_m", MAX_STANDOFF_M, "m"),
+        ):
+            value = getattr(self, name)
+            if value > most:
+                errors.append(f"{name}: at most {most:g} {unit} (got {value:g})")
+        if not 0 < self.ramp_tolerance < 1:
+            errors.append(f"ramp_tolerance: must be between 0 and 1 (got {self.ramp_tolerance:g})")
+        search_s = self.max_search_m / self.contact_speed_m_per_s
+        if search_s > MAX_CONTACT_SEARCH_S:
+            errors.append(
+                f"contact_speed_m_per_s: {self.contact_speed_m_per_s:g} m/s searches "
+                f"{self.max_search_m:g} m in {search_s:.3g} s, more than {MAX_CONTACT_SEARCH_S:g} s"
+            )
+        retract_s = self.retract_m / self.retract_speed_m_per_s
+        if retract_s > MAX_RETRACT_S:
+            errors.append(
+                f"retract_speed_m_per_s: {self.retract_speed_m_per_s:g} m/s retracts "
+                f"{self.retract_m:g} m in {retract_s:.3g} s, more than {MAX_RETRACT_S:g} s"
             )
         return errors
 

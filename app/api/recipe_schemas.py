@@ -14,6 +14,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.services.recipe_ranges import RANGES
 from app.services.recipes import INT32_MAX, MAX_CONTROLLER_CHARS, MAX_NAME_CHARS, MAX_TEXT_CHARS
 
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -46,19 +47,36 @@ VERSION_EXAMPLE: dict[str, Any] = {
 }
 
 
+def _ranged(name: str, description: str, default: Any = ...) -> Any:
+    """A version field with its physical range (app.services.recipe_ranges) in the OpenAPI
+    document and its description. The service checks it, so that the validate routes can
+    report a value outside it instead of refusing the draft."""
+    r = RANGES[name]
+    unit = "" if r.unit == "—" else f" {r.unit}"
+    return Field(
+        default,
+        description=f"{description}; range {r.text}{unit}",
+        json_schema_extra=r.json_schema(),
+    )
+
+
 class _VersionFields(BaseModel):
-    force_n: Finite = Field(description="desired contact force, N (> 0, ≤ max_force_n)")
-    v_max_mm_per_s: Finite | None = Field(
-        None, description="cruise speed, mm/s; exactly one of this and duration_s"
+    force_n: Finite = _ranged("force_n", "desired contact force, N (≤ max_force_n)")
+    v_max_mm_per_s: Finite | None = _ranged(
+        "v_max_mm_per_s", "cruise speed, mm/s; exactly one of this and duration_s", None
     )
-    duration_s: Finite | None = Field(
-        None, description="time for the whole path, s; exactly one of this and v_max_mm_per_s"
+    duration_s: Finite | None = _ranged(
+        "duration_s", "time for the whole path, s; exactly one of this and v_max_mm_per_s", None
     )
-    t_acc_s: Finite = Field(description="acceleration ramp of the hexic profile, s (> 0)")
-    t_dec_s: Finite = Field(description="deceleration ramp of the hexic profile, s (> 0)")
-    abrasive_grit: Int32 = Field(description="abrasive grit number (P240 → 240), ≥ 1")
-    air_pressure_bar: Finite = Field(description="tool air pressure, bar (> 0)")
-    tool_speed_rpm: Finite = Field(description="tool spindle speed, rpm (> 0)")
+    t_acc_s: Finite = _ranged("t_acc_s", "acceleration ramp of the hexic profile, s")
+    t_dec_s: Finite = _ranged("t_dec_s", "deceleration ramp of the hexic profile, s")
+    abrasive_grit: Int32 = _ranged("abrasive_grit", "abrasive grit number (P240 → 240)")
+    air_pressure_bar: Finite = _ranged(
+        "air_pressure_bar", "tool air pressure, bar (≤ max_air_pressure_bar)"
+    )
+    tool_speed_rpm: Finite = _ranged(
+        "tool_speed_rpm", "tool spindle speed, rpm (≤ max_tool_speed_rpm)"
+    )
     controller: Annotated[str, Field(min_length=1, max_length=MAX_CONTROLLER_CHARS)] = Field(
         description="force controller, a name of core.control.CONTROLLERS"
     )
@@ -66,16 +84,21 @@ class _VersionFields(BaseModel):
         default_factory=dict,
         description="the controller's gains by core's SI names; missing ones take defaults",
     )
-    ke_nominal_n_per_m: Finite = Field(description="nominal surface stiffness K_e, N/m (> 0)")
-    approach_speed_mm_per_s: Finite = Field(
-        description="speed the tool approaches the surface with, mm/s (guarded move ≤ 10)"
+    ke_nominal_n_per_m: Finite = _ranged("ke_nominal_n_per_m", "nominal surface stiffness K_e, N/m")
+    approach_speed_mm_per_s: Finite = _ranged(
+        "approach_speed_mm_per_s",
+        "speed the tool approaches the surface with, mm/s (the guarded move: ≤ 10)",
     )
-    contact_threshold_n: Finite = Field(
-        description="force that ends the guarded contact move, N (> 0, below force_n)"
+    contact_threshold_n: Finite = _ranged(
+        "contact_threshold_n", "force that ends the guarded contact move, N (below force_n)"
     )
-    force_ramp_s: Finite = Field(description="time the force ramps up to force_n in, s (> 0)")
-    retract_mm: Finite = Field(description="retract distance after the last pass, mm (≥ 0)")
-    passes: Int32 = Field(1, description="passes over the path, 1 to max_passes")
+    force_ramp_s: Finite = _ranged(
+        "force_ramp_s", "time the force ramps up to force_n in, at one spot, s"
+    )
+    retract_mm: Finite = _ranged(
+        "retract_mm", "retract distance after the last pass or a stop, mm (≤ max_retract_mm)"
+    )
+    passes: Int32 = _ranged("passes", "passes over the path (≤ max_passes)", 1)
     notes: Text = ""
 
 

@@ -42,6 +42,7 @@ from app.services.common import (
     page,
     require,
 )
+from app.services.recipe_ranges import range_error
 from core.control import (
     CONTROLLERS,
     DEFAULT_GAINS,
@@ -55,7 +56,6 @@ from core.control import (
 )
 from core.job import JobRecipe
 from core.poses import MM_PER_M
-from core.profile import MIN_RAMP_S
 from core.stability import (
     KE_REL_TOL,
     KE_SCAN_PER_DECADE,
@@ -117,7 +117,8 @@ class VersionData:
 
 
 VERSION_FIELDS = tuple(f.name for f in fields(VersionData))
-_POSITIVE = (
+#: The numbers of a version; each has a physical range (app.services.recipe_ranges.RANGES).
+_NUMBERS = (
     "force_n",
     "v_max_mm_per_s",
     "duration_s",
@@ -129,8 +130,8 @@ _POSITIVE = (
     "approach_speed_mm_per_s",
     "contact_threshold_n",
     "force_ramp_s",
+    "retract_mm",
 )
-_NON_NEGATIVE = ("retract_mm",)
 _INTEGERS = ("abrasive_grit", "passes")
 #: Recipe field → the cell limit it may not exceed.
 _LIMITED = {
@@ -280,11 +281,7 @@ def _number_error(name: str, value: object) -> str | None:
         return f"{name}: must be a number (got {value!r})"
     if not math.isfinite(value):
         return f"{name}: must be finite (got {value})"
-    if name in _NON_NEGATIVE and value < 0:
-        return f"{name}: must be zero or positive (got {value:g})"
-    if name in _POSITIVE and value <= 0:
-        return f"{name}: must be positive (got {value:g})"
-    return None
+    return range_error(name, value)
 
 
 def _gain_errors(data: VersionData, bad: set[str]) -> list[tuple[Loc, str]]:
@@ -323,7 +320,7 @@ def _gain_errors(data: VersionData, bad: set[str]) -> list[tuple[Loc, str]]:
 def hard_errors(data: VersionData, limits: CellLimits) -> list[tuple[Loc, str]]:
     """Why ``data`` may not be stored under ``limits``: ``[(loc, message)]``, loc a field."""
     errors: list[tuple[Loc, str]] = []
-    for name in (*_POSITIVE, *_NON_NEGATIVE):
+    for name in _NUMBERS:
         value = getattr(data, name)
         if value is None and name in ("v_max_mm_per_s", "duration_s"):
             continue
@@ -334,18 +331,14 @@ def hard_errors(data: VersionData, limits: CellLimits) -> list[tuple[Loc, str]]:
         value = getattr(data, name)
         if isinstance(value, bool) or not isinstance(value, int):
             errors.append(((name,), f"{name}: must be an integer (got {value!r})"))
-        elif not 1 <= value <= INT32_MAX:
-            errors.append(((name,), f"{name}: must be 1 or more (got {value})"))
+        elif (message := range_error(name, value)) is not None:
+            errors.append(((name,), message))
     if (data.v_max_mm_per_s is None) == (data.duration_s is None):
         message = (
             "v_max_mm_per_s, duration_s: give exactly one (a cruise speed or a duration), "
             f"got {'both' if data.v_max_mm_per_s is not None else 'neither'}"
         )
         errors.extend(((name,), message) for name in ("v_max_mm_per_s", "duration_s"))
-    for name in ("t_acc_s", "t_dec_s"):
-        value = getattr(data, name)
-        if isinstance(value, float | int) and 0 < value < MIN_RAMP_S:
-            errors.append(((name,), f"{name}: must be at least {MIN_RAMP_S:g} s (got {value:g})"))
     errors.extend(_text_errors("notes", data.notes, MAX_TEXT_CHARS))
     bad = {str(loc[0]) for loc, _ in errors}
     for name, limit_name in _LIMITED.items():
