@@ -332,6 +332,8 @@ class Req:
     method: str
     target: str
     body: bytes | None = None
+    #: The version a change is based on (replacing waypoints requires it).
+    if_match: str | None = None
 
 
 class RawConnection(asyncio.Protocol):
@@ -387,10 +389,11 @@ class RawConnection(asyncio.Protocol):
             self.transport = None
 
     def encode(self, req: Req) -> bytes:
+        head = self.head if req.if_match is None else f"{self.head}If-Match: {req.if_match}\r\n"
         if req.body is None:
-            return f"{req.method} {req.target} HTTP/1.1\r\n{self.head}\r\n".encode()
+            return f"{req.method} {req.target} HTTP/1.1\r\n{head}\r\n".encode()
         return (
-            f"{req.method} {req.target} HTTP/1.1\r\n{self.head}"
+            f"{req.method} {req.target} HTTP/1.1\r\n{head}"
             f"Content-Type: application/json\r\nContent-Length: {len(req.body)}\r\n\r\n"
         ).encode() + req.body
 
@@ -430,7 +433,9 @@ class Httpx2Connection:
         )
 
     async def request(self, req: Req) -> tuple[int, bytes]:
-        headers = {"Content-Type": "application/json"} if req.body is not None else None
+        headers = {"Content-Type": "application/json"} if req.body is not None else {}
+        if req.if_match is not None:
+            headers["If-Match"] = req.if_match
         resp = await self.client.request(req.method, req.target, content=req.body, headers=headers)
         return resp.status_code, resp.content
 
@@ -494,8 +499,14 @@ def scenarios_for(seed_data: Seed, args: argparse.Namespace) -> dict[str, Scenar
     async def reset_write_path(conn: Connection, i: int, seq: int) -> bool:
         if seq == 0 or seq % RESET_AFTER:
             return False
+        url = f"{API}/paths/{seed_data.write_paths[i]}"
+        # Replacing the waypoints is based on the version it replaces (428 without).
+        status, body = await conn.request(Req("GET", url))
+        if not 200 <= status < 300:
+            raise RuntimeError(f"reading write path: HTTP {status}: {body[:200]!r}")
+        version = json.loads(body)["version"]
         status, body = await conn.request(
-            Req("PUT", f"{API}/paths/{seed_data.write_paths[i]}/waypoints", seed_bodies[i])
+            Req("PUT", f"{url}/waypoints", seed_bodies[i], if_match=f'"{version}"')
         )
         if not 200 <= status < 300:
             raise RuntimeError(f"resetting write path: HTTP {status}: {body[:200]!r}")

@@ -2,8 +2,9 @@
 
 Operators, engineers, admins and the MES read; operators and admins change. Every change is
 audited in its own transaction (:mod:`app.services.paths`). ``PATCH`` needs the version it is
-based on (``If-Match: <version>`` or a ``version`` field); the other changes check
-``If-Match`` when it is sent. A stale version is a 409 problem. Responses carrying a path send
+based on (``If-Match: <version>`` or a ``version`` field); replacing the waypoints (JSON or
+CSV) needs ``If-Match`` (428 without, 412 when stale); the other changes check ``If-Match``
+when it is sent. A stale version is otherwise a 409 problem. Responses carrying a path send
 its version as ``ETag``.
 """
 
@@ -32,7 +33,13 @@ from app.api.path_schemas import (
     WaypointUpdate,
 )
 from app.api.routing import api_router
-from app.api.versioning import if_match_version, required_version
+from app.api.versioning import (
+    PRECONDITION_FAILED,
+    if_match_version,
+    precondition_failed,
+    required_if_match,
+    required_version,
+)
 from app.models import TaughtPath
 from app.services import paths as svc
 
@@ -156,7 +163,7 @@ def get_waypoints(
     return _waypoints(path)
 
 
-@router.put("/{path_id}/waypoints", dependencies=[WRITE])
+@router.put("/{path_id}/waypoints", dependencies=[WRITE], responses=PRECONDITION_FAILED)
 def replace_waypoints(
     path_id: PathId,
     body: WaypointList,
@@ -165,14 +172,13 @@ def replace_waypoints(
     response: Response,
     if_match: IfMatch = None,
 ) -> list[WaypointPublic]:
-    """Replace all waypoints by a JSON list (at most 10,000)."""
-    path = svc.replace_waypoints(
-        session,
-        user,
-        path_id,
-        [_data(w) for w in body],
-        expected_version=if_match_version(if_match, "path"),
-    )
+    """Replace all waypoints by a JSON list (at most 10,000); needs If-Match (428 without,
+    412 when stale): it replaces everything, so it must know what it replaces."""
+    expected = required_if_match(if_match, "path", lambda: svc.get_path(session, user, path_id))
+    with precondition_failed():
+        path = svc.replace_waypoints(
+            session, user, path_id, [_data(w) for w in body], expected_version=expected
+        )
     _etag(response, path)
     return _waypoints(path)
 
@@ -266,7 +272,7 @@ def export_waypoints_csv(path_id: PathId, user: CurrentUser, session: SessionDep
     return Response(text, media_type=CSV_MEDIA_TYPE)
 
 
-@router.put("/{path_id}/waypoints.csv", dependencies=[WRITE])
+@router.put("/{path_id}/waypoints.csv", dependencies=[WRITE], responses=PRECONDITION_FAILED)
 def import_waypoints_csv(
     path_id: PathId,
     user: CurrentUser,
@@ -275,13 +281,15 @@ def import_waypoints_csv(
     body: CsvBody = b"",
     if_match: IfMatch = None,
 ) -> list[WaypointPublic]:
-    """Replace the waypoints by a CSV in the ``polishcell plan`` format (source ``imported``)."""
+    """Replace the waypoints by a CSV in the ``polishcell plan`` format (source ``imported``);
+    needs If-Match (428 without, 412 when stale)."""
+    # Before the file is read: a request that cannot succeed costs nothing.
+    expected = required_if_match(if_match, "path", lambda: svc.get_path(session, user, path_id))
     try:
         text = body.decode("utf-8")
     except UnicodeDecodeError:
         raise HTTPException(422, "body: not UTF-8 text") from None
-    path = svc.import_waypoints_csv(
-        session, user, path_id, text, expected_version=if_match_version(if_match, "path")
-    )
+    with precondition_failed():
+        path = svc.import_waypoints_csv(session, user, path_id, text, expected_version=expected)
     _etag(response, path)
     return _waypoints(path)

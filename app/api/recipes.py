@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import Body, HTTPException, Request, Response
+from fastapi import Body, Header, HTTPException, Request, Response
 
 from app.api.deps import CurrentUser, SessionDep, require_roles
 from app.api.pagination import Limit, Offset, Page
@@ -35,6 +35,7 @@ from app.api.recipe_schemas import (
     VersionUpdate,
 )
 from app.api.routing import api_router
+from app.api.versioning import PRECONDITION_FAILED, if_match_tag, precondition_failed
 from app.models import Recipe, RecipeVersion
 from app.services import recipes as svc
 
@@ -52,6 +53,10 @@ _LOCKED: dict[int | str, dict[str, Any]] = {
 _NAME_TAKEN: dict[int | str, dict[str, Any]] = {
     409: {"description": "another recipe has that name"}
 }
+IfMatch = Annotated[
+    str | None,
+    Header(alias="If-Match", description="the version's ETag (GET /recipes/{id}/versions/{n})"),
+]
 
 
 def _data(body: VersionCreate) -> svc.VersionData:
@@ -70,7 +75,10 @@ def _recipe(recipe: Recipe) -> RecipePublic:
     )
 
 
-def _version(version: RecipeVersion) -> VersionPublic:
+def _version(version: RecipeVersion, response: Response | None = None) -> VersionPublic:
+    """The version's body; with ``response``, its ETag too (what a PATCH sends back)."""
+    if response is not None:
+        response.headers["ETag"] = f'"{svc.version_etag(version)}"'
     return VersionPublic.model_validate(version)
 
 
@@ -220,29 +228,41 @@ def add_version(
     """Version n + 1 of the recipe, every field given (nothing is copied from version n)."""
     version = svc.add_version(session, user, recipe_id, _data(body))
     response.headers["Location"] = f"{request.url.path}/{version.version}"
-    return _version(version)
+    return _version(version, response)
 
 
 @router.get("/{recipe_id}/versions/{number}", dependencies=[READ], responses=_NOT_FOUND)
 def get_version(
-    recipe_id: int, number: int, user: CurrentUser, session: SessionDep
+    recipe_id: int, number: int, user: CurrentUser, session: SessionDep, response: Response
 ) -> VersionPublic:
-    """One version of a recipe."""
-    return _version(svc.get_version(session, user, recipe_id, number))
+    """One version of a recipe; the ETag is a digest of its fields (send it as If-Match to
+    change it)."""
+    return _version(svc.get_version(session, user, recipe_id, number), response)
 
 
 @router.patch(
     "/{recipe_id}/versions/{number}",
     dependencies=[WRITE],
-    responses={**_NOT_FOUND, **_LOCKED},
+    responses={**_NOT_FOUND, **_LOCKED, **PRECONDITION_FAILED},
 )
 def update_version(
-    recipe_id: int, number: int, body: VersionUpdate, user: CurrentUser, session: SessionDep
+    recipe_id: int,
+    number: int,
+    body: VersionUpdate,
+    user: CurrentUser,
+    session: SessionDep,
+    response: Response,
+    if_match: IfMatch = None,
 ) -> VersionPublic:
-    """Change fields of a version no job has used yet."""
+    """Change fields of a version no job has used yet; needs the version's ETag as If-Match
+    (428 without, 412 when someone changed it since)."""
+    expected = if_match_tag(if_match, "recipe version", svc.ETAG_PATTERN)
     changes = body.model_dump(exclude_unset=True)
-    version = svc.update_version(session, user, recipe_id, number, changes)
-    return _version(version)
+    with precondition_failed():
+        version = svc.update_version(
+            session, user, recipe_id, number, changes, expected_etag=expected
+        )
+    return _version(version, response)
 
 
 @router.post(

@@ -20,7 +20,10 @@ job may use a version. Every change writes an audit row in the same session.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -38,6 +41,8 @@ from app.services.common import (
     InvalidInputError,
     Loc,
     NotFoundError,
+    PreconditionRequiredError,
+    VersionConflictError,
     audit,
     page,
     require,
@@ -226,6 +231,36 @@ def _version_state(version: RecipeVersion) -> dict[str, Any]:
         "controller_gains": dict(version.controller_gains or {}),
         "locked": version.locked,
     }
+
+
+#: What :func:`version_etag` looks like: 16 hex digits.
+ETAG_PATTERN = re.compile("[0-9a-f]{16}")
+
+
+def version_etag(version: RecipeVersion) -> str:
+    """The version's ETag: a digest of everything a client reads of it.
+
+    Recipe versions have no revision column (and a migration for one would buy nothing): the
+    digest changes exactly when a stored field does, so a client that read the version before
+    someone else's change holds a stale tag. Numbers are normalised (``12`` and ``12.0`` are
+    one value) so a reader and the writer compute the same digest.
+    """
+    state: dict[str, Any] = {
+        "recipe_id": version.recipe_id,
+        "version": version.version,
+        "locked": bool(version.locked),
+    }
+    for name in VERSION_FIELDS:
+        value = getattr(version, name)
+        if name in _INTEGERS:
+            value = int(value)
+        elif name in _NUMBERS:
+            value = None if value is None else float(value)
+        elif name == "controller_gains":
+            value = {str(k): float(v) for k, v in (value or {}).items()}
+        state[name] = value
+    text = json.dumps(state, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
 def _recipe_state(recipe: Recipe) -> dict[str, Any]:
@@ -1036,9 +1071,21 @@ def add_version(session: Session, actor: User, recipe_id: int, data: VersionData
 
 
 def update_version(
-    session: Session, actor: User, recipe_id: int, number: int, changes: Mapping[str, Any]
+    session: Session,
+    actor: User,
+    recipe_id: int,
+    number: int,
+    changes: Mapping[str, Any],
+    *,
+    expected_etag: str | None,
 ) -> RecipeVersion:
-    """Change some fields of an unlocked version; the result is checked as a whole."""
+    """Change some fields of an unlocked version; the result is checked as a whole.
+
+    ``expected_etag`` is the :func:`version_etag` the change is based on: None raises
+    :class:`PreconditionRequiredError` (a change must say what it changes), another one
+    :class:`VersionConflictError` (the version changed since the client read it). Both after
+    the version is found and found unlocked (404 and 409 come first).
+    """
     require(actor, WRITE_ROLES)
     unknown = [k for k in changes if k not in VERSION_FIELDS]
     if unknown:
@@ -1048,6 +1095,16 @@ def update_version(
         raise LockedVersionError(
             f"version {version.version} of recipe {version.recipe_id} was used by a job and is "
             "immutable: create a new version"
+        )
+    if expected_etag is None:
+        raise PreconditionRequiredError(
+            f"send the ETag of version {version.version} of recipe {version.recipe_id} "
+            "(GET it) as If-Match"
+        )
+    if expected_etag != version_etag(version):
+        raise VersionConflictError(
+            f"version {version.version} of recipe {version.recipe_id} was changed since "
+            f"ETag {expected_etag}: reload and retry"
         )
     nullable = {"v_max_mm_per_s", "duration_s"}
     nulls = [k for k, v in changes.items() if v is None and k not in nullable]

@@ -33,6 +33,11 @@ def _wp(x: float = 0.0, **kw: Any) -> dict[str, Any]:
     return {"x": x, "y": 1.0, "z": 2.0, "rx": 0.0, "ry": 0.0, "rz": 0.1, **kw}
 
 
+def _at(version: int) -> dict[str, str]:
+    """The If-Match header of a change based on ``version``."""
+    return {"If-Match": f'"{version}"'}
+
+
 def _create(client: TestClient, headers: dict[str, str], **body: Any) -> dict[str, Any]:
     r = client.post(PATHS, json={"name": "stroke", **body}, headers=headers)
     assert r.status_code == 201, r.text
@@ -267,9 +272,13 @@ def test_replace_waypoints_as_json(
 ) -> None:
     op = h["operator"]
     pid = _create(client, op, waypoints=[_wp(1)])["id"]
-    r = client.put(f"{PATHS}/{pid}/waypoints", json=[_wp(7), _wp(8), _wp(9)], headers=op)
+    r = client.put(
+        f"{PATHS}/{pid}/waypoints", json=[_wp(7), _wp(8), _wp(9)], headers={**op, **_at(1)}
+    )
     assert r.status_code == 200, r.text
+    assert r.headers["ETag"] == '"2"'
     assert [(w["index"], w["x"]) for w in r.json()] == [(0, 7), (1, 8), (2, 9)]
+    op = {**op, **_at(2)}
     before = _snapshot(db)
     body = _problem(
         client.put(f"{PATHS}/{pid}/waypoints", json=[_wp(), _wp(z="deep")], headers=op), 422
@@ -313,7 +322,9 @@ def test_table1_csv_round_trip(client: TestClient, h: dict[str, dict[str, str]])
     op = h["operator"]
     pid = _create(client, op, waypoints=[_wp()])["id"]
     text = TABLE1.read_text()
-    r = client.put(f"{PATHS}/{pid}/waypoints.csv", content=text.encode(), headers={**op, **CSV})
+    r = client.put(
+        f"{PATHS}/{pid}/waypoints.csv", content=text.encode(), headers={**op, **CSV, **_at(1)}
+    )
     assert r.status_code == 200, r.text
     assert len(r.json()) == 9
     assert {w["source"] for w in r.json()} == {"imported"}
@@ -326,7 +337,9 @@ def test_table1_csv_round_trip(client: TestClient, h: dict[str, dict[str, str]])
     table = parse_ur_poses_csv(text)
     rows = client.get(f"{PATHS}/{pid}/waypoints", headers=op).json()
     assert [[w[c] for c in ("x", "y", "z", "rx", "ry", "rz")] for w in rows] == table.tolist()
-    again = client.put(f"{PATHS}/{pid}/waypoints.csv", content=out.content, headers={**op, **CSV})
+    again = client.put(
+        f"{PATHS}/{pid}/waypoints.csv", content=out.content, headers={**op, **CSV, **_at(2)}
+    )
     assert again.json() == r.json()
     assert client.get(f"{PATHS}/{pid}/waypoints.csv", headers=op).text == out.text
 
@@ -348,7 +361,9 @@ def test_bad_csv_is_a_422_naming_the_row_and_column(
     op = h["operator"]
     pid = _create(client, op, waypoints=[_wp()])["id"]
     before = _snapshot(db)
-    r = client.put(f"{PATHS}/{pid}/waypoints.csv", content=text.encode(), headers={**op, **CSV})
+    r = client.put(
+        f"{PATHS}/{pid}/waypoints.csv", content=text.encode(), headers={**op, **CSV, **_at(1)}
+    )
     body = _problem(r, 422)
     assert body["detail"].startswith(detail)
     assert _snapshot(db) == before
@@ -359,6 +374,7 @@ def test_csv_that_is_not_utf8_or_too_long_is_422(
 ) -> None:
     op = h["operator"]
     pid = _create(client, op)["id"]
+    op = {**op, **_at(1)}
     before = _snapshot(db)
     url = f"{PATHS}/{pid}/waypoints.csv"
     body = _problem(
@@ -430,8 +446,12 @@ def test_every_change_is_audited(
     client.put(f"{PATHS}/{pid}/waypoints/1", json=_wp(2), headers=op)
     client.post(f"{PATHS}/{pid}/waypoints/reorder", json={"order": [1, 0]}, headers=op)
     client.delete(f"{PATHS}/{pid}/waypoints/0", headers=op)
-    client.put(f"{PATHS}/{pid}/waypoints", json=[_wp(3), _wp(4)], headers=op)
-    client.put(f"{PATHS}/{pid}/waypoints.csv", content=TABLE1.read_bytes(), headers={**op, **CSV})
+    client.put(f"{PATHS}/{pid}/waypoints", json=[_wp(3), _wp(4)], headers={**op, **_at(6)})
+    client.put(
+        f"{PATHS}/{pid}/waypoints.csv",
+        content=TABLE1.read_bytes(),
+        headers={**op, **CSV, **_at(7)},
+    )
     client.delete(f"{PATHS}/{pid}", headers=h["admin"])
     rows = _audit(db)
     assert [r.action for r in rows] == [

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from httpx2 import Response
 from sqlalchemy import Engine, func, select
 
 from app.db import session_scope
@@ -62,6 +63,12 @@ def _create(
     assert r.status_code == 201, r.text
     out: dict[str, Any] = r.json()
     return out
+
+
+def _patch(client: TestClient, url: str, json: dict[str, Any], headers: dict[str, str]) -> Response:
+    """PATCH a version as a client does: based on the ETag it has just read."""
+    etag = client.get(url, headers=headers).headers["ETag"]
+    return client.patch(url, json=json, headers={**headers, "If-Match": etag})
 
 
 def _audit(db: Engine) -> list[AuditLog]:
@@ -232,23 +239,25 @@ def test_edit_unlocked_then_locked_is_409_and_unchanged(
 ) -> None:
     rid = _create(client, h["engineer"])["id"]
     url = f"{RECIPES}/{rid}/versions/1"
-    r = client.patch(url, json={"force_n": 12.0, "notes": "more"}, headers=h["engineer"])
+    r = _patch(client, url, json={"force_n": 12.0, "notes": "more"}, headers=h["engineer"])
     assert r.status_code == 200, r.text
     assert r.json()["force_n"] == 12.0 and r.json()["notes"] == "more"
     assert r.json()["tool_speed_rpm"] == 6000.0
     # Switching from a speed to a duration needs the speed cleared in the same request.
-    body = _problem(client.patch(url, json={"duration_s": 30.0}, headers=h["engineer"]), 422)
+    body = _problem(_patch(client, url, json={"duration_s": 30.0}, headers=h["engineer"]), 422)
     assert ("body", "duration_s") in _locs(body)
-    r = client.patch(url, json={"duration_s": 30.0, "v_max_mm_per_s": None}, headers=h["engineer"])
+    r = _patch(
+        client, url, json={"duration_s": 30.0, "v_max_mm_per_s": None}, headers=h["engineer"]
+    )
     assert r.status_code == 200, r.text
     assert r.json()["duration_s"] == 30.0 and r.json()["v_max_mm_per_s"] is None
-    body = _problem(client.patch(url, json={"force_n": None}, headers=h["engineer"]), 422)
+    body = _problem(_patch(client, url, json={"force_n": None}, headers=h["engineer"]), 422)
     assert _locs(body) == {("body", "force_n")}
 
     _lock(db, rid, 1)
     assert client.get(url, headers=h["engineer"]).json()["locked"] is True
     before = _snapshot(db)
-    body = _problem(client.patch(url, json={"force_n": 15.0}, headers=h["engineer"]), 409)
+    body = _problem(_patch(client, url, json={"force_n": 15.0}, headers=h["engineer"]), 409)
     assert "used by a job and is immutable" in body["detail"]
     assert "new version" in body["detail"]
     assert _snapshot(db) == before
@@ -318,7 +327,7 @@ def test_each_hard_check_is_a_422_naming_the_field(
     )
     assert _locs(body) == {("body", field)}
     body = _problem(
-        client.patch(f"{RECIPES}/{rid}/versions/1", json=change, headers=h["engineer"]), 422
+        _patch(client, f"{RECIPES}/{rid}/versions/1", json=change, headers=h["engineer"]), 422
     )
     assert _locs(body) == {("body", field)}
     assert _snapshot(db) == before
@@ -426,7 +435,7 @@ def test_a_new_controller_without_gains_starts_from_its_defaults(
     )
     assert r.status_code == 201, r.text
     url = f"{RECIPES}/{r.json()['id']}/versions/1"
-    r = client.patch(url, json={"controller": "adaptive"}, headers=h["engineer"])
+    r = _patch(client, url, json={"controller": "adaptive"}, headers=h["engineer"])
     assert r.status_code == 200, r.text
     assert r.json()["controller_gains"] == DEFAULT_GAINS["adaptive"]
 
@@ -726,7 +735,7 @@ def test_every_change_is_audited(client: TestClient, db: Engine, h: Headers) -> 
     rid, vid = created["id"], created["version"]["id"]
     eng_id = created["version"]["created_by_id"]
     client.patch(f"{RECIPES}/{rid}", json={"description": "d"}, headers=h["engineer"])
-    client.patch(f"{RECIPES}/{rid}/versions/1", json={"force_n": 11.0}, headers=h["engineer"])
+    _patch(client, f"{RECIPES}/{rid}/versions/1", json={"force_n": 11.0}, headers=h["engineer"])
     v2 = client.post(f"{RECIPES}/{rid}/versions", json=VERSION, headers=h["admin"]).json()
     rows = [a for a in _audit(db) if a.object_type in ("recipe", "recipe_version")]
     assert [(a.action, a.object_type, a.object_id) for a in rows] == [
@@ -753,11 +762,11 @@ def test_every_change_is_audited(client: TestClient, db: Engine, h: Headers) -> 
         RECIPES, json={"name": "x", "version": {**VERSION, "force_n": -1.0}}, headers=h["engineer"]
     )
     client.post(RECIPES, json={"name": "panel", "version": VERSION}, headers=h["engineer"])
-    client.patch(f"{RECIPES}/{rid}/versions/1", json={"passes": 0}, headers=h["engineer"])
+    _patch(client, f"{RECIPES}/{rid}/versions/1", json={"passes": 0}, headers=h["engineer"])
     client.post(RECIPES, json={"name": "y", "version": VERSION}, headers=h["operator"])
     _lock(db, rid, 1)
     n += 1
-    client.patch(f"{RECIPES}/{rid}/versions/1", json={"force_n": 9.0}, headers=h["engineer"])
+    _patch(client, f"{RECIPES}/{rid}/versions/1", json={"force_n": 9.0}, headers=h["engineer"])
     assert len(_audit(db)) == n
 
 
