@@ -6,6 +6,11 @@ and lag, the range of ``K_e`` around a recipe's nominal to cover). The row is cr
 model's defaults the first time anything reads it: that is not a user's change, so it is not
 audited. A change (:func:`update_limits`) replaces every value, needs the version it is based
 on and is audited with the values before and after.
+
+The engineer narrows the cell file, never widens it: a limit that has a counterpart in the
+served cell file's ``[limits]`` (:class:`CellCaps`) may not exceed it. A recipe force above
+the file's force cap would fault every job in its ramp; a speed above the file's command-speed
+cap would fault every job as a jump.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.exc import StaleDataError
 
+from app.cell_config import LIMIT_KEYS, CellSpec
 from app.models import CellLimits, User, utcnow
 from app.services.common import (
     InvalidInputError,
@@ -60,6 +66,54 @@ class LimitsData:
 LIMIT_FIELDS = tuple(f.name for f in fields(LimitsData))
 # An ideal robot (no transport delay, no lag) is a legitimate cell model: zero is allowed.
 _NON_NEGATIVE = ("servo_delay_s", "servo_lag_s")
+
+
+@dataclass(frozen=True)
+class Cap:
+    """One cap of the cell file, in the limit's unit (N, mm/s), and where it comes from."""
+
+    value: float
+    unit: str
+    key: str
+
+
+@dataclass(frozen=True)
+class CellCaps:
+    """The served cell file's caps, by the name of the engineer's limit each one bounds."""
+
+    caps: dict[str, Cap]
+    source: str
+
+    @classmethod
+    def of(cls, cell: CellSpec) -> CellCaps:
+        keys = {name: key for key, name in LIMIT_KEYS.items()}
+        lim = cell.limits
+        command_mm_per_s = lim.max_command_speed_m_per_s * 1000.0
+        command_key = keys["max_command_speed_m_per_s"]
+        return cls(
+            caps={
+                "max_force_n": Cap(lim.force_cap_n, "N", keys["force_cap_n"]),
+                "max_speed_mm_per_s": Cap(command_mm_per_s, "mm/s", command_key),
+                "max_approach_speed_mm_per_s": Cap(command_mm_per_s, "mm/s", command_key),
+            },
+            source=cell.source,
+        )
+
+
+def cap_errors(data: LimitsData, caps: CellCaps) -> list[tuple[Loc, str]]:
+    """The limits of ``data`` above the cell file's caps: ``[(loc, message)]``."""
+    errors: list[tuple[Loc, str]] = []
+    for name, cap in caps.caps.items():
+        value = getattr(data, name)
+        if value > cap.value:
+            errors.append(
+                (
+                    (name,),
+                    f"{name}: {value:g} {cap.unit} is above the cell file's cap of "
+                    f"{cap.value:g} {cap.unit} ([limits] {cap.key} in {caps.source})",
+                )
+            )
+    return errors
 
 
 def state(limits: CellLimits) -> dict[str, Any]:
@@ -157,11 +211,19 @@ def get_limits(session: Session, actor: User) -> CellLimits:
 
 
 def update_limits(
-    session: Session, actor: User, data: LimitsData, *, expected_version: int
+    session: Session,
+    actor: User,
+    data: LimitsData,
+    *,
+    expected_version: int,
+    caps: CellCaps | None,
 ) -> CellLimits:
-    """Replace every value; ``expected_version`` is the version the change is based on."""
+    """Replace every value; ``expected_version`` is the version the change is based on, and
+    ``caps`` the served cell file's (None only where no cell is served)."""
     require(actor, WRITE_ROLES)
     errors = check(data)
+    if not errors and caps is not None:
+        errors = cap_errors(data, caps)
     if errors:
         raise InvalidInputError(errors)
     limits = current(session)

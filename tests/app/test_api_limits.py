@@ -2,23 +2,27 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, func, select
 
+from app.config import Settings
 from app.db import session_scope
-from app.main import API_PREFIX
+from app.main import API_PREFIX, create_app
 from app.models import AuditLog, CellLimits
 from app.services import cell_limits as svc
 from tests.app.api_helpers import locs as _locs
 from tests.app.api_helpers import problem as _problem
+from tests.fakes.worker import FakeSupervisor
 
 LIMITS = f"{API_PREFIX}/limits"
 READERS = ("operator", "engineer", "admin", "mes")
 WRITERS = ("engineer", "admin")
 Headers = dict[str, dict[str, str]]
+CELLS = Path(__file__).resolve().parents[2] / "app" / "cells"
 
 DEFAULTS: dict[str, Any] = {
     "max_force_n": 100.0,
@@ -198,3 +202,68 @@ def test_roles(client: TestClient, db: Engine, h: Headers) -> None:
         version += 1
     _problem(client.get(LIMITS), 401)
     _problem(client.put(LIMITS, json={**DEFAULTS, "version": version}), 401)
+
+
+# --- the cell file's caps ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"max_force_n": 200.0}, "max_force_n: 200 N is above the cell file's cap of 150 N"),
+        (
+            {"max_speed_mm_per_s": 600.0},
+            "max_speed_mm_per_s: 600 mm/s is above the cell file's cap of 500 mm/s",
+        ),
+        (
+            {"max_approach_speed_mm_per_s": 501.0},
+            "max_approach_speed_mm_per_s: 501 mm/s is above the cell file's cap of 500 mm/s",
+        ),
+    ],
+)
+def test_a_limit_above_the_cell_files_cap_is_a_422(
+    client: TestClient, db: Engine, h: Headers, change: dict[str, float], words: str
+) -> None:
+    client.get(LIMITS, headers=h["engineer"])
+    before = _rows(db)
+    body = _problem(
+        client.put(LIMITS, json={**DEFAULTS, **change, "version": 1}, headers=h["engineer"]), 422
+    )
+    (field,) = change
+    assert _locs(body) == {("body", field)}
+    assert body["detail"].startswith(words), body["detail"]
+    assert "sim.toml" in body["detail"]  # where the cap is set
+    assert _rows(db) == before
+
+
+def test_limits_at_the_cell_files_caps_are_accepted(client: TestClient, h: Headers) -> None:
+    at_caps = {
+        **DEFAULTS,
+        "max_force_n": 150.0,
+        "max_speed_mm_per_s": 500.0,
+        "max_approach_speed_mm_per_s": 500.0,
+    }
+    r = client.put(LIMITS, json={**at_caps, "version": 1}, headers=h["engineer"])
+    assert r.status_code == 200, r.text
+
+
+def test_the_caps_are_the_served_cell_files(
+    settings: Settings, db: Engine, h: Headers, tmp_path: Path
+) -> None:
+    text = (CELLS / "sim.toml").read_text(encoding="utf-8")
+    assert "force_cap_n = 150.0" in text
+    cell = tmp_path / "soft-cell.toml"
+    cell.write_text(text.replace("force_cap_n = 150.0", "force_cap_n = 80.0"), encoding="utf-8")
+    app = create_app(
+        settings.model_copy(update={"cell_config": str(cell)}), supervisor_factory=FakeSupervisor
+    )
+    with TestClient(app) as client:
+        body = _problem(
+            client.put(LIMITS, json={**DEFAULTS, "version": 1}, headers=h["engineer"]), 422
+        )
+        assert body["detail"].startswith(
+            "max_force_n: 100 N is above the cell file's cap of 80 N ([limits] force_cap_n in"
+        ), body["detail"]
+        assert "soft-cell.toml" in body["detail"]
+        changed = {**DEFAULTS, "max_force_n": 80.0, "version": 1}
+        assert client.put(LIMITS, json=changed, headers=h["engineer"]).status_code == 200
