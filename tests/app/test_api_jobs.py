@@ -292,10 +292,11 @@ def test_the_job_keeps_its_snapshot_when_the_path_is_edited(
     client: TestClient, db: Engine, h: Headers, pid: int, rv: int
 ) -> None:
     job = _create(client, h["operator"], pid, rv)
+    etag = client.get(f"{PATHS}/{pid}", headers=h["operator"]).headers["ETag"]
     r = client.put(
         f"{PATHS}/{pid}/waypoints",
         json=[_wp(0.0), _wp(10.0), _wp(20.0), _wp(30.0)],
-        headers=h["operator"],
+        headers={**h["operator"], "If-Match": etag},
     )
     assert r.status_code == 200, r.text
     got = client.get(f"{JOBS}/{job['id']}", headers=h["operator"]).json()

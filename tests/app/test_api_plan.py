@@ -24,11 +24,11 @@ Headers = dict[str, dict[str, str]]
 def table1(client: TestClient, h: Headers) -> int:
     """A path holding the paper's Table 1 (9 taught poses)."""
     r = client.post(PATHS, json={"name": "table 1"}, headers=h["operator"])
-    pid = int(r.json()["id"])
+    pid, version = int(r.json()["id"]), r.json()["version"]
     r = client.put(
         f"{PATHS}/{pid}/waypoints.csv",
         content=TABLE1.read_bytes(),
-        headers={**h["operator"], **CSV},
+        headers={**h["operator"], **CSV, "If-Match": f'"{version}"'},
     )
     assert r.status_code == 200, r.text
     return pid

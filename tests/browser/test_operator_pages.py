@@ -256,11 +256,11 @@ def test_preview_table1_with_a_recipe(
 ) -> None:
     with _client(server, tokens, "ada") as c:
         r = c.post(f"{API}/paths", json={"name": _name("table 1 preview")})
-        path_id = r.json()["id"]
+        path_id, version = r.json()["id"], r.json()["version"]
         r = c.put(
             f"{API}/paths/{path_id}/waypoints.csv",
             content=TABLE1.read_bytes(),
-            headers={"Content-Type": "text/csv"},
+            headers={"Content-Type": "text/csv", "If-Match": f'"{version}"'},
         )
         assert r.status_code == 200, r.text
     recipe_id, version_id = _recipe(server, tokens)
