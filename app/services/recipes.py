@@ -47,7 +47,7 @@ from app.services.common import (
     page,
     require,
 )
-from app.services.recipe_ranges import range_error
+from app.services.recipe_ranges import RANGES, range_error
 from core.control import (
     CONTROLLERS,
     DEFAULT_GAINS,
@@ -736,6 +736,17 @@ def _plan(
                 f"duration_s: path {path_id} ({report.plan.length_mm:.1f} mm) in "
                 f"{data.duration_s:g} s peaks at {peak:.4g} mm/s, above the cell's "
                 f"max_speed_mm_per_s of {limits.max_speed_mm_per_s:g}: lengthen the duration",
+            )
+        )
+    slowest = RANGES["v_max_mm_per_s"].low
+    if data.duration_s is not None and peak < slowest:
+        # A duration is a speed only on a path: this one would polish at one spot.
+        report.errors.append(
+            Finding(
+                ("duration_s",),
+                f"duration_s: path {path_id} ({report.plan.length_mm:.1f} mm) in "
+                f"{data.duration_s:g} s peaks at {peak:.4g} mm/s, slower than {slowest:g} mm/s "
+                "(the tool would dwell in contact): shorten the duration",
             )
         )
 

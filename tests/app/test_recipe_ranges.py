@@ -23,7 +23,7 @@ from app.services import recipes as svc
 from app.services.recipe_ranges import RANGES, range_error
 from core import job
 from tests.app.api_helpers import locs, problem
-from tests.app.test_api_recipes import VERSION, _snapshot
+from tests.app.test_api_recipes import VERSION, _snapshot, _table1_path
 
 RECIPES = f"{API_PREFIX}/recipes"
 JOBS = f"{API_PREFIX}/jobs"
@@ -221,3 +221,17 @@ def test_job_recipe_defaults_are_within_the_bounds() -> None:
 def test_every_built_in_scenario_stays_valid(path: Path) -> None:
     scenario = load_scenario(path)
     assert scenario.recipe.validate() == []
+
+
+def test_a_duration_that_crawls_on_the_path_is_an_error(client: TestClient, h: Headers) -> None:
+    # Table 1's path is several hundred millimetres: in an hour the tool would crawl below
+    # 1 mm/s (at most 3600 s is in range, so only the path can tell).
+    pid = _table1_path(client, h["operator"])
+    slow = {**VERSION, "v_max_mm_per_s": None, "duration_s": 3600.0, "path_id": pid}
+    report = client.post(f"{RECIPES}/validate", json=slow, headers=h["operator"]).json()
+    assert report["ok"] is False
+    (error,) = [e for e in report["errors"] if e["field"] == "duration_s"]
+    assert "slower than 1 mm/s" in error["message"]
+    assert report["plan"]["peak_speed_mm_per_s"] < 1.0
+    fine = {**slow, "duration_s": 40.0}
+    assert client.post(f"{RECIPES}/validate", json=fine, headers=h["operator"]).json()["ok"]
