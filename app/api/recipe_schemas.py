@@ -117,22 +117,24 @@ class VersionUpdate(BaseModel):
         json_schema_extra={"examples": [{"force_n": 12.0, "notes": "a little more force"}]},
     )
 
-    force_n: Finite | None = None
-    v_max_mm_per_s: Finite | None = None
-    duration_s: Finite | None = None
-    t_acc_s: Finite | None = None
-    t_dec_s: Finite | None = None
-    abrasive_grit: Int32 | None = None
-    air_pressure_bar: Finite | None = None
-    tool_speed_rpm: Finite | None = None
+    force_n: Finite | None = _ranged("force_n", "as in VersionCreate", None)
+    v_max_mm_per_s: Finite | None = _ranged("v_max_mm_per_s", "as in VersionCreate", None)
+    duration_s: Finite | None = _ranged("duration_s", "as in VersionCreate", None)
+    t_acc_s: Finite | None = _ranged("t_acc_s", "as in VersionCreate", None)
+    t_dec_s: Finite | None = _ranged("t_dec_s", "as in VersionCreate", None)
+    abrasive_grit: Int32 | None = _ranged("abrasive_grit", "as in VersionCreate", None)
+    air_pressure_bar: Finite | None = _ranged("air_pressure_bar", "as in VersionCreate", None)
+    tool_speed_rpm: Finite | None = _ranged("tool_speed_rpm", "as in VersionCreate", None)
     controller: Annotated[str, Field(min_length=1, max_length=MAX_CONTROLLER_CHARS)] | None = None
     controller_gains: Gains | None = None
-    ke_nominal_n_per_m: Finite | None = None
-    approach_speed_mm_per_s: Finite | None = None
-    contact_threshold_n: Finite | None = None
-    force_ramp_s: Finite | None = None
-    retract_mm: Finite | None = None
-    passes: Int32 | None = None
+    ke_nominal_n_per_m: Finite | None = _ranged("ke_nominal_n_per_m", "as in VersionCreate", None)
+    approach_speed_mm_per_s: Finite | None = _ranged(
+        "approach_speed_mm_per_s", "as in VersionCreate", None
+    )
+    contact_threshold_n: Finite | None = _ranged("contact_threshold_n", "as in VersionCreate", None)
+    force_ramp_s: Finite | None = _ranged("force_ramp_s", "as in VersionCreate", None)
+    retract_mm: Finite | None = _ranged("retract_mm", "as in VersionCreate", None)
+    passes: Int32 | None = _ranged("passes", "as in VersionCreate", None)
     notes: Text | None = None
 
 

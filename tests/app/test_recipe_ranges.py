@@ -63,12 +63,13 @@ def test_the_docs_table_lists_every_field_with_its_range() -> None:
 
 def test_the_openapi_schema_gives_every_range(client: TestClient) -> None:
     schemas = client.get("/openapi.json").json()["components"]["schemas"]
-    create = schemas["VersionCreate"]["properties"]
-    for name, r in RANGES.items():
-        low = "exclusiveMinimum" if r.low_open else "minimum"
-        assert create[name][low] == r.low, name
-        assert create[name]["maximum"] == r.high, name
-        assert r.text in create[name]["description"], name
+    for model in ("VersionCreate", "VersionUpdate"):
+        properties = schemas[model]["properties"]
+        for name, r in RANGES.items():
+            low = "exclusiveMinimum" if r.low_open else "minimum"
+            assert properties[name][low] == r.low, (model, name)
+            assert properties[name]["maximum"] == r.high, (model, name)
+            assert r.text in properties[name]["description"], (model, name)
 
 
 def test_a_range_refusal_names_the_field_the_range_and_the_value() -> None:
