@@ -4,12 +4,14 @@ refusal naming the row, in every parser of uploaded CSV and on the routes that r
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, func, select
 
+from app.cli import main
 from app.csv_rows import field_limit_chars
 from app.db import session_scope
 from app.main import API_PREFIX
@@ -97,3 +99,19 @@ def test_roughness_upload_with_a_huge_field_is_a_422(
     body = problem(r, 422)
     assert "row 3, column value: a field longer than 131072 characters" in body["detail"]
     assert _count(db, RoughnessMeasurement) == 0
+
+
+def test_the_plan_command_exits_2_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    points = tmp_path / "points.csv"
+    points.write_text(POSES, encoding="utf-8")
+    out = tmp_path / "out.csv"
+    try:
+        code = main(["plan", str(points), "-o", str(out)])
+    except SystemExit as exc:
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "row 3, column rz: a field longer" in err[0], err
+    assert not out.exists()
