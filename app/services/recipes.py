@@ -20,7 +20,10 @@ job may use a version. Every change writes an audit row in the same session.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -38,10 +41,13 @@ from app.services.common import (
     InvalidInputError,
     Loc,
     NotFoundError,
+    PreconditionRequiredError,
+    VersionConflictError,
     audit,
     page,
     require,
 )
+from app.services.recipe_ranges import RANGES, range_error
 from core.control import (
     CONTROLLERS,
     DEFAULT_GAINS,
@@ -55,7 +61,6 @@ from core.control import (
 )
 from core.job import JobRecipe
 from core.poses import MM_PER_M
-from core.profile import MIN_RAMP_S
 from core.stability import (
     KE_REL_TOL,
     KE_SCAN_PER_DECADE,
@@ -117,7 +122,8 @@ class VersionData:
 
 
 VERSION_FIELDS = tuple(f.name for f in fields(VersionData))
-_POSITIVE = (
+#: The numbers of a version; each has a physical range (app.services.recipe_ranges.RANGES).
+_NUMBERS = (
     "force_n",
     "v_max_mm_per_s",
     "duration_s",
@@ -129,8 +135,8 @@ _POSITIVE = (
     "approach_speed_mm_per_s",
     "contact_threshold_n",
     "force_ramp_s",
+    "retract_mm",
 )
-_NON_NEGATIVE = ("retract_mm",)
 _INTEGERS = ("abrasive_grit", "passes")
 #: Recipe field → the cell limit it may not exceed.
 _LIMITED = {
@@ -227,6 +233,36 @@ def _version_state(version: RecipeVersion) -> dict[str, Any]:
     }
 
 
+#: What :func:`version_etag` looks like: 16 hex digits.
+ETAG_PATTERN = re.compile("[0-9a-f]{16}")
+
+
+def version_etag(version: RecipeVersion) -> str:
+    """The version's ETag: a digest of everything a client reads of it.
+
+    Recipe versions have no revision column (and a migration for one would buy nothing): the
+    digest changes exactly when a stored field does, so a client that read the version before
+    someone else's change holds a stale tag. Numbers are normalised (``12`` and ``12.0`` are
+    one value) so a reader and the writer compute the same digest.
+    """
+    state: dict[str, Any] = {
+        "recipe_id": version.recipe_id,
+        "version": version.version,
+        "locked": bool(version.locked),
+    }
+    for name in VERSION_FIELDS:
+        value = getattr(version, name)
+        if name in _INTEGERS:
+            value = int(value)
+        elif name in _NUMBERS:
+            value = None if value is None else float(value)
+        elif name == "controller_gains":
+            value = {str(k): float(v) for k, v in (value or {}).items()}
+        state[name] = value
+    text = json.dumps(state, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
 def _recipe_state(recipe: Recipe) -> dict[str, Any]:
     return {"name": recipe.name, "description": recipe.description}
 
@@ -280,11 +316,7 @@ def _number_error(name: str, value: object) -> str | None:
         return f"{name}: must be a number (got {value!r})"
     if not math.isfinite(value):
         return f"{name}: must be finite (got {value})"
-    if name in _NON_NEGATIVE and value < 0:
-        return f"{name}: must be zero or positive (got {value:g})"
-    if name in _POSITIVE and value <= 0:
-        return f"{name}: must be positive (got {value:g})"
-    return None
+    return range_error(name, value)
 
 
 def _gain_errors(data: VersionData, bad: set[str]) -> list[tuple[Loc, str]]:
@@ -323,7 +355,7 @@ def _gain_errors(data: VersionData, bad: set[str]) -> list[tuple[Loc, str]]:
 def hard_errors(data: VersionData, limits: CellLimits) -> list[tuple[Loc, str]]:
     """Why ``data`` may not be stored under ``limits``: ``[(loc, message)]``, loc a field."""
     errors: list[tuple[Loc, str]] = []
-    for name in (*_POSITIVE, *_NON_NEGATIVE):
+    for name in _NUMBERS:
         value = getattr(data, name)
         if value is None and name in ("v_max_mm_per_s", "duration_s"):
             continue
@@ -334,18 +366,14 @@ def hard_errors(data: VersionData, limits: CellLimits) -> list[tuple[Loc, str]]:
         value = getattr(data, name)
         if isinstance(value, bool) or not isinstance(value, int):
             errors.append(((name,), f"{name}: must be an integer (got {value!r})"))
-        elif not 1 <= value <= INT32_MAX:
-            errors.append(((name,), f"{name}: must be 1 or more (got {value})"))
+        elif (message := range_error(name, value)) is not None:
+            errors.append(((name,), message))
     if (data.v_max_mm_per_s is None) == (data.duration_s is None):
         message = (
             "v_max_mm_per_s, duration_s: give exactly one (a cruise speed or a duration), "
             f"got {'both' if data.v_max_mm_per_s is not None else 'neither'}"
         )
         errors.extend(((name,), message) for name in ("v_max_mm_per_s", "duration_s"))
-    for name in ("t_acc_s", "t_dec_s"):
-        value = getattr(data, name)
-        if isinstance(value, float | int) and 0 < value < MIN_RAMP_S:
-            errors.append(((name,), f"{name}: must be at least {MIN_RAMP_S:g} s (got {value:g})"))
     errors.extend(_text_errors("notes", data.notes, MAX_TEXT_CHARS))
     bad = {str(loc[0]) for loc, _ in errors}
     for name, limit_name in _LIMITED.items():
@@ -710,6 +738,17 @@ def _plan(
                 f"max_speed_mm_per_s of {limits.max_speed_mm_per_s:g}: lengthen the duration",
             )
         )
+    slowest = RANGES["v_max_mm_per_s"].low
+    if data.duration_s is not None and peak < slowest:
+        # A duration is a speed only on a path: this one would polish at one spot.
+        report.errors.append(
+            Finding(
+                ("duration_s",),
+                f"duration_s: path {path_id} ({report.plan.length_mm:.1f} mm) in "
+                f"{data.duration_s:g} s peaks at {peak:.4g} mm/s, slower than {slowest:g} mm/s "
+                "(the tool would dwell in contact): shorten the duration",
+            )
+        )
 
 
 def _report(
@@ -1043,9 +1082,21 @@ def add_version(session: Session, actor: User, recipe_id: int, data: VersionData
 
 
 def update_version(
-    session: Session, actor: User, recipe_id: int, number: int, changes: Mapping[str, Any]
+    session: Session,
+    actor: User,
+    recipe_id: int,
+    number: int,
+    changes: Mapping[str, Any],
+    *,
+    expected_etag: str | None,
 ) -> RecipeVersion:
-    """Change some fields of an unlocked version; the result is checked as a whole."""
+    """Change some fields of an unlocked version; the result is checked as a whole.
+
+    ``expected_etag`` is the :func:`version_etag` the change is based on: None raises
+    :class:`PreconditionRequiredError` (a change must say what it changes), another one
+    :class:`VersionConflictError` (the version changed since the client read it). Both after
+    the version is found and found unlocked (404 and 409 come first).
+    """
     require(actor, WRITE_ROLES)
     unknown = [k for k in changes if k not in VERSION_FIELDS]
     if unknown:
@@ -1055,6 +1106,16 @@ def update_version(
         raise LockedVersionError(
             f"version {version.version} of recipe {version.recipe_id} was used by a job and is "
             "immutable: create a new version"
+        )
+    if expected_etag is None:
+        raise PreconditionRequiredError(
+            f"send the ETag of version {version.version} of recipe {version.recipe_id} "
+            "(GET it) as If-Match"
+        )
+    if expected_etag != version_etag(version):
+        raise VersionConflictError(
+            f"version {version.version} of recipe {version.recipe_id} was changed since "
+            f"ETag {expected_etag}: reload and retry"
         )
     nullable = {"v_max_mm_per_s", "duration_s"}
     nulls = [k for k, v in changes.items() if v is None and k not in nullable]
