@@ -5,6 +5,7 @@ without fault injection; a drill during a job fails it with the fault's reason."
 from __future__ import annotations
 
 import queue
+import re
 
 from app.worker.commands import (
     Acknowledged,
@@ -82,4 +83,8 @@ def test_a_drill_during_a_job_fails_it_with_the_faults_reason(
     rig.send(SimFault("inject", "sensor_nan"))
     rig.tick_until(lambda: bool(rig.events_of(JobFinished)), max_s=0.1)
     (end,) = rig.events_of(JobFinished)
-    assert end.state == "failed" and end.reason == "force sensor fault: non-finite wrench"
+    assert end.state == "failed"
+    assert re.fullmatch(
+        r"force sensor fault: non-finite wrench; the tool backs off \d+\.\d mm along its axis",
+        end.reason,
+    )
