@@ -16,7 +16,7 @@ import secrets
 import threading
 from datetime import datetime, timedelta
 from functools import lru_cache
-from typing import Any
+from typing import Any, TypeVar
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
@@ -360,20 +360,21 @@ def authenticate_web_session(
 
 def revoke_user_sessions(session: Session, user: User, *, now: datetime | None = None) -> int:
     """Revoke every open browser session of ``user`` (a new password or role, deactivation)."""
-    at = now or utcnow()
-    rows = session.scalars(
-        select(WebSession).where(WebSession.user_id == user.id, WebSession.revoked_at.is_(None))
-    ).all()
-    for row in rows:
-        row.revoked_at = at
-    return len(rows)
+    return _revoke_all(session, WebSession, user, now)
 
 
 def revoke_user_tokens(session: Session, user: User, *, now: datetime | None = None) -> int:
     """Revoke every live API token of ``user`` (a new role: its scopes were the old role's)."""
+    return _revoke_all(session, ApiToken, user, now)
+
+
+_Revocable = TypeVar("_Revocable", WebSession, ApiToken)
+
+
+def _revoke_all(session: Session, model: type[_Revocable], user: User, now: datetime | None) -> int:
     at = now or utcnow()
     rows = session.scalars(
-        select(ApiToken).where(ApiToken.user_id == user.id, ApiToken.revoked_at.is_(None))
+        select(model).where(model.user_id == user.id, model.revoked_at.is_(None))
     ).all()
     for row in rows:
         row.revoked_at = at
