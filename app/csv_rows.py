@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -80,3 +81,61 @@ def _syntax_error(line: int, row_start: int, raw: str, exc: csv.Error) -> CsvSyn
             line, None, "a line break inside a field that is not quoted (a lone carriage return?)"
         )
     return CsvSyntaxError(line, None, f"not readable as CSV ({exc})")
+
+
+def column_rows(
+    text: str, columns: Sequence[str], error: type[ValueError]
+) -> Iterator[tuple[int, list[str]]]:
+    """``(line, cells)`` of each non-blank data row of ``text``: the stripped cells of
+    ``columns`` (named by the header, any order, case-insensitive), ``line`` as a line of the
+    file (header = 1).
+
+    Raises
+    ------
+    error
+        One line naming the row and column and the reason: a missing column, a missing value,
+        an empty file, or text the csv module refuses.
+    """
+    index: list[int] | None = None
+    header: list[str] | None = None
+    rows = csv_rows(text)
+    while True:
+        try:
+            line, row = next(rows)
+        except StopIteration:
+            break
+        except CsvSyntaxError as exc:
+            # A field past the csv module's limit, a bare carriage return: the row, not a crash.
+            raise error(exc.describe(header)) from None
+        if not row or all(not cell.strip() for cell in row):
+            continue
+        if index is None:
+            header = [cell.strip().lower() for cell in row]
+            missing = [c for c in columns if c not in header]
+            if missing:
+                raise error(
+                    f"header: missing column{'s' if len(missing) > 1 else ''} "
+                    f"{', '.join(missing)} (need {','.join(columns)})"
+                )
+            index = [header.index(c) for c in columns]
+            continue
+        cells = []
+        for name, i in zip(columns, index, strict=True):
+            cell = row[i].strip() if i < len(row) else ""
+            if cell == "":
+                raise error(f"row {line}, column {name}: missing value")
+            cells.append(cell)
+        yield line, cells
+    if index is None:
+        raise error(f"header: the file is empty (need {','.join(columns)})")
+
+
+def number_cell(cell: str, line: int, column: str, error: type[ValueError]) -> float:
+    """The finite number in ``cell``; ``error`` naming the row and column otherwise."""
+    try:
+        value = float(cell)
+    except ValueError:
+        raise error(f"row {line}, column {column}: {cell!r} is not a number") from None
+    if not math.isfinite(value):
+        raise error(f"row {line}, column {column}: {cell!r} is not finite")
+    return value

@@ -9,7 +9,6 @@ Output: ``t,x,y,z,rx,ry,rz,qw,qx,qy,qz,s,v`` with t in s, position and s in mm, 
 
 from __future__ import annotations
 
-import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -18,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from app.csv_rows import CsvSyntaxError, csv_rows
+from app.csv_rows import column_rows, number_cell
 from core.planner import PlannedMotion, Trajectory, sample_window
 from core.poses import MM_PER_M
 
@@ -47,49 +46,19 @@ def parse_ur_poses_csv(text: str) -> FloatArray:
         point on two consecutive rows, or text the csv module refuses (a field over its
         128 KiB limit, a bare carriage return). Rows are numbered as lines of the file (header = 1).
     """
-    header: list[str] | None = None
     rows: list[list[float]] = []
     lines: list[int] = []
-    index: list[int] = []
-    try:
-        for line, row in csv_rows(text):
-            if not row or all(not cell.strip() for cell in row):
-                continue
-            if header is None:
-                header = [cell.strip().lower() for cell in row]
-                missing = [c for c in POSE_COLUMNS if c not in header]
-                if missing:
-                    raise CsvFormatError(
-                        f"header: missing column{'s' if len(missing) > 1 else ''} "
-                        f"{', '.join(missing)} (need {','.join(POSE_COLUMNS)})"
-                    )
-                index = [header.index(c) for c in POSE_COLUMNS]
-                continue
-            values: list[float] = []
-            for name, i in zip(POSE_COLUMNS, index, strict=True):
-                cell = row[i].strip() if i < len(row) else ""
-                if cell == "":
-                    raise CsvFormatError(f"row {line}, column {name}: missing value")
-                try:
-                    value = float(cell)
-                except ValueError:
-                    raise CsvFormatError(
-                        f"row {line}, column {name}: {cell!r} is not a number"
-                    ) from None
-                if not math.isfinite(value):
-                    raise CsvFormatError(f"row {line}, column {name}: {cell!r} is not finite")
-                values.append(value)
-            if rows and values[:3] == rows[-1][:3]:
-                raise CsvFormatError(
-                    f"row {line}: same position as row {lines[-1]} (consecutive duplicate point)"
-                )
-            rows.append(values)
-            lines.append(line)
-    except CsvSyntaxError as exc:
-        # A field past the csv module's limit, a bare carriage return: the row, not a crash.
-        raise CsvFormatError(exc.describe(header)) from None
-    if header is None:
-        raise CsvFormatError(f"header: the file is empty (need {','.join(POSE_COLUMNS)})")
+    for line, cells in column_rows(text, POSE_COLUMNS, CsvFormatError):
+        values = [
+            number_cell(cell, line, name, CsvFormatError)
+            for name, cell in zip(POSE_COLUMNS, cells, strict=True)
+        ]
+        if rows and values[:3] == rows[-1][:3]:
+            raise CsvFormatError(
+                f"row {line}: same position as row {lines[-1]} (consecutive duplicate point)"
+            )
+        rows.append(values)
+        lines.append(line)
     return np.array(rows, dtype=np.float64).reshape(-1, 6)
 
 

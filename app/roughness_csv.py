@@ -25,7 +25,6 @@ file, header = 1) or column and the reason.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -34,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from app.csv_rows import CsvSyntaxError, csv_rows
+from app.csv_rows import column_rows, number_cell
 from core.removal import Removal, removal
 from core.roughness import METRICS, MIN_SAMPLES, STAGES, check_roughness_input
 
@@ -60,49 +59,11 @@ class RoughnessCsvError(ValueError):
 
 
 def _rows(text: str, columns: tuple[str, ...]) -> Iterator[tuple[int, list[str]]]:
-    """``(line, cells of columns)`` for each non-blank data row; checks the header."""
-    index: list[int] | None = None
-    header: list[str] | None = None
-    rows = csv_rows(text)
-    while True:
-        try:
-            line, row = next(rows)
-        except StopIteration:
-            break
-        except CsvSyntaxError as exc:
-            # A field past the csv module's limit, a bare carriage return: the row, not a crash.
-            raise RoughnessCsvError(exc.describe(header)) from None
-        if not row or all(not cell.strip() for cell in row):
-            continue
-        if index is None:
-            header = [cell.strip().lower() for cell in row]
-            missing = [c for c in columns if c not in header]
-            if missing:
-                raise RoughnessCsvError(
-                    f"header: missing column{'s' if len(missing) > 1 else ''} "
-                    f"{', '.join(missing)} (need {','.join(columns)})"
-                )
-            index = [header.index(c) for c in columns]
-            continue
-        cells = []
-        for name, i in zip(columns, index, strict=True):
-            cell = row[i].strip() if i < len(row) else ""
-            if cell == "":
-                raise RoughnessCsvError(f"row {line}, column {name}: missing value")
-            cells.append(cell)
-        yield line, cells
-    if index is None:
-        raise RoughnessCsvError(f"header: the file is empty (need {','.join(columns)})")
+    return column_rows(text, columns, RoughnessCsvError)
 
 
 def _number(cell: str, line: int, column: str) -> float:
-    try:
-        value = float(cell)
-    except ValueError:
-        raise RoughnessCsvError(f"row {line}, column {column}: {cell!r} is not a number") from None
-    if not math.isfinite(value):
-        raise RoughnessCsvError(f"row {line}, column {column}: {cell!r} is not finite")
-    return value
+    return number_cell(cell, line, column, RoughnessCsvError)
 
 
 def _read_text(path: str | os.PathLike[str]) -> str:
