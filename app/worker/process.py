@@ -84,13 +84,14 @@ def _exited(events: Any, reason: str) -> None:
         events.put(WorkerExited(reason, time.monotonic()), timeout=1.0)
 
 
-def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
+def worker_main(spec: WorkerSpec, commands: Any, events: Any, stop_word: Any = None) -> None:
     """The child process: build the cell, run the loop, return (exit code 0) when told to.
 
     An error before the loop runs (a bad cell file, a robot that does not answer) is sent as
     :class:`~app.worker.commands.WorkerExited` with the reason, and the process exits 1.
     ``commands``/``events`` are ``multiprocessing.Queue``s; any object with the
-    ``queue.Queue`` methods works (``polishcell worker`` passes plain queues).
+    ``queue.Queue`` methods works (``polishcell worker`` passes plain queues). ``stop_word``
+    is the shared stop word (:mod:`app.worker.stop_word`) the supervisor writes stops to.
     """
     logging.basicConfig(
         level=spec.log_level, format="%(asctime)s worker %(levelname)s %(name)s: %(message)s"
@@ -105,6 +106,7 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
         from app.db import make_engine
         from app.worker.contact import contact_force_for
         from app.worker.runner import Worker
+        from app.worker.stop_word import StopWordReader
         from app.worker.telemetry import db_telemetry_sink
 
         cell = load_cell_config(resolve_cell_config(spec.cell_config))
@@ -122,6 +124,7 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
             db_telemetry_sink(engine),
             realtime_priority=spec.realtime_priority,
             contact_force=contact_force_for(cell),
+            stop_word=None if stop_word is None else StopWordReader(stop_word),
         )
     except Exception as e:
         log.exception("the worker could not be set up")

@@ -6,6 +6,7 @@ One tick (:meth:`Worker.tick`)::
     state = robot.state()
     robot.keepalive()              # UR: kickWatchdog, every tick whatever happens next
     sample = sensor.latest()
+    a stop word?                   # a stop or abort from shared memory (stop_word.py)
     handle the queued commands     # non-blocking: at most MAX_COMMANDS_PER_TICK
     pose = the mode's command      # idle/freedrive: none; jog; job (JobSequencer)
     reason = monitor.check(state, sample, pose)
@@ -38,12 +39,16 @@ from collections.abc import Callable
 from contextlib import ExitStack
 
 from app.worker.commands import (
+    Abort,
+    Acknowledged,
     Command,
+    CommandRefused,
     Event,
     JobOutcome,
     Mode,
     PhaseChanged,
     Snapshot,
+    Stop,
     TelemetryFlushed,
     WorkerExited,
 )
@@ -51,6 +56,7 @@ from app.worker.limits import SafetyLimits
 from app.worker.loop import DEFAULT_SPIN_S, Pacer, PeriodStats, try_realtime
 from app.worker.modes import JobPreparation, JobRun, JogRun
 from app.worker.safety import SafetyInput, SafetyMonitor
+from app.worker.stop_word import StopRequest, StopWordReader
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
 from app.worker.transitions import ModeControl, Outbox, RobotCallError
 from core.job import PHASE_DONE
@@ -113,6 +119,10 @@ class Worker(ModeControl):
         virtual time, where a loop that never sleeps starves the helper of the GIL).
     freeze_gc : bool
         ``gc.freeze()`` while open (see :meth:`open`); ``gc.unfreeze()`` on close.
+    stop_word : StopWordReader or None
+        Stops and aborts from shared memory (:mod:`app.worker.stop_word`), read at the start
+        of every tick before the queued commands and answered with ``Acknowledged`` (or
+        ``CommandRefused``) carrying the stop's seq and the tick's time.
     """
 
     def __init__(
@@ -134,6 +144,7 @@ class Worker(ModeControl):
         switch_interval_s: float | None = 0.0005,
         prepare_in_thread: bool = True,
         freeze_gc: bool = True,
+        stop_word: StopWordReader | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz: must be positive (got {rate_hz})")
@@ -155,6 +166,7 @@ class Worker(ModeControl):
         self._switch_interval_s = switch_interval_s
         self._prepare_in_thread = prepare_in_thread
         self._freeze_gc = freeze_gc
+        self._stop_word = stop_word
         self._frozen = False
         self._saved_switch_interval: float | None = None
         self.monitor = SafetyMonitor(limits, self.period_s)
@@ -292,6 +304,10 @@ class Worker(ModeControl):
         # side has heard from the loop.
         self._robot_call("keepalive", robot.keepalive)
         sample, sensor_fault, missing = self._read_sensor(now)
+        if self._stop_word is not None:
+            stop = self._stop_word.poll()
+            if stop is not None:
+                self._apply_stop(stop, state, now)
         for _ in range(MAX_COMMANDS_PER_TICK):
             try:
                 command = self.commands.get_nowait()
@@ -357,6 +373,21 @@ class Worker(ModeControl):
         self._snapshot(now, force, state)
         self._robot_call("wait_cycle", robot.wait_cycle)
         return self.paced_by_robot
+
+    def _apply_stop(self, stop: StopRequest, state: RobotState, now: float) -> None:
+        """A stop word as the queued ``Stop``/``Abort`` would be handled; answered with its
+        seq. A stop for a job that is not the one here (it ended meanwhile) changes nothing."""
+        assert self._stop_word is not None
+        name = "Abort" if stop.kind == "abort" else "Stop"
+        if stop.job_id and stop.job_id != self.job_id:
+            reason = f"job {stop.job_id} is not running here"
+            self._emit(CommandRefused(name, reason, now, stop.seq))
+        else:
+            command = Abort() if stop.kind == "abort" else Stop(stop.reason)
+            self._handle(command, state, now)
+            if not self._refused:
+                self._emit(Acknowledged(name, stop.seq, now))
+        self._stop_word.applied(stop.seq)
 
     def _read_sensor(self, now: float) -> tuple[ForceSample | None, str | None, int]:
         sensor = self.sensor

@@ -9,12 +9,17 @@ watches the process. When the child is gone, for whatever reason, the pump reads
 managed to send, calls ``on_exit`` with its exit code and reason, and starts a new one after a
 back-off (a worker that keeps dying at start-up is retried less and less often).
 
+Stops and aborts do not take the command queue: :meth:`post_stop` writes them to a stop word
+in shared memory (:mod:`app.worker.stop_word`), synchronously, with no pipe and no feeder
+thread in between, and the worker reads it at the start of its next tick.
+
 A new worker starts idle: whatever ran before is over (the service marks it failed), and
 nothing resumes by itself.
 """
 
 from __future__ import annotations
 
+import inspect
 import itertools
 import logging
 import multiprocessing
@@ -35,6 +40,7 @@ from app.worker.commands import (
     WorkerExited,
 )
 from app.worker.process import EVENT_QUEUE_SIZE, WorkerSpec, drain, worker_main
+from app.worker.stop_word import StopKind, StopWord, new_shared_word
 
 __all__ = ["RESTART_DELAYS_S", "WorkerSupervisor", "WorkerUnavailableError"]
 
@@ -117,6 +123,11 @@ class WorkerSupervisor:
         self._pump: threading.Thread | None = None
         self._ids = itertools.count(1)
         self._waiting: dict[int, Future[Event]] = {}
+        # One stop word for every worker this supervisor starts (a new one reads what is
+        # there as already done); given to a target that takes it.
+        self._stop_word = StopWord(new_shared_word(self._ctx))
+        self._stops: dict[int, Future[Event]] = {}
+        self._target_takes_stop_word = "stop_word" in inspect.signature(target).parameters
         self.starts = 0
         self.last_exit: str | None = None
 
@@ -173,6 +184,27 @@ class WorkerSupervisor:
         except Exception as e:
             raise WorkerUnavailableError(f"the cell's worker cannot be reached: {e}") from e
 
+    def post_stop(
+        self, kind: StopKind, job_id: int, reason: str, arrival_ns: int
+    ) -> tuple[int, Future[Event]]:
+        """Write a stop (``job_id`` 0: whatever moves) or an abort to the stop word now.
+
+        Returns its seq and a future that resolves with the worker's ``Acknowledged`` (it was
+        applied; its ``t`` is the tick's) or ``CommandRefused`` carrying that seq.
+        :class:`WorkerUnavailableError` if no worker runs. Shares no lock, queue or thread
+        with anything but other stops.
+        """
+        process = self._process
+        if process is None or not process.is_alive() or self._closing.is_set():
+            raise WorkerUnavailableError("the cell's worker is not running (it restarts by itself)")
+        if not self._target_takes_stop_word:
+            raise WorkerUnavailableError("this worker reads no stop word")
+        seq = self.next_request_id()
+        future: Future[Event] = Future()
+        self._stops[seq] = future
+        self._stop_word.post(seq, kind, job_id, reason, arrival_ns)
+        return seq, future
+
     def next_request_id(self) -> int:
         return next(self._ids)
 
@@ -190,18 +222,21 @@ class WorkerSupervisor:
 
     def forget(self, future: Future[Event]) -> None:
         """Stop waiting for an answer (a timed-out request)."""
-        for key, value in list(self._waiting.items()):
-            if value is future:
-                self._waiting.pop(key, None)
+        for waiting in (self._waiting, self._stops):
+            for key, value in list(waiting.items()):
+                if value is future:
+                    waiting.pop(key, None)
 
     # -- the pump ----------------------------------------------------------------------------
 
     def _spawn(self) -> None:
         commands = self._ctx.Queue()
         events = self._ctx.Queue(maxsize=EVENT_QUEUE_SIZE)
+        kwargs = {"stop_word": self._stop_word.word} if self._target_takes_stop_word else {}
         process = self._ctx.Process(
             target=self._target,
             args=(self.spec, commands, events),
+            kwargs=kwargs,
             name="polishcell-worker",
             daemon=False,
         )
@@ -248,7 +283,13 @@ class WorkerSupervisor:
         if isinstance(event, WorkerExited):
             self._exit_reason = event.reason
         request_id = getattr(event, "request_id", 0)
-        if request_id and isinstance(event, Acknowledged | CommandRefused | PoseRecorded):
+        if request_id in self._stops and isinstance(event, Acknowledged | CommandRefused):
+            # The answer to a stop answers every earlier one merged into it.
+            for seq in [s for s in self._stops if s <= request_id]:
+                stop = self._stops.pop(seq, None)
+                if stop is not None and not stop.done():
+                    stop.set_result(event)
+        elif request_id and isinstance(event, Acknowledged | CommandRefused | PoseRecorded):
             future = self._waiting.pop(request_id, None)
             if future is not None and not future.done():
                 future.set_result(event)
@@ -294,6 +335,7 @@ class WorkerSupervisor:
 
     def _fail_waiting(self, reason: str) -> None:
         waiting, self._waiting = self._waiting, {}
-        for future in waiting.values():
+        stops, self._stops = self._stops, {}
+        for future in [*waiting.values(), *stops.values()]:
             if not future.done():
                 future.set_exception(WorkerUnavailableError(reason))
