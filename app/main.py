@@ -34,7 +34,7 @@ from app.api import (
 )
 from app.api.body_cache import BodyCache
 from app.api.body_limit import BodyLimitMiddleware
-from app.api.concurrency import MAX_IN_FLIGHT, ConcurrencyLimitMiddleware
+from app.api.concurrency import MAX_IN_FLIGHT, ArrivalMiddleware, ConcurrencyLimitMiddleware
 from app.api.credential_cache import CredentialCache
 from app.api.deps import unmarked_routes
 from app.config import Settings, get_settings
@@ -118,6 +118,8 @@ def create_app(
         same_site="lax",
         https_only=settings.environment == "production",
     )
+    # Outermost: a stop's delay counts from here (app/api/concurrency.py).
+    app.add_middleware(ArrivalMiddleware)
 
     app.include_router(health.router)
     api = APIRouter(prefix=API_PREFIX, responses=problems.PROBLEM_RESPONSES)

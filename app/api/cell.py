@@ -1,9 +1,10 @@
 """``/api/v1/cell``: the served cell's state, moving it by hand, and its live data.
 
 Everyone signed in reads the cell and may press stop (``POST /cell/stop``: stopping is always
-safe). Operators and admins jog (hold-to-run: ``/cell/jog`` starts, ``/cell/jog/refresh``
-every ~100 ms keeps it going, it stops 200 ms after the last one), switch freedrive, record
-the current pose into a path and zero the sensor. Every change is audited, except jog
+safe; it reaches the worker before anything else, see :func:`stop`). Operators and admins jog
+(hold-to-run: ``/cell/jog`` starts, ``/cell/jog/refresh`` every ~100 ms keeps it going, it
+stops 200 ms after the last one), switch freedrive, record the current pose into a path and
+zero the sensor. Every change is audited, except jog
 refreshes (:mod:`app.services.cell`).
 
 ``/api/v1/cell/live`` is a websocket: a ``hello`` with the cell's status, then JSON messages —
@@ -27,7 +28,15 @@ from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from app.api.cell_schemas import CellStatus, FreedriveBody, JogBody, RecordBody
-from app.api.deps import CurrentUser, SessionDep, require_roles, websocket_session_user
+from app.api.deps import (
+    CurrentUser,
+    SessionDep,
+    StopUser,
+    request_arrival_ns,
+    require_roles,
+    require_stop_roles,
+    websocket_session_user,
+)
 from app.api.path_schemas import WaypointPublic
 from app.api.problems import PROBLEM_JSON
 from app.api.routing import api_router
@@ -41,7 +50,7 @@ router = api_router(prefix="/cell", tags=["cell"])
 
 READ = require_roles(*READ_ROLES)
 # Read scope: whoever may watch the cell may stop it (stopping is always safe), the MES too.
-STOP = require_roles(*svc.STOP_ROLES, scope="cell:read")
+STOP = require_stop_roles(*svc.STOP_ROLES, scope="cell:read")
 CONTROL = require_roles(*svc.CONTROL_ROLES)
 
 #: How often a live connection re-checks that its credential is still valid (a logout or a
@@ -90,9 +99,15 @@ def get_cell(runtime: Runtime, user: CurrentUser) -> CellStatus:
 
 
 @router.post("/stop", dependencies=[STOP], responses={503: _503})
-def stop(runtime: Runtime, user: CurrentUser, session: SessionDep) -> CellStatus:
-    """Stop whatever moves: a job ramps its force down and retracts, a jog stops."""
-    return CellStatus.model_validate(runtime.stop(session, user))
+async def stop(request: Request, user: StopUser) -> CellStatus:
+    """Stop whatever moves: a job ramps its force down and retracts, a jog stops.
+
+    Reaches the worker before anything else (no request slot, no writer, no database, no
+    threadpool step: docs/api.md "Stops"); the audit row follows.
+    """
+    runtime: svc.CellRuntime = request.app.state.cell
+    touches = getattr(request.state, "touches", None)
+    return CellStatus.model_validate(runtime.stop_now(user, request_arrival_ns(request), touches))
 
 
 @router.post("/jog", dependencies=[CONTROL], responses={409: _409, 503: _503})

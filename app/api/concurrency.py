@@ -11,17 +11,56 @@ the rest wait here, on the event loop, holding nothing.
 SQLite has one writer at a time. Writers that meet inside SQLite wait by its busy handler's
 sleep-and-retry (1 to 100 ms naps, no order); queued here instead they go in arrival order
 and none waits longer than the writes ahead of it.
+
+A stop waits for neither (:func:`is_stop`): ``POST /api/v1/cell/stop``,
+``/api/v1/jobs/{id}/stop`` and ``/api/v1/jobs/{id}/abort`` pass straight through, because a
+stop queued behind a 50 MB upload or a 9,999-row import arrived seconds late or never. Their
+routes take no slot-bound resource either: they are async, read no shared connection and
+reach the worker through shared memory (docs/worker.md, "Stops"). :class:`ArrivalMiddleware`,
+the outermost, stamps each request's arrival before any middleware works on it, which is
+what a stop's delay is measured from.
 """
 
 from __future__ import annotations
 
 import asyncio
+import re
+import time
+from collections.abc import Mapping
+from typing import Any
 
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 #: Requests inside the app at once; below app.db.POOL_SIZE and the threadpool's 40 threads.
 MAX_IN_FLIGHT = 16
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+#: The stop routes (under the API prefix of app.main), which no other request may delay.
+_STOP_PATH = re.compile(r"/api/v1/(?:cell/stop|jobs/[^/]+/(?:stop|abort))")
+#: Where :class:`ArrivalMiddleware` leaves the arrival time in the request's scope.
+ARRIVAL_KEY = "polishcell.arrival_ns"
+
+
+def is_stop(scope: Mapping[str, Any]) -> bool:
+    """A request to one of the stop routes."""
+    return scope.get("method") == "POST" and _STOP_PATH.fullmatch(scope.get("path", "")) is not None
+
+
+def arrival_ns(scope: Mapping[str, Any]) -> int:
+    """The request's arrival, CLOCK_MONOTONIC in ns (now, if it was not stamped)."""
+    stamped = scope.get(ARRIVAL_KEY)
+    return int(stamped) if stamped is not None else time.monotonic_ns()
+
+
+class ArrivalMiddleware:
+    """The outermost middleware: each HTTP request's arrival time, before any other work."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            scope[ARRIVAL_KEY] = time.monotonic_ns()
+        await self.app(scope, receive, send)
 
 
 class ConcurrencyLimitMiddleware:
@@ -34,7 +73,7 @@ class ConcurrencyLimitMiddleware:
         self._writer: asyncio.Lock | None = None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] != "http" or is_stop(scope):
             await self.app(scope, receive, send)
             return
         if self._slots is None:

@@ -8,9 +8,12 @@ remembered for a few seconds (:mod:`app.api.credential_cache`); any such change 
 once. A mutating request authenticated by the cookie must carry the session's CSRF token in
 ``X-CSRF-Token``; bearer requests are exempt, a browser never adds that header on its own.
 
-Every route declares its permission with :func:`public` or :func:`require_roles`; the app
-refuses to start with a route that has neither (:func:`unmarked_routes`). A token must also
-hold the route's scope (:mod:`app.scopes`).
+Every route declares its permission with :func:`public`, :func:`require_roles` or
+:func:`require_stop_roles`; the app refuses to start with a route that has none
+(:func:`unmarked_routes`). A token must also hold the route's scope (:mod:`app.scopes`).
+
+The stop routes authenticate with :func:`stop_user`: the same credentials, CSRF and roles,
+but no request session, no threadpool step and no shared connection (docs/api.md, "Stops").
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
 
+from app.api.concurrency import arrival_ns
 from app.api.credential_cache import Credential, CredentialCache, read_credential
 from app.db import WRITE_OPTION, SessionLocal
 from app.models import ROLES, User
@@ -204,6 +208,70 @@ async def current_user(request: Request, session: SessionDep) -> User:
 CurrentUser = Annotated[User, Depends(current_user)]
 
 
+async def stop_user(request: Request) -> User:
+    """:func:`current_user` for the stop routes, with nothing that can queue behind other work.
+
+    A cached credential needs no query; an uncached one is read on the stop path's own
+    threads and engine (:class:`app.services.stop_path.StopReads`), never the request
+    threadpool, the shared pool or, on SQLite, the write transaction every other mutating
+    request opens. The rules are :func:`current_user`'s: bearer first, then the cookie with
+    its CSRF header. The user is the cached detached copy (the stop path only reads it); the
+    credential's last-use time goes with the stop's audit row (``request.state.touches``).
+    """
+    cache: CredentialCache = request.app.state.credentials
+    reads = request.app.state.cell.stop_reads
+    header = request.headers.get("authorization")
+    if header is not None:
+        scheme, _, token = header.partition(" ")
+        token = token.strip()
+        if scheme.lower() != "bearer" or not token:
+            raise _unauthorized("Authorization must be 'Bearer <token>'")
+        key = ("token", hash_token(token))
+        found = cache.get(key)
+        if found is None:
+            found = await reads.run(_read_credential, authenticate_token, token)
+            if found is not None:
+                cache.put(key, found)
+        if found is None:
+            raise _unauthorized("invalid, expired or revoked API token")
+        request.state.auth = "token"
+        request.state.token_scopes = found.scopes
+    else:
+        sid = request.session.get(SESSION_ID)
+        if not isinstance(sid, str) or not sid:
+            raise _unauthorized("not authenticated")
+        key = ("session", hash_token(sid))
+        found = cache.get(key)
+        if found is None:
+            found = await reads.run(_read_credential, authenticate_web_session, sid)
+            if found is not None:
+                cache.put(key, found)
+        if found is None:
+            request.session.clear()
+            raise _unauthorized("session expired or revoked: log in again")
+        sent = request.headers.get(CSRF_HEADER, "")
+        if not hmac.compare_digest((found.csrf_token or "").encode(), sent.encode()):
+            raise HTTPException(403, f"missing or wrong {CSRF_HEADER} header")
+        request.state.auth = "session"
+        request.state.web_session_id = found.row_id
+    found.note_touch(request)
+    return found.user
+
+
+def _read_credential(
+    session: Session, authenticate: Callable[[Session, str], Any], secret: str
+) -> Credential | None:
+    return read_credential(authenticate, session, secret)
+
+
+StopUser = Annotated[User, Depends(stop_user)]
+
+
+def request_arrival_ns(request: Request) -> int:
+    """When the request reached the app (CLOCK_MONOTONIC, ns; :mod:`app.api.concurrency`)."""
+    return arrival_ns(request.scope)
+
+
 def websocket_session_user(websocket: WebSocket, session: Session) -> User | None:
     """The user behind a websocket's session cookie, or None.
 
@@ -259,6 +327,25 @@ def require_roles(*roles: str, scope: str | None = None) -> Any:
         return user
 
     return Depends(_mark(_require, tuple(roles)))
+
+
+def require_stop_roles(*roles: str, scope: str | None = None) -> Any:
+    """:func:`require_roles` on :func:`stop_user`: the same roles and scopes, for the routes
+    that stop the cell (nothing on their way may queue behind other requests)."""
+    unknown = [r for r in roles if r not in ROLES]
+    if not roles or unknown:
+        raise ValueError(f"require_stop_roles: unknown or no roles {unknown or roles}")
+
+    async def _require_stop(user: StopUser, request: Request) -> User:
+        if not user.active or user.role not in roles:
+            raise HTTPException(403, f"role {user.role!r} may not do this")
+        if getattr(request.state, "auth", None) == "token":
+            needed = scope or route_scope(request.url.path, request.method)
+            if needed is not None and needed not in request.state.token_scopes:
+                raise HTTPException(403, f"this API token lacks the scope {needed!r}")
+        return user
+
+    return Depends(_mark(_require_stop, tuple(roles)))
 
 
 def authenticated() -> Any:

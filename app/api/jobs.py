@@ -18,7 +18,14 @@ from fastapi.responses import StreamingResponse
 from pydantic import AwareDatetime
 
 from app.api.cell import Runtime
-from app.api.deps import CurrentUser, SessionDep, require_roles
+from app.api.deps import (
+    CurrentUser,
+    SessionDep,
+    StopUser,
+    request_arrival_ns,
+    require_roles,
+    require_stop_roles,
+)
 from app.api.job_schemas import (
     IDEMPOTENCY_KEY_MAX,
     IDEMPOTENCY_KEY_PATTERN,
@@ -37,14 +44,18 @@ from app.api.job_schemas import (
 )
 from app.api.pagination import Limit, Offset, Page
 from app.api.routing import api_router
-from app.models import Job
+from app.api.stop_schemas import JobStopAccepted
+from app.models import Job, User
 from app.services import job_results as results
 from app.services import jobs as svc
+from app.services.cell import CellRuntime
 
 router = api_router(prefix="/jobs", tags=["jobs"])
 
 READ = require_roles(*svc.READ_ROLES)
 WRITE = require_roles(*svc.WRITE_ROLES)
+#: WRITE for the stop routes: the same roles and scope, on the stop path (app/api/deps.py).
+STOP = require_stop_roles(*svc.WRITE_ROLES)
 REPLAYED_HEADER = "Idempotent-Replayed"
 
 IdempotencyKey = Annotated[
@@ -295,27 +306,41 @@ def start_job(job_id: int, runtime: Runtime, user: CurrentUser, session: Session
     return _detail(session, runtime.start_job(session, user, job_id))
 
 
+async def _stop(request: Request, user: User, job_id: int, abort: bool) -> JobStopAccepted:
+    runtime: CellRuntime = request.app.state.cell
+    accepted = await runtime.stop_job_now(
+        user,
+        job_id,
+        abort=abort,
+        arrival_ns=request_arrival_ns(request),
+        touches=getattr(request.state, "touches", None),
+    )
+    return JobStopAccepted.model_validate(accepted)
+
+
 @router.post(
     "/{job_id}/stop",
     status_code=202,
-    dependencies=[WRITE],
+    dependencies=[STOP],
     responses={404: _404, 409: _409_RUN, 503: _503},
 )
-def stop_job(job_id: int, runtime: Runtime, user: CurrentUser, session: SessionDep) -> JobDetail:
+async def stop_job(job_id: int, request: Request, user: StopUser) -> JobStopAccepted:
     """Ask a running job to stop gently: the force ramps down, the tool retracts, the job
-    ends ``stopped``. 202: the job is still running when this answers."""
-    return _detail(session, runtime.stop_job(session, user, job_id))
+    ends ``stopped``. 202: sent to the worker, before any database work (docs/api.md
+    "Stops"); the job is still running when this answers and its end follows."""
+    return await _stop(request, user, job_id, abort=False)
 
 
 @router.post(
     "/{job_id}/abort",
     status_code=202,
-    dependencies=[WRITE],
+    dependencies=[STOP],
     responses={404: _404, 409: _409_RUN, 503: _503},
 )
-def abort_job(job_id: int, runtime: Runtime, user: CurrentUser, session: SessionDep) -> JobDetail:
-    """Stop the robot now (no ramp-down, no retract); the job ends ``stopped`` ("aborted")."""
-    return _detail(session, runtime.stop_job(session, user, job_id, abort=True))
+async def abort_job(job_id: int, request: Request, user: StopUser) -> JobStopAccepted:
+    """Stop the robot now (no ramp-down, no retract); the job ends ``stopped`` ("aborted").
+    202 as for a stop."""
+    return await _stop(request, user, job_id, abort=True)
 
 
 _409_NOT_RUN = problem_response(

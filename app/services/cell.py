@@ -15,11 +15,18 @@ facts:
 On start-up a job still marked ``running`` for this cell was running when the service went
 down: it becomes ``interrupted`` before a worker exists, so nothing can resume it.
 
-Operations (start, stop, abort, jog, freedrive, record, zero) check the actor's role, refuse
-with the services' errors (409 when the cell is busy or the job is in the wrong state, 503
-when the worker is not running), write their audit row and, for a start, commit the
-``running`` transition *before* the worker hears of the job: the worker's ``JobFinished`` may
-come back within milliseconds and must find the job running.
+Operations (start, jog, freedrive, record, zero) check the actor's role, refuse with the
+services' errors (409 when the cell is busy or the job is in the wrong state, 503 when the
+worker is not running), write their audit row and, for a start, commit the ``running``
+transition *before* the worker hears of the job: the worker's ``JobFinished`` may come back
+within milliseconds and must find the job running.
+
+Stops and aborts (:meth:`CellRuntime.stop_now`, :meth:`CellRuntime.stop_job_now`) come first:
+they are written to the worker's stop word before any database work, decide "is job N the one
+running here" from what this runtime gave the worker and heard back (no query), and leave
+their audit row to :class:`app.services.stop_path.StopRecorder`. Only the error answers of a
+job stop (404, 409) read the database, on the stop path's own threads
+(:class:`app.services.stop_path.StopReads`).
 
 Jog refreshes are not audited: they change nothing (the jog they keep alive was audited when it
 started), and a held button sends ten a second.
@@ -31,6 +38,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -58,8 +66,8 @@ from app.services.common import (
     require,
 )
 from app.services.recipes import controller_kwargs, data_of, job_recipe, runnable_errors
+from app.services.stop_path import StopReads, StopRecord, StopRecorder, worker_answer
 from app.worker.commands import (
-    Abort,
     Acknowledged,
     CommandRefused,
     Event,
@@ -76,12 +84,12 @@ from app.worker.commands import (
     RecordPose,
     Snapshot,
     StartJob,
-    Stop,
     TelemetryFlushed,
     WorkerExited,
     ZeroSensor,
 )
 from app.worker.process import WorkerSpec
+from app.worker.stop_word import StopKind
 from app.worker.supervisor import WorkerSupervisor, WorkerUnavailableError
 from app.worker.telemetry import metrics_from_telemetry, read_telemetry
 from core.metrics import metrics_to_jsonable
@@ -101,6 +109,8 @@ STOP_ROLES = ("operator", "engineer", "admin", "mes")
 #: How long an HTTP request waits for the worker to answer a command.
 ANSWER_TIMEOUT_S = 2.0
 OBJECT_TYPE = "cell"
+#: The worker's answers to the last stops, kept for ``GET /cell``'s readers and the benchmark.
+RECENT_STOPS = 64
 
 
 def _mm_rad(pose: Any) -> list[float] | None:
@@ -249,6 +259,13 @@ class CellRuntime:
         self._snapshot: Snapshot | None = None
         self._snapshot_at = 0.0
         self._worker_state = "off" if not run_worker else "starting"
+        # The job this runtime gave the worker and has not heard the end of: what a job stop
+        # is checked against, without the database.
+        self._job_here: int | None = None
+        self._stop_reads: StopReads | None = None
+        self._stop_reads_lock = threading.Lock()
+        self.stop_recorder = StopRecorder(self._write_engine, 1.0 / cell.robot.rate_hz)
+        self.recent_stops: deque[dict[str, Any]] = deque(maxlen=RECENT_STOPS)
 
     # -- lifetime ----------------------------------------------------------------------------
 
@@ -266,6 +283,19 @@ class CellRuntime:
         if self.run_worker:
             self.supervisor.close()
             self._worker_state = "stopped"
+        self.stop_recorder.close()
+        with self._stop_reads_lock:
+            reads, self._stop_reads = self._stop_reads, None
+        if reads is not None:
+            reads.close()
+
+    @property
+    def stop_reads(self) -> StopReads:
+        """The stop path's own reads (made on first use: most apps never need them)."""
+        with self._stop_reads_lock:
+            if self._stop_reads is None:
+                self._stop_reads = StopReads(self.engine)
+            return self._stop_reads
 
     # -- state -------------------------------------------------------------------------------
 
@@ -346,10 +376,17 @@ class CellRuntime:
             before = {"state": job.state, "reason": job.reason}
             job_svc.transition(session, actor, job, "running")
             audit(session, actor, "job.start", "job", job.id, before, {"state": job.state})
-            session.commit()
+            # Before the commit: from then on a stop of this job must find it here.
+            self._job_here = job.id
+            try:
+                session.commit()
+            except BaseException:
+                self._job_here = None
+                raise
             try:
                 self.supervisor.send(command)
             except WorkerUnavailableError as e:
+                self._job_here = None
                 job_svc.transition(session, None, job, "failed", f"could not reach the worker: {e}")
                 session.commit()
                 raise UnavailableError(str(e)) from None
@@ -429,19 +466,104 @@ class CellRuntime:
             raise ConflictError(f"job {job.id} is {job.state}: only a running job can stop")
         return job
 
-    def stop_job(self, session: Session, actor: User, job_id: int, *, abort: bool = False) -> Job:
-        """Ask the worker to stop (ramp down, retract) or abort (stop now) a running job.
+    # -- stops: before anything else ----------------------------------------------------------
 
-        The job's final state arrives with the worker's ``JobFinished``; this returns the job
-        still ``running``. 409 if it is not running here, 503 if there is no worker.
+    def _post_stop(
+        self, kind: StopKind, job_id: int, reason: str, arrival_ns: int
+    ) -> tuple[int, Future[Event]]:
+        try:
+            seq, answer = self.supervisor.post_stop(kind, job_id, reason, arrival_ns)
+        except WorkerUnavailableError as e:
+            raise UnavailableError(str(e)) from None
+        answer.add_done_callback(
+            lambda done: self._stop_answered(seq, kind, job_id, arrival_ns, done)
+        )
+        return seq, answer
+
+    def _stop_answered(
+        self, seq: int, kind: str, job_id: int, arrival_ns: int, done: Future[Event]
+    ) -> None:
+        """The worker's answer to a stop, to the live feed (on the pump thread)."""
+        event = None if done.cancelled() or done.exception() is not None else done.result()
+        message = {
+            "type": "stop",
+            "seq": seq,
+            "kind": kind,
+            "job_id": job_id or None,
+            "arrival_s": arrival_ns / 1e9,
+            "t_s": event.t if isinstance(event, Acknowledged | CommandRefused) else None,
+            **worker_answer(event, arrival_ns, 1.0 / self.cell.robot.rate_hz),
+        }
+        self.recent_stops.append(message)
+        self.live.publish(message)
+
+    def stop_now(
+        self, actor: User, arrival_ns: int, touches: list[Any] | None = None
+    ) -> dict[str, Any]:
+        """Stop whatever moves (a job ramps down and retracts, a jog stops); always allowed.
+
+        Written to the worker's stop word first; the audit row follows (no database here).
+        ``arrival_ns``: the request's arrival, CLOCK_MONOTONIC. 503 if there is no worker.
+        """
+        require(actor, STOP_ROLES)
+        seq, answer = self._post_stop("stop", 0, f"stopped by {actor.username}", arrival_ns)
+        snap = self._snapshot
+        after = {"mode": None if snap is None else snap.mode, "stop_seq": seq}
+        self.stop_recorder.record(
+            StopRecord(
+                actor, "cell.stop", OBJECT_TYPE, self.name, after, answer, arrival_ns, touches or []
+            )
+        )
+        return self.status()
+
+    async def stop_job_now(
+        self,
+        actor: User,
+        job_id: int,
+        *,
+        abort: bool,
+        arrival_ns: int,
+        touches: list[Any] | None = None,
+    ) -> dict[str, Any]:
+        """Ask the worker to stop (ramp down, retract) or abort (stop now) job ``job_id``.
+
+        The job must be the one this runtime gave the worker (no query); else the answer is
+        an error, read on the stop path's own threads: 404 no such job, 409 not running here,
+        503 no worker. The job's end arrives with the worker's ``JobFinished``; the audit row
+        follows. Returns what the 202 says.
         """
         require(actor, job_svc.WRITE_ROLES)
+        if job_id != self._job_here:
+            await self.stop_reads.run(self._not_running_here, actor, job_id)
+        kind: StopKind = "abort" if abort else "stop"
+        reason = "aborted" if abort else f"stopped by {actor.username}"
+        seq, answer = self._post_stop(kind, job_id, reason, arrival_ns)
+        after = {"requested": kind, "stop_seq": seq}
+        self.stop_recorder.record(
+            StopRecord(
+                actor, f"job.{kind}", "job", job_id, after, answer, arrival_ns, touches or []
+            )
+        )
+        return {
+            "id": job_id,
+            "state": "running",
+            "requested": kind,
+            "stop_seq": seq,
+            "arrival_s": arrival_ns / 1e9,
+        }
+
+    def _not_running_here(self, session: Session, actor: User, job_id: int) -> None:
+        """Why job ``job_id`` cannot be stopped here, as the service error; returns only if it
+        became the worker's job meanwhile (a start that was committing)."""
         job = self._running_job(session, actor, job_id)
-        command: Stop | Abort = Abort() if abort else Stop(f"stopped by {actor.username}")
-        self._send(command)
-        action = "job.abort" if abort else "job.stop"
-        audit(session, actor, action, "job", job.id, None, {"requested": action.split(".")[1]})
-        return job
+        if job_id == self._job_here:
+            return
+        if not self.supervisor.alive:
+            raise UnavailableError("the cell's worker is not running (it restarts by itself)")
+        raise ConflictError(
+            f"job {job.id} is not running on the cell any more: it has just ended and its "
+            "state follows"
+        )
 
     # -- the cell by hand --------------------------------------------------------------------
 
@@ -468,22 +590,6 @@ class CellRuntime:
         if isinstance(answer, CommandRefused):
             raise ConflictError(f"the cell refused: {answer.reason}")
         return answer
-
-    def stop(self, session: Session, actor: User) -> dict[str, Any]:
-        """Stop whatever moves (a job ramps down and retracts, a jog stops); always allowed."""
-        require(actor, STOP_ROLES)
-        self._send(Stop(f"stopped by {actor.username}"))
-        snap = self._snapshot
-        audit(
-            session,
-            actor,
-            "cell.stop",
-            OBJECT_TYPE,
-            self.name,
-            None,
-            {"mode": None if snap is None else snap.mode},
-        )
-        return self.status()
 
     def jog(self, session: Session, actor: User, request: JogRequest) -> dict[str, Any]:
         """Start or change a hold-to-run jog (it expires unless refreshed)."""
@@ -598,6 +704,8 @@ class CellRuntime:
         if isinstance(event, PhaseChanged):
             self._store_phase(event)
         elif isinstance(event, JobFinished):
+            if event.job_id == self._job_here:
+                self._job_here = None
             self._store_finished(event)
         elif isinstance(event, TelemetryFlushed):
             self._store_metrics(event.job_id, event)
@@ -672,6 +780,7 @@ class CellRuntime:
         """The worker is gone: fail the job it ran (module docstring)."""
         self._worker_state = "restarting" if self.run_worker else "off"
         self._snapshot = None
+        self._job_here = None
         failed: list[int] = []
         with session_scope(self._write_engine) as session:
             for job in session.scalars(

@@ -44,10 +44,12 @@ from app.worker.commands import (
     Command,
     CommandRefused,
     Event,
+    JobFinished,
     JobOutcome,
     Mode,
     PhaseChanged,
     Snapshot,
+    StartJob,
     Stop,
     TelemetryFlushed,
     WorkerExited,
@@ -70,6 +72,8 @@ log = logging.getLogger("polishcell.worker")
 MAX_COMMANDS_PER_TICK = 16
 #: Percentiles in a snapshot cover the last this many periods (cheap enough at 30 Hz).
 SNAPSHOT_WINDOW = 1024
+#: Stops of jobs not (yet) running here, remembered in case their StartJob is still on its way.
+EARLY_STOPS = 16
 
 
 def axial_force_n(sample: ForceSample, state: RobotState | None = None) -> float:
@@ -167,6 +171,7 @@ class Worker(ModeControl):
         self._prepare_in_thread = prepare_in_thread
         self._freeze_gc = freeze_gc
         self._stop_word = stop_word
+        self._early_stops: dict[int, str] = {}
         self._frozen = False
         self._saved_switch_interval: float | None = None
         self.monitor = SafetyMonitor(limits, self.period_s)
@@ -313,6 +318,11 @@ class Worker(ModeControl):
                 command = self.commands.get_nowait()
             except queue.Empty:
                 break
+            if isinstance(command, StartJob) and command.job_id in self._early_stops:
+                # Stopped before it got here (the stop word outran the queue): it never moves.
+                why = self._early_stops.pop(command.job_id)
+                self._emit(JobFinished(command.job_id, "stopped", why, now))
+                continue
             self._handle(command, state, now)
             if self.exit_reason is not None:
                 return False
@@ -380,7 +390,12 @@ class Worker(ModeControl):
         assert self._stop_word is not None
         name = "Abort" if stop.kind == "abort" else "Stop"
         if stop.job_id and stop.job_id != self.job_id:
-            reason = f"job {stop.job_id} is not running here"
+            # Ended already, or its StartJob is still in the queue behind this: if it comes,
+            # the job ends at once.
+            self._early_stops[stop.job_id] = "aborted" if stop.kind == "abort" else stop.reason
+            while len(self._early_stops) > EARLY_STOPS:
+                del self._early_stops[next(iter(self._early_stops))]
+            reason = f"job {stop.job_id} is not running here (if it starts, it ends at once)"
             self._emit(CommandRefused(name, reason, now, stop.seq))
         else:
             command = Abort() if stop.kind == "abort" else Stop(stop.reason)

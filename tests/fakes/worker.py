@@ -61,6 +61,8 @@ class FakeSupervisor:
         self._mode: Mode = "idle"
         self._thread: threading.Thread | None = None
         self.sent: list[Any] = []
+        #: ``(seq, kind, job_id, reason, arrival_ns)`` of every stop posted to the stop word.
+        self.stops: list[tuple[int, str, int, str, int]] = []
         self.starts = 0
         self.last_exit: str | None = None
 
@@ -143,6 +145,21 @@ class FakeSupervisor:
             self._events.put(PoseRecorded(POSE, now, command.path_id, request_id))
         else:
             self._events.put(Acknowledged(type(command).__name__, request_id, now))
+
+    def post_stop(
+        self, kind: str, job_id: int, reason: str, arrival_ns: int
+    ) -> tuple[int, Future[Event]]:
+        """The stop word: applied at once (an idle fake), answered on the pump thread."""
+        if not self._alive:
+            raise WorkerUnavailableError("the fake worker is not running")
+        seq = self.next_request_id()
+        future: Future[Event] = Future()
+        self._waiting[seq] = future
+        self.stops.append((seq, kind, job_id, reason, arrival_ns))
+        self._mode_to("idle")
+        name = "Abort" if kind == "abort" else "Stop"
+        self._events.put(Acknowledged(name, seq, time.monotonic()))
+        return seq, future
 
     def next_request_id(self) -> int:
         self._next += 1

@@ -19,7 +19,7 @@ from app.worker.process import WorkerSpec
 from app.worker.stop_word import StopWord, StopWordReader, local_word
 from app.worker.supervisor import WorkerSupervisor, WorkerUnavailableError
 from core.planner import Trajectory
-from tests.worker.conftest import Rig, make_rig
+from tests.worker.conftest import Rig, make_rig, start_job
 from tests.worker.test_supervisor import Recorder, echo
 from tests.worker.test_worker_sim import finished, run_job_to_phase
 
@@ -128,6 +128,21 @@ def test_a_stop_word_for_another_job_changes_nothing(trajectory: Trajectory) -> 
         (refused,) = _answers(rig)
         assert isinstance(refused, CommandRefused) and refused.request_id == 13
         assert "job 99 is not running here" in refused.reason
+    finally:
+        rig.worker.close()
+
+
+def test_a_job_stopped_before_its_start_arrived_never_moves(trajectory: Trajectory) -> None:
+    rig, word = _rig_with_word()
+    try:
+        word.post(14, "stop", 1, "stopped by ada", 0)
+        rig.tick()
+        servoed = len(rig.robot.servoed)
+        rig.send(start_job(trajectory, job_id=1))
+        rig.tick(50)
+        event = finished(rig)[0]
+        assert (event.job_id, event.state, event.reason) == (1, "stopped", "stopped by ada")
+        assert len(rig.robot.servoed) == servoed and rig.worker.mode == "idle"
     finally:
         rig.worker.close()
 

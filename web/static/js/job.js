@@ -122,7 +122,11 @@
     b.addEventListener("click", async () => {
       b.disabled = true;
       try {
-        render(await polishcell.api("POST", `${JOB}/${verb}`));
+        const answer = await polishcell.api("POST", `${JOB}/${verb}`);
+        // A stop or an abort answers 202 at once (the job is still running; its end follows
+        // on the live feed), the others with the job.
+        if (answer && answer.transitions) render(answer);
+        else load();
         polishcell.toast(okMessage);
       } catch (err) {
         polishcell.toast(polishcell.explain(err), "error");
