@@ -470,15 +470,18 @@ class CellRuntime:
 
     def _post_stop(
         self, kind: StopKind, job_id: int, reason: str, arrival_ns: int
-    ) -> tuple[int, Future[Event]]:
+    ) -> tuple[int, Future[Event], float]:
+        """Write the stop word; its seq, the worker's answer to come, and how long after the
+        request's arrival it was written (ms: the service's own part of the delay)."""
         try:
             seq, answer = self.supervisor.post_stop(kind, job_id, reason, arrival_ns)
         except WorkerUnavailableError as e:
             raise UnavailableError(str(e)) from None
+        posted_after_ms = round((time.monotonic_ns() - arrival_ns) / 1e6, 3)
         answer.add_done_callback(
             lambda done: self._stop_answered(seq, kind, job_id, arrival_ns, done)
         )
-        return seq, answer
+        return seq, answer, posted_after_ms
 
     def _stop_answered(
         self, seq: int, kind: str, job_id: int, arrival_ns: int, done: Future[Event]
@@ -506,9 +509,13 @@ class CellRuntime:
         ``arrival_ns``: the request's arrival, CLOCK_MONOTONIC. 503 if there is no worker.
         """
         require(actor, STOP_ROLES)
-        seq, answer = self._post_stop("stop", 0, f"stopped by {actor.username}", arrival_ns)
+        seq, answer, posted = self._post_stop("stop", 0, f"stopped by {actor.username}", arrival_ns)
         snap = self._snapshot
-        after = {"mode": None if snap is None else snap.mode, "stop_seq": seq}
+        after = {
+            "mode": None if snap is None else snap.mode,
+            "stop_seq": seq,
+            "posted_after_ms": posted,
+        }
         self.stop_recorder.record(
             StopRecord(
                 actor, "cell.stop", OBJECT_TYPE, self.name, after, answer, arrival_ns, touches or []
@@ -537,8 +544,8 @@ class CellRuntime:
             await self.stop_reads.run(self._not_running_here, actor, job_id)
         kind: StopKind = "abort" if abort else "stop"
         reason = "aborted" if abort else f"stopped by {actor.username}"
-        seq, answer = self._post_stop(kind, job_id, reason, arrival_ns)
-        after = {"requested": kind, "stop_seq": seq}
+        seq, answer, posted = self._post_stop(kind, job_id, reason, arrival_ns)
+        after = {"requested": kind, "stop_seq": seq, "posted_after_ms": posted}
         self.stop_recorder.record(
             StopRecord(
                 actor, f"job.{kind}", "job", job_id, after, answer, arrival_ns, touches or []

@@ -16,6 +16,7 @@ const polishcell = (() => {
   async function api(method, url, body, options = {}) {
     const headers = { Accept: "application/json", ...(options.headers || {}) };
     const init = { method, headers, credentials: "same-origin" };
+    if (options.signal) init.signal = options.signal;  // an AbortController's: a time limit
     if (method !== "GET" && method !== "HEAD") headers["X-CSRF-Token"] = csrf();
     if (body instanceof FormData) {
       init.body = body;
