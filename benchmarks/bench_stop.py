@@ -12,9 +12,13 @@ What it measures (issue 14 §1): a real ``polishcell serve`` (SQLite, its worker
 path of its own (``PUT /paths/{id}/waypoints.csv`` with ``If-Match``) again and again, and
 ``--readers`` clients reading (``GET /paths/{id}`` with 100 waypoints, ``GET /cell``, ``GET
 /jobs``, a pause of ``--reader-pause-s`` between answers). Meanwhile this process, ``--stops``
-times: starts a short job (ready jobs were made before the load began), waits for its polish
-phase, then stops it, in turn with ``POST /cell/stop``, ``POST /jobs/{id}/stop`` and ``POST
-/jobs/{id}/abort``, on a connection of its own; and waits for the cell to be idle again.
+times: starts a job (ready jobs were made before the load began), waits for its polish phase,
+lets every upload and import get in flight (their count is shared with the load process),
+then stops it, in turn with ``POST /cell/stop``, ``POST /jobs/{id}/stop`` and ``POST
+/jobs/{id}/abort``, on a connection of its own; waits for the job's end (and, after an abort,
+which leaves the tool on the part, jogs it clear). While a job starts and ends the uploaders
+and importers send nothing new (the readers go on): a start is a write and would wait behind
+them all, which made one stop a minute; at every stop all of them are in flight.
 
 For each stop:
 
@@ -82,6 +86,7 @@ LOAD_WARMUP_S = 3.0
 DATABASE_FILE = "polishcell.sqlite3"
 #: Above the stroke's height, the tool is clear of the part (the standoff is 5 mm).
 LIFT_CLEAR_MM = 6.0
+IN_FLIGHT_TIMEOUT_S = 15.0
 
 
 API = "/api/v1"
@@ -302,7 +307,12 @@ class LoadPlan:
     read_path: int
 
 
-async def _load(plan: LoadPlan, stop: Any, counts: Any) -> None:
+#: ``counts`` slots: ok/refused per kind (uploads, imports, reads), then the uploads and the
+#: imports in flight now.
+IN_FLIGHT_UPLOADS, IN_FLIGHT_IMPORTS = 6, 7
+
+
+async def _load(plan: LoadPlan, stop: Any, hold: Any, counts: Any) -> None:
     import httpx2 as httpx
 
     headers = {"Authorization": f"Bearer {plan.token}"}
@@ -317,14 +327,24 @@ async def _load(plan: LoadPlan, stop: Any, counts: Any) -> None:
         base_url=plan.base_url, headers=headers, timeout=300.0, limits=limits
     ) as c:
 
+        async def held() -> None:
+            while hold.is_set() and not stop.is_set():
+                await asyncio.sleep(0.05)
+
         async def uploader(i: int) -> None:
             n = 0
             while not stop.is_set():
+                await held()
                 n += 1
                 files = {"file": (f"bench-{i}-{n}.stl", mesh, "model/stl")}
-                with contextlib.suppress(httpx.HTTPError):
+                counts[IN_FLIGHT_UPLOADS] += 1
+                try:
                     r = await c.post(f"{API}/workpieces", files=files, data={"units": "mm"})
                     note(0, r.status_code == 201)
+                except httpx.HTTPError:
+                    note(0, False)
+                finally:
+                    counts[IN_FLIGHT_UPLOADS] -= 1
 
         async def importer(path_id: int) -> None:
             version: str | None = None
@@ -334,7 +354,9 @@ async def _load(plan: LoadPlan, stop: Any, counts: Any) -> None:
                         r = await c.get(f"{API}/paths/{path_id}")
                         version = str(r.json()["version"])
                     continue
-                with contextlib.suppress(httpx.HTTPError):
+                await held()
+                counts[IN_FLIGHT_IMPORTS] += 1
+                try:
                     r = await c.put(
                         f"{API}/paths/{path_id}/waypoints.csv",
                         content=table,
@@ -342,6 +364,11 @@ async def _load(plan: LoadPlan, stop: Any, counts: Any) -> None:
                     )
                     note(1, r.status_code == 200)
                     version = r.headers.get("etag", "").strip('"') or None
+                except httpx.HTTPError:
+                    note(1, False)
+                    version = None
+                finally:
+                    counts[IN_FLIGHT_IMPORTS] -= 1
 
         async def reader(i: int) -> None:
             urls = (f"{API}/paths/{plan.read_path}", f"{API}/cell", f"{API}/jobs?limit=20")
@@ -363,9 +390,21 @@ async def _load(plan: LoadPlan, stop: Any, counts: Any) -> None:
         await asyncio.gather(*tasks, return_exceptions=True)
 
 
-def load_main(plan: LoadPlan, stop: Any, counts: Any) -> None:
-    """The load process: uploads, imports and readers until ``stop`` is set."""
-    asyncio.run(_load(plan, stop, counts))
+def load_main(plan: LoadPlan, stop: Any, hold: Any, counts: Any) -> None:
+    """The load process: uploads, imports and readers until ``stop`` is set; while ``hold``
+    is set the uploaders and importers send nothing new (the readers go on)."""
+    asyncio.run(_load(plan, stop, hold, counts))
+
+
+@dataclass
+class Load:
+    hold: Any
+    counts: Any
+    uploads: int
+    imports: int
+
+    def in_flight(self) -> tuple[int, int]:
+        return int(self.counts[IN_FLIGHT_UPLOADS]), int(self.counts[IN_FLIGHT_IMPORTS])
 
 
 # --------------------------------------------------------------------------------------------
@@ -386,6 +425,7 @@ class Stop:
     applied_ms: float = math.nan
     posted_ms: float = math.nan
     queued_ms: float = math.nan  # from the send to the app's ASGI entry (job stops)
+    in_flight: tuple[int, int] = (0, 0)  # uploads, imports, just before the stop
     periods: float = math.nan
     note: str = ""
 
@@ -457,9 +497,12 @@ def ready_jobs(server: Server, n: int) -> list[int]:
     return ids
 
 
-def run_stop(server: Server, job_id: int, kind: str, results: Results) -> Stop:
+def run_stop(server: Server, job_id: int, kind: str, results: Results, load: Load) -> Stop:
     base, op = server.base_url, server.operator
     t0 = time.monotonic()
+    # The writers pause while the job starts (a start is a write: it would wait behind them
+    # all), and are all back in flight before the stop.
+    load.hold.set()
 
     def started() -> bool:
         status, body = http("POST", f"{base}{API}/jobs/{job_id}/start", op, timeout=120.0)
@@ -486,9 +529,17 @@ def run_stop(server: Server, job_id: int, kind: str, results: Results) -> Stop:
         return False
 
     wait_for(f"job {job_id} to polish", POLISH_TIMEOUT_S, polishing)
-    time.sleep(0.1 + 0.2 * (job_id % 3) / 3)
+    load.hold.clear()
+    with contextlib.suppress(RuntimeError):
+        wait_for(
+            "the uploads and imports in flight",
+            IN_FLIGHT_TIMEOUT_S,
+            lambda: load.in_flight() == (load.uploads, load.imports),
+        )
+    time.sleep(0.5 + 0.3 * (job_id % 3) / 3)  # their bodies are being read and handled
     path = f"{API}/cell/stop" if kind == "cell/stop" else f"{API}/jobs/{job_id}/{kind[5:]}"
     stop = Stop(job_id, kind)
+    stop.in_flight = load.in_flight()
     stop.status, stop.answer_ms, body, sent = timed_post(server.host, server.port, path, op)
     if isinstance(body, dict):
         stop.seq = body.get("stop_seq")
@@ -504,6 +555,7 @@ def run_stop(server: Server, job_id: int, kind: str, results: Results) -> Stop:
         stop.job_state, stop.job_reason = job["state"], job.get("reason") or ""
     except RuntimeError as e:
         stop.note = str(e)
+    load.hold.set()
     lift(server)
     return stop
 
@@ -602,7 +654,10 @@ def report(args: argparse.Namespace, head: dict[str, Any], r: Results) -> tuple[
         f"looping in a process of their own; {len(r.stops)} stops in {r.elapsed_s:.0f} s",
         f"load done meanwhile: uploads {r.load[0]} ok / {r.load[1]} refused, imports "
         f"{r.load[2]} ok / {r.load[3]} refused, reads {r.load[4]} ok / {r.load[5]} failed",
-        f"job start (queued behind the writers) p50 {f(pct(r.start_s, 50), 1)} s, "
+        "in flight at the stops (uploads, imports): min "
+        f"{min((s.in_flight for s in r.stops), default=(0, 0))}, "
+        f"max {max((s.in_flight for s in r.stops), default=(0, 0))}",
+        f"job start p50 {f(pct(r.start_s, 50), 1)} s, "
         f"max {f(max(r.start_s, default=math.nan), 1)} s",
         "",
         "==============================  ========  ========  ========  ======",
@@ -686,9 +741,11 @@ def main(argv: list[str] | None = None) -> int:
                 imports,
                 read_path,
             )
-            stop_load = ctx.Event()
-            counts = ctx.Array("q", 6, lock=False)
-            load = ctx.Process(target=load_main, args=(plan, stop_load, counts), daemon=True)
+            stop_load, hold = ctx.Event(), ctx.Event()
+            hold.set()
+            counts = ctx.Array("q", 8, lock=False)
+            load = ctx.Process(target=load_main, args=(plan, stop_load, hold, counts), daemon=True)
+            control = Load(hold, counts, args.uploads, args.imports)
             print(
                 f"bench_stop: {len(jobs)} ready jobs; load starting, then {args.stops} stops",
                 file=sys.stderr,
@@ -699,11 +756,12 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(LOAD_WARMUP_S)
                 for i, job_id in enumerate(jobs):
                     kind = KINDS[i % len(KINDS)]
-                    s = run_stop(server, job_id, kind, results)
+                    s = run_stop(server, job_id, kind, results, control)
                     results.stops.append(s)
                     print(
                         f"  stop {i + 1}/{len(jobs)} {kind}: HTTP {s.status} in "
-                        f"{s.answer_ms:.1f} ms, job {s.job_state}",
+                        f"{s.answer_ms:.1f} ms, job {s.job_state}; in flight: uploads "
+                        f"{s.in_flight[0]}, imports {s.in_flight[1]}",
                         file=sys.stderr,
                     )
             finally:
@@ -712,7 +770,7 @@ def main(argv: list[str] | None = None) -> int:
                 load.join(30.0)
                 if load.is_alive():
                     load.terminate()
-                results.load = list(counts)
+                results.load = list(counts)[:6]
             time.sleep(3.0)  # the last audit rows (written after the answers)
             read_audit(server.data_dir, results)
             head["load"] = " ".join(f"{x:.2f}" for x in os.getloadavg())

@@ -9,10 +9,11 @@ refreshes (:mod:`app.services.cell`).
 
 ``/api/v1/cell/live`` is a websocket: a ``hello`` with the cell's status, then JSON messages —
 ``snapshot`` (≤ 30 Hz, or the ``hz`` the client asks for), ``phase``, ``job_finished``,
-``fault``, ``mode``, ``worker``, ``refused``, ``metrics`` (a job's metrics are stored) and
-``gap`` (the client fell behind and missed that many events). It authenticates like any
-request: the session cookie (and then the ``Origin`` must be this host: a page elsewhere cannot
-borrow the cookie) or a bearer token with ``cell:read``.
+``fault``, ``mode``, ``worker``, ``refused``, ``metrics`` (a job's metrics are stored),
+``stop`` (the worker's answer to a stop) and ``gap`` (the client fell behind and missed that
+many events). It authenticates like any request: the session cookie (and then the ``Origin``
+must be this host: a page elsewhere cannot borrow the cookie) or a bearer token with
+``cell:read``.
 """
 
 from __future__ import annotations

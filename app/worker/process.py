@@ -3,7 +3,8 @@
 :func:`worker_main` is the child's whole life: read the cell file, build the devices, open a
 database engine for the telemetry writer, run :class:`app.worker.runner.Worker` until a
 ``Shutdown`` (or the robot is gone), and leave. Commands arrive on one
-``multiprocessing.Queue``, events leave on another (:mod:`app.worker.supervisor` owns both).
+``multiprocessing.Queue``, events leave on another (:mod:`app.worker.supervisor` owns both);
+stops and aborts arrive in the shared stop word instead (:mod:`app.worker.stop_word`).
 
 Why a process and not a thread of the service: the loop then has an interpreter of its own.
 The service's requests, JSON encoding and garbage never hold the loop's GIL, a crash of either
