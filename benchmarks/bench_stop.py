@@ -109,7 +109,8 @@ _OPENER = urllib.request.build_opener(urllib.request.ProxyHandler({}))
 def http(
     method: str, url: str, token: str | None = None, body: object = None, timeout: float = 30.0
 ) -> tuple[int, Any]:
-    """One request with the standard library (set-up and polling, never timed)."""
+    """One request with the standard library (set-up and polling, never timed); status 0 when
+    the server did not answer in time (under this load a poll can take seconds)."""
     data = None if body is None else json.dumps(body).encode()
     req = urllib.request.Request(url, data=data, method=method)
     if data is not None:
@@ -121,6 +122,8 @@ def http(
             return resp.status, json.loads(resp.read() or b"null")
     except urllib.error.HTTPError as exc:
         return exc.code, exc.read().decode(errors="replace")
+    except OSError as exc:  # a timeout, a reset connection
+        return 0, f"{type(exc).__name__}: {exc}"
 
 
 def expect(status: int, want: int, body: Any, what: str) -> Any:
@@ -508,7 +511,7 @@ def run_stop(server: Server, job_id: int, kind: str, results: Results, load: Loa
         status, body = http("POST", f"{base}{API}/jobs/{job_id}/start", op, timeout=120.0)
         if status == 200:
             return True
-        if status == 409 and ("running job" in str(body) or "busy" in str(body)):
+        if status == 0 or (status == 409 and ("running job" in str(body) or "busy" in str(body))):
             time.sleep(0.2)  # the last job's end is still being stored
             return False
         raise RuntimeError(f"starting job {job_id}: HTTP {status}: {body!r:.500}")
@@ -540,7 +543,10 @@ def run_stop(server: Server, job_id: int, kind: str, results: Results, load: Loa
     path = f"{API}/cell/stop" if kind == "cell/stop" else f"{API}/jobs/{job_id}/{kind[5:]}"
     stop = Stop(job_id, kind)
     stop.in_flight = load.in_flight()
-    stop.status, stop.answer_ms, body, sent = timed_post(server.host, server.port, path, op)
+    try:
+        stop.status, stop.answer_ms, body, sent = timed_post(server.host, server.port, path, op)
+    except OSError as exc:  # not answered within the connection's 30 s: a miss
+        stop.note, body, sent = f"no answer: {exc}", None, math.nan
     if isinstance(body, dict):
         stop.seq = body.get("stop_seq")
         if body.get("arrival_s") is not None:  # a job stop says when it reached the app
