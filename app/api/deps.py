@@ -219,7 +219,6 @@ async def stop_user(request: Request) -> User:
     credential's last-use time goes with the stop's audit row (``request.state.touches``).
     """
     cache: CredentialCache = request.app.state.credentials
-    reads = request.app.state.cell.stop_reads
     header = request.headers.get("authorization")
     if header is not None:
         scheme, _, token = header.partition(" ")
@@ -229,6 +228,7 @@ async def stop_user(request: Request) -> User:
         key = ("token", hash_token(token))
         found = cache.get(key)
         if found is None:
+            reads = request.app.state.cell.stop_reads
             found = await reads.run(_read_credential, authenticate_token, token)
             if found is not None:
                 cache.put(key, found)
@@ -243,6 +243,7 @@ async def stop_user(request: Request) -> User:
         key = ("session", hash_token(sid))
         found = cache.get(key)
         if found is None:
+            reads = request.app.state.cell.stop_reads
             found = await reads.run(_read_credential, authenticate_web_session, sid)
             if found is not None:
                 cache.put(key, found)

@@ -43,6 +43,7 @@ from app.api.job_schemas import (
     problem_response,
 )
 from app.api.pagination import Limit, Offset, Page
+from app.api.params import PathId
 from app.api.routing import api_router
 from app.api.stop_schemas import JobStopAccepted
 from app.models import Job, User
@@ -324,7 +325,7 @@ async def _stop(request: Request, user: User, job_id: int, abort: bool) -> JobSt
     dependencies=[STOP],
     responses={404: _404, 409: _409_RUN, 503: _503},
 )
-async def stop_job(job_id: int, request: Request, user: StopUser) -> JobStopAccepted:
+async def stop_job(job_id: PathId, request: Request, user: StopUser) -> JobStopAccepted:
     """Ask a running job to stop gently: the force ramps down, the tool retracts, the job
     ends ``stopped``. 202: sent to the worker, before any database work (docs/api.md
     "Stops"); the job is still running when this answers and its end follows."""
@@ -337,7 +338,7 @@ async def stop_job(job_id: int, request: Request, user: StopUser) -> JobStopAcce
     dependencies=[STOP],
     responses={404: _404, 409: _409_RUN, 503: _503},
 )
-async def abort_job(job_id: int, request: Request, user: StopUser) -> JobStopAccepted:
+async def abort_job(job_id: PathId, request: Request, user: StopUser) -> JobStopAccepted:
     """Stop the robot now (no ramp-down, no retract); the job ends ``stopped`` ("aborted").
     202 as for a stop."""
     return await _stop(request, user, job_id, abort=True)
