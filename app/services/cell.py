@@ -34,6 +34,7 @@ started), and a held button sends ten a second.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import threading
@@ -708,14 +709,17 @@ class CellRuntime:
             return
         if isinstance(event, Acknowledged):
             return
+        # The database work goes to the bookkeeping thread, in order and retried while the
+        # database is busy (app/services/stop_path.py): this pump must keep hearing the worker.
+        later = self.stop_recorder.later
         if isinstance(event, PhaseChanged):
-            self._store_phase(event)
+            later(f"job {event.job_id} phase {event.phase}", lambda: self._store_phase(event))
         elif isinstance(event, JobFinished):
             if event.job_id == self._job_here:
                 self._job_here = None
-            self._store_finished(event)
+            later(f"job {event.job_id} {event.state}", lambda: self._store_finished(event))
         elif isinstance(event, TelemetryFlushed):
-            self._store_metrics(event.job_id, event)
+            later(f"job {event.job_id} metrics", lambda: self._store_metrics(event.job_id, event))
         elif isinstance(event, WorkerExited):
             self._worker_state = "stopping"
         message = event_message(event)
@@ -788,6 +792,12 @@ class CellRuntime:
         self._worker_state = "restarting" if self.run_worker else "off"
         self._snapshot = None
         self._job_here = None
+        # After the job ends and metrics already queued (in order, retried: stop_path.py).
+        self.stop_recorder.later(
+            f"the jobs of the worker that stopped ({reason})", lambda: self._fail_running(reason)
+        )
+
+    def _fail_running(self, reason: str) -> None:
         failed: list[int] = []
         with session_scope(self._write_engine) as session:
             for job in session.scalars(
@@ -809,5 +819,7 @@ class CellRuntime:
                     "t_s": None,
                 }
             )
-            self._store_metrics(job_id, None)
+            self.stop_recorder.later(
+                f"job {job_id} metrics", functools.partial(self._store_metrics, job_id, None)
+            )
         self.live.publish({"type": "worker", "state": "down", "reason": reason})

@@ -12,7 +12,10 @@ still touch the database, and neither may wait behind ordinary requests:
   of its own, after the answer. It waits (up to 2 s) for the worker's answer, so the row says
   whether and how fast the worker applied the stop, then writes, and retries a busy database
   for up to :data:`RETRY_FOR_S`; :meth:`StopRecorder.close` writes what is still queued before
-  the service exits.
+  the service exits. The job bookkeeping the worker's events bring (a phase, a job's end and
+  metrics) goes through the same thread, in order (:meth:`StopRecorder.later`), so a database
+  locked past its busy timeout delays a stopped job's state but never loses it, and never holds
+  up the event pump that hears the worker's answers.
 """
 
 from __future__ import annotations
@@ -109,13 +112,16 @@ def worker_answer(answer: Event | None, arrival_ns: int, period_s: float) -> dic
     return {"applied": False, "refused": f"no answer from the worker within {ANSWER_WAIT_S:g} s"}
 
 
+_Item = StopRecord | tuple[str, Callable[[], None]]
+
+
 class StopRecorder:
     """Writes stops' audit rows on a thread of its own (module docstring)."""
 
     def __init__(self, engine: Engine, period_s: float) -> None:
         self._engine = engine.execution_options(**{WRITE_OPTION: True})
         self._period_s = period_s
-        self._queue: queue.Queue[StopRecord | None] = queue.Queue(MAX_PENDING)
+        self._queue: queue.Queue[_Item | None] = queue.Queue(MAX_PENDING)
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.written = 0
@@ -123,15 +129,23 @@ class StopRecorder:
 
     def record(self, rec: StopRecord) -> None:
         """Queue ``rec`` (never blocks); the thread starts with the first."""
+        self._put(rec, _describe(rec))
+
+    def later(self, what: str, write: Callable[[], None]) -> None:
+        """Queue ``write()`` (a transaction of its own), run in order with the audit rows and
+        retried like them while the database is busy."""
+        self._put((what, write), what)
+
+    def _put(self, item: _Item, what: str) -> None:
         with self._lock:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="stop-audit", daemon=True)
                 self._thread.start()
         try:
-            self._queue.put_nowait(rec)
+            self._queue.put_nowait(item)
         except queue.Full:
             self.lost += 1
-            log.error("stop audit queue full: not written: %s", _describe(rec))
+            log.error("stop bookkeeping queue full: not written: %s", what)
 
     def close(self, timeout_s: float = 10.0) -> None:
         """Write everything queued (up to ``timeout_s``), then end the thread."""
@@ -146,13 +160,32 @@ class StopRecorder:
 
     def _run(self) -> None:
         while True:
-            rec = self._queue.get()
-            if rec is None:
+            item = self._queue.get()
+            if item is None:
                 return
             try:
-                self._write(rec)
+                if isinstance(item, StopRecord):
+                    self._write(item)
+                else:
+                    self._retrying(*item)
             except Exception:  # the thread must outlive any one row
-                log.exception("stop audit row failed: %s", _describe(rec))
+                log.exception("stop bookkeeping failed: %s", item)
+
+    def _retrying(self, what: str, write: Callable[[], None]) -> bool:
+        """``write()`` until it commits, retried while the database is busy or unreachable
+        (up to :data:`RETRY_FOR_S`); False if it never did."""
+        deadline = time.monotonic() + RETRY_FOR_S
+        pause = 0.05
+        while True:
+            try:
+                write()
+                return True
+            except DBAPIError as e:
+                if time.monotonic() > deadline:
+                    log.error("not written (%s): %s", e.orig, what)
+                    return False
+                time.sleep(pause)
+                pause = min(pause * 2, 1.0)
 
     def _write(self, rec: StopRecord) -> None:
         answer: Event | None = None
@@ -163,21 +196,13 @@ class StopRecorder:
                 answer = None
         after = dict(rec.after)
         after["worker"] = worker_answer(answer, rec.arrival_ns, self._period_s)
-        deadline = time.monotonic() + RETRY_FOR_S
-        pause = 0.05
-        while True:
-            try:
-                with session_scope(self._engine) as session:
-                    audit(
-                        session, rec.actor, rec.action, rec.object_type, rec.object_id, None, after
-                    )
-                break
-            except DBAPIError as e:
-                if time.monotonic() > deadline:
-                    log.error("stop audit row not written (%s): %s", e.orig, _describe(rec))
-                    return
-                time.sleep(pause)
-                pause = min(pause * 2, 1.0)
+
+        def write() -> None:
+            with session_scope(self._engine) as session:
+                audit(session, rec.actor, rec.action, rec.object_type, rec.object_id, None, after)
+
+        if not self._retrying(f"stop audit row {_describe(rec)}", write):
+            return
         self.written += 1
         if rec.touches:
             touch_later(self._engine, SimpleNamespace(state=SimpleNamespace(touches=rec.touches)))

@@ -23,11 +23,11 @@ from sqlalchemy import Engine, event, select
 
 from app.api.concurrency import MAX_IN_FLIGHT
 from app.config import Settings
-from app.db import session_scope
+from app.db import BUSY_TIMEOUT_MS, session_scope
 from app.main import API_PREFIX, create_app
-from app.models import AuditLog
+from app.models import AuditLog, Job
 from app.security import create_token, user_by_name
-from app.worker.commands import StartJob
+from app.worker.commands import JobFinished, StartJob
 from tests.app.api_helpers import bearer, problem
 from tests.app.test_cell_jobs import _ready_job
 from tests.fakes.worker import FakeSupervisor
@@ -247,3 +247,47 @@ def test_the_stop_routes_keep_the_roles_scopes_and_csrf(
     # An engineer may press the cell's stop but not stop a job (jobs are the operators').
     assert client.post(f"{CELL}/stop", headers=h["engineer"]).status_code == 200
     problem(client.post(f"{JOBS}/1/abort", headers=h["engineer"]), 403)
+
+
+class EndingSupervisor(HoldingSupervisor):
+    """The holding fake whose stops end the running job, as the worker's JobFinished would."""
+
+    def post_stop(self, kind: str, job_id: int, reason: str, arrival_ns: int) -> Any:
+        answer = super().post_stop(kind, job_id, reason, arrival_ns)
+        started = [c for c in self.sent if isinstance(c, StartJob)]
+        if started:
+            why = "aborted" if kind == "abort" else reason
+            self._events.put(JobFinished(started[-1].job_id, "stopped", why, time.monotonic()))
+        return answer
+
+
+def test_a_stopped_jobs_end_is_stored_after_a_lock_longer_than_the_busy_timeout(
+    settings: Settings, db: Engine, h: dict[str, dict[str, str]]
+) -> None:
+    op = h["operator"]
+    with TestClient(create_app(settings, supervisor_factory=EndingSupervisor)) as c:
+        job_id = _ready_job(c, db, op)
+        assert c.post(f"{JOBS}/{job_id}/start", headers=op).status_code == 200
+        held = WritesHeld(settings)
+        try:
+            t0 = time.monotonic()
+            r = c.post(f"{JOBS}/{job_id}/abort", headers=op)
+            assert r.status_code == 202, r.text
+            assert time.monotonic() - t0 < 1.0
+            # Longer than SQLite's busy timeout (5 s): a write on the event pump gave up here
+            # and the job stayed "running" for good.
+            time.sleep(BUSY_TIMEOUT_MS / 1000 + 1.0)
+            with session_scope(db) as s:
+                job = s.get(Job, job_id)
+                assert job is not None and job.state == "running"
+        finally:
+            held.release()
+
+        def stored() -> bool:
+            with session_scope(db) as s:
+                job = s.get(Job, job_id)
+                return job is not None and job.state == "stopped" and job.reason == "aborted"
+
+        _wait(stored, 15.0, "the job's end")
+        assert _wait(lambda: _audit(db, "job.abort"), 15.0, "the job.abort row")
+        assert _wait(lambda: _audit(db, "job.stopped"), 15.0, "the job.stopped row")
