@@ -35,7 +35,29 @@ For each stop:
 Targets (issue): answer p99 ≤ 50 ms; the worker in its stop phase within 2 control periods of
 the arrival, every time (the max); no misses. The table says PASS or FAIL per target. The run
 exits 0 whatever the numbers; 2 only if the run itself broke. ``--stops 6 --upload-mb 5
---rows 2000 --readers 5`` is a short run.
+--rows 2000 --readers 5`` is a short run. Each stop costs about one 50 MB upload's time (the
+job's start and end wait for the uploads in flight: ~45 s each on a shared 2-vCPU VM), so the
+default 50 stops take over an hour there; ``--stops 9`` (3 of each route) took 13 min.
+
+Measured (``--stops 9``, the other sizes default; 2-vCPU shared VM, load average 5, SCHED_FIFO
+granted to the worker):
+
+==============================  ========  ========  ========  ======
+measure                         p50       p99       max       target
+==============================  ========  ========  ========  ======
+answer, ms                         45.04    110.36    110.36  FAIL
+  sent to ASGI entry, ms           35.03    105.04    105.04
+worker applied after, ms            4.63     19.14     19.14
+  of which the service, ms          3.84     18.38     18.38
+  in control periods                2.31      9.57      9.57  FAIL
+misses                                 0                      PASS
+==============================  ========  ========  ========  ======
+
+Every stop reached the worker and ended its job ``stopped`` with all 3 uploads and 3 imports
+in flight (before the fix: 6.6 s, 18.5 s, or never). The worker applies the word 1–1.5 ms after
+it is written; what is left is the main process: the event loop accepting and reading the
+request (before the ASGI entry) and the handler waiting for a GIL that the upload and import
+threads hold.
 """
 
 from __future__ import annotations
