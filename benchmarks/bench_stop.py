@@ -57,7 +57,10 @@ Every stop reached the worker and ended its job ``stopped`` with all 3 uploads a
 in flight (before the fix: 6.6 s, 18.5 s, or never). The worker applies the word 1–1.5 ms after
 it is written; what is left is the main process: the event loop accepting and reading the
 request (before the ASGI entry) and the handler waiting for a GIL that the upload and import
-threads hold.
+threads hold. A try of ``sys.setswitchinterval(0.5 ms)`` in ``polishcell serve`` (not kept;
+``--stops 6``): answer p50 26 ms, p99 171 ms; worker p50 1.4, max 79.5 periods (that one a
+cell stop whose cached credential had just expired, read again on the stop threads): no
+clear gain over the run-to-run noise of this machine.
 """
 
 from __future__ import annotations
