@@ -3,7 +3,8 @@
 :func:`worker_main` is the child's whole life: read the cell file, build the devices, open a
 database engine for the telemetry writer, run :class:`app.worker.runner.Worker` until a
 ``Shutdown`` (or the robot is gone), and leave. Commands arrive on one
-``multiprocessing.Queue``, events leave on another (:mod:`app.worker.supervisor` owns both).
+``multiprocessing.Queue``, events leave on another (:mod:`app.worker.supervisor` owns both);
+stops and aborts arrive in the shared stop word instead (:mod:`app.worker.stop_word`).
 
 Why a process and not a thread of the service: the loop then has an interpreter of its own.
 The service's requests, JSON encoding and garbage never hold the loop's GIL, a crash of either
@@ -36,6 +37,7 @@ from app.worker.commands import Event, ModeChanged, Shutdown, WorkerExited
 if TYPE_CHECKING:
     from app.cell_config import CellSpec
     from app.worker.runner import Worker
+    from app.worker.stop_word import StopWordReader
     from app.worker.telemetry import TelemetrySink
 
 __all__ = ["WorkerSpec", "drain", "worker_main"]
@@ -95,6 +97,7 @@ def worker_for_cell(
     events: Any,
     telemetry_sink: TelemetrySink | None,
     realtime_priority: int | None,
+    stop_word: StopWordReader | None = None,
 ) -> Worker:
     """The loop on a cell file's devices: what ``serve``'s worker process and ``polishcell
     worker`` both run (the devices, the cell's limits, rate, contact-force hook and sensor rate).
@@ -115,16 +118,18 @@ def worker_for_cell(
         realtime_priority=realtime_priority,
         contact_force=contact_force_for(cell),
         sensor_rate_hz=cell.sensor_rate_hz,
+        stop_word=stop_word,
     )
 
 
-def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
+def worker_main(spec: WorkerSpec, commands: Any, events: Any, stop_word: Any = None) -> None:
     """The child process: build the cell, run the loop, return (exit code 0) when told to.
 
     An error before the loop runs (a bad cell file, a robot that does not answer) is sent as
     :class:`~app.worker.commands.WorkerExited` with the reason, and the process exits 1.
     ``commands``/``events`` are ``multiprocessing.Queue``s; any object with the
-    ``queue.Queue`` methods works (``polishcell worker`` passes plain queues).
+    ``queue.Queue`` methods works (``polishcell worker`` passes plain queues). ``stop_word``
+    is the shared stop word (:mod:`app.worker.stop_word`) the supervisor writes stops to.
     """
     logging.basicConfig(
         level=spec.log_level, format="%(asctime)s worker %(levelname)s %(name)s: %(message)s"
@@ -138,6 +143,7 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
     try:
         from app.cell_config import load_cell_config, resolve_cell_config
         from app.db import make_engine
+        from app.worker.stop_word import StopWordReader
         from app.worker.telemetry import db_telemetry_sink
 
         cell = load_cell_config(resolve_cell_config(spec.cell_config))
@@ -145,7 +151,12 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any) -> None:
         # committing its last chunks while the next job's starts.
         engine = make_engine(spec.database_url, pool_size=2, max_overflow=2)
         worker = worker_for_cell(
-            cell, commands, events, db_telemetry_sink(engine), spec.realtime_priority
+            cell,
+            commands,
+            events,
+            db_telemetry_sink(engine),
+            spec.realtime_priority,
+            None if stop_word is None else StopWordReader(stop_word),
         )
     except Exception as e:
         log.exception("the worker could not be set up")

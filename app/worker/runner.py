@@ -6,6 +6,7 @@ One tick (:meth:`Worker.tick`)::
     state = robot.state()
     robot.keepalive()              # UR: kickWatchdog, every tick whatever happens next
     sample = sensor.latest()
+    a stop word?                   # a stop or abort from shared memory (stop_word.py)
     handle the queued commands     # non-blocking: at most MAX_COMMANDS_PER_TICK
     pose = the mode's command      # idle/freedrive: none; jog; job (JobSequencer)
     reason = monitor.check(state, sample, pose)
@@ -45,13 +46,19 @@ from collections.abc import Callable
 from contextlib import ExitStack
 
 from app.worker.commands import (
+    Abort,
+    Acknowledged,
     Command,
+    CommandRefused,
     Event,
+    JobFinished,
     JobOutcome,
     Mode,
     PhaseChanged,
     Shutdown,
     Snapshot,
+    StartJob,
+    Stop,
     TelemetryFlushed,
     WorkerExited,
 )
@@ -59,6 +66,7 @@ from app.worker.limits import SafetyLimits
 from app.worker.loop import DEFAULT_SPIN_S, Pacer, PeriodStats, try_realtime
 from app.worker.modes import BackOff, JobPreparation, JobRun, JogRun
 from app.worker.safety import SafetyInput, SafetyMonitor
+from app.worker.stop_word import StopRequest, StopWordReader
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
 from app.worker.transitions import ModeControl, Outbox, RobotCallError
 from core.job import PHASE_DONE
@@ -72,6 +80,8 @@ log = logging.getLogger("polishcell.worker")
 MAX_COMMANDS_PER_TICK = 16
 #: Percentiles in a snapshot cover the last this many periods (cheap enough at 30 Hz).
 SNAPSHOT_WINDOW = 1024
+#: Stops of jobs not (yet) running here, remembered in case their StartJob is still on its way.
+EARLY_STOPS = 16
 
 
 def axial_force_n(sample: ForceSample, state: RobotState | None = None) -> float:
@@ -124,6 +134,10 @@ class Worker(ModeControl):
     sensor_rate_hz : float or None
         The rate the cell's sensor delivers samples at (:attr:`app.cell_config.CellSpec.
         sensor_rate_hz`), for the monitor's rate rule; None: one sample per loop period.
+    stop_word : StopWordReader or None
+        Stops and aborts from shared memory (:mod:`app.worker.stop_word`), read at the start
+        of every tick before the queued commands and answered with ``Acknowledged`` (or
+        ``CommandRefused``) carrying the stop's seq and the tick's time.
     """
 
     def __init__(
@@ -146,6 +160,7 @@ class Worker(ModeControl):
         prepare_in_thread: bool = True,
         freeze_gc: bool = True,
         sensor_rate_hz: float | None = None,
+        stop_word: StopWordReader | None = None,
     ) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz: must be positive (got {rate_hz})")
@@ -167,6 +182,8 @@ class Worker(ModeControl):
         self._switch_interval_s = switch_interval_s
         self._prepare_in_thread = prepare_in_thread
         self._freeze_gc = freeze_gc
+        self._stop_word = stop_word
+        self._early_stops: dict[int, str] = {}
         self._frozen = False
         self._saved_switch_interval: float | None = None
         self.monitor = SafetyMonitor(limits, self.period_s, sensor_rate_hz)
@@ -324,11 +341,20 @@ class Worker(ModeControl):
             self._handle(Shutdown(request), state, now)
             if self.exit_reason is not None:
                 return False
+        if self._stop_word is not None:
+            stop = self._stop_word.poll()
+            if stop is not None:
+                self._apply_stop(stop, state, now)
         for _ in range(MAX_COMMANDS_PER_TICK):
             try:
                 command = self.commands.get_nowait()
             except queue.Empty:
                 break
+            if isinstance(command, StartJob) and command.job_id in self._early_stops:
+                # Stopped before it got here (the stop word outran the queue): it never moves.
+                why = self._early_stops.pop(command.job_id)
+                self._emit(JobFinished(command.job_id, "stopped", why, now))
+                continue
             self._handle(command, state, now)
             if self.exit_reason is not None:
                 return False
@@ -396,6 +422,26 @@ class Worker(ModeControl):
         self._snapshot(now, force, state)
         self._robot_call("wait_cycle", robot.wait_cycle)
         return self.paced_by_robot
+
+    def _apply_stop(self, stop: StopRequest, state: RobotState, now: float) -> None:
+        """A stop word as the queued ``Stop``/``Abort`` would be handled; answered with its
+        seq. A stop for a job that is not the one here (it ended meanwhile) changes nothing."""
+        assert self._stop_word is not None
+        name = "Abort" if stop.kind == "abort" else "Stop"
+        if stop.job_id and stop.job_id != self.job_id:
+            # Ended already, or its StartJob is still in the queue behind this: if it comes,
+            # the job ends at once.
+            self._early_stops[stop.job_id] = "aborted" if stop.kind == "abort" else stop.reason
+            while len(self._early_stops) > EARLY_STOPS:
+                del self._early_stops[next(iter(self._early_stops))]
+            reason = f"job {stop.job_id} is not running here (if it starts, it ends at once)"
+            self._emit(CommandRefused(name, reason, now, stop.seq))
+        else:
+            command = Abort() if stop.kind == "abort" else Stop(stop.reason)
+            self._handle(command, state, now)
+            if not self._refused:
+                self._emit(Acknowledged(name, stop.seq, now))
+        self._stop_word.applied(stop.seq)
 
     def _read_sensor(self, now: float) -> tuple[ForceSample | None, str | None, int]:
         sensor = self.sensor

@@ -193,7 +193,12 @@ def run_drill(service: Service, drill: Drill) -> dict[str, Any]:
     if drill.fault != "link_lost":  # that worker is gone, its cell with it
         r = c.delete(FAULTS, headers=service.engineer)
         assert r.status_code == 200 and r.json()["faults"] == [], r.text
-        outcome["cleared_safety"] = c.get(CELL, headers=op).json()["live"]["safety"]
+
+        # The live snapshot (≤ 30 Hz) shows the clear within a few of its periods.
+        def released() -> Any:
+            return c.get(CELL, headers=op).json()["live"]["safety"] == "normal"
+
+        outcome["cleared_safety"] = "normal" if _poll(released, 2.0) else "not released"
         _lift(service)
     service.outcomes[drill.fault] = outcome
     return outcome

@@ -510,7 +510,7 @@ def test_shutdown_gives_up_on_a_ramp_down_longer_than_its_budget(trajectory: Tra
     rig = make_rig()
     rig.worker.open()
     rig.tick(3)
-    slow = replace(RECIPE, ramp_down_s=20.0)
+    slow = replace(RECIPE, ramp_down_s=8.0)
     run_job_to_phase(rig, trajectory, "polish", recipe=slow)
     t0 = rig.vt.now_s
     rig.send(Shutdown("the service was shut down (SIGINT)"))
