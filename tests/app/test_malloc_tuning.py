@@ -61,9 +61,13 @@ def rss_mb():
 tune_malloc()
 start = rss_mb()
 # What an upload leaves: many arrays under the 32 MiB mmap threshold (heap memory), freed,
-# and one small allocation made after them that pins the heap's top.
-arrays = [np.ones(1 << 17) for _ in range(200)]  # 200 MiB
-pin = np.ones(1000)
+# with small allocations made between them that stay. One pin after them all was not enough:
+# where it landed lower in the heap (the heap's history differs with the path of the
+# checkout), free() trimmed the top past the trim threshold by itself.
+arrays, pins = [], []
+for _ in range(200):  # 200 MiB
+    arrays.append(np.ones(1 << 17))
+    pins.append(np.ones(1000))
 del arrays
 kept = rss_mb()
 small = release_after_large_upload(1024)
