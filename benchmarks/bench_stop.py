@@ -88,6 +88,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from bench_loop import Z_MM, Server, create_path, expect, recipe_version, stroke_waypoints
 from harness import free_port, polishcell, sweep_waypoints, wait_ready
 
 DEFAULTS = {
@@ -121,7 +122,6 @@ PASSWORD = "bench-password-not-secret"
 WORKER_TIMEOUT_S = 90.0
 SERVE_STOP_TIMEOUT_S = 30.0
 #: Near the simulated arm's resting pose (400, -100, 300 mm, tool down): a short approach.
-Z_MM = 290.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -149,25 +149,6 @@ def http(
         return exc.code, exc.read().decode(errors="replace")
     except OSError as exc:  # a timeout, a reset connection
         return 0, f"{type(exc).__name__}: {exc}"
-
-
-def expect(status: int, want: int, body: Any, what: str) -> Any:
-    if status != want:
-        raise RuntimeError(f"{what}: HTTP {status}: {body!r:.800}")
-    return body
-
-
-@dataclass
-class Server:
-    base_url: str
-    host: str
-    port: int
-    operator: str  # tokens
-    engineer: str
-    proc: subprocess.Popen[bytes]
-    data_dir: Path
-    log_path: Path
-    stop_note: str = ""
 
 
 @contextlib.contextmanager
@@ -251,45 +232,6 @@ def wait_worker(server: Server) -> dict[str, Any]:
             return dict(body)
         time.sleep(0.2)
     raise RuntimeError(f"the cell's worker did not come up: {body!r:.500}")
-
-
-def create_path(server: Server, name: str, waypoints: list[dict[str, float]]) -> int:
-    status, body = http(
-        "POST",
-        f"{server.base_url}{API}/paths",
-        server.operator,
-        {"name": name, "waypoints": waypoints},
-    )
-    return int(expect(status, 201, body, f"creating path {name!r}")["id"])
-
-
-def stroke_waypoints() -> list[dict[str, float]]:
-    """The job's path: a 120 mm stroke along x at z 290 mm near the arm's rest, tool down."""
-    return [
-        {"x": 400.0 + 20.0 * i, "y": -100.0, "z": Z_MM, "rx": 0.0, "ry": math.pi, "rz": 0.0}
-        for i in range(7)
-    ]
-
-
-def recipe_version(seconds: float) -> dict[str, Any]:
-    return {
-        "force_n": 10.0,
-        "duration_s": float(seconds),
-        "t_acc_s": 1.0,
-        "t_dec_s": 1.0,
-        "abrasive_grit": 240,
-        "air_pressure_bar": 4.0,
-        "tool_speed_rpm": 6000.0,
-        "controller": "polishcell",
-        "controller_gains": {},
-        "ke_nominal_n_per_m": 5000.0,
-        "approach_speed_mm_per_s": 10.0,
-        "contact_threshold_n": 2.0,
-        "force_ramp_s": 0.5,
-        "retract_mm": 5.0,
-        "passes": 1,
-        "notes": "benchmarks/bench_stop.py",
-    }
 
 
 # --------------------------------------------------------------------------------------------
