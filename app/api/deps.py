@@ -21,7 +21,7 @@ from __future__ import annotations
 import functools
 import hmac
 import inspect
-from collections.abc import AsyncIterator, Callable, Iterable, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
 from contextvars import ContextVar
 from typing import Annotated, Any
 
@@ -147,40 +147,31 @@ def _unauthorized(detail: str) -> HTTPException:
     return HTTPException(401, detail, headers=_BEARER)
 
 
-async def _cached(
-    cache: CredentialCache,
-    key: tuple[str, str],
-    authenticate: Callable[[Session, str], Any],
-    session: Session,
-    secret: str,
-) -> Credential | None:
-    """The cached credential under ``key``, else ``authenticate`` in a threadpool step (and
-    kept)."""
-    found = cache.get(key)
-    if found is None:
-        found = await run_in_threadpool(read_credential, authenticate, session, secret)
-        if found is not None:
-            cache.put(key, found)
-    return found
+#: Reads an uncached credential: ``(authenticate, secret) → Credential | None``.
+CredentialReader = Callable[[Callable[[Session, str], Any], str], Awaitable[Credential | None]]
 
 
-async def current_user(request: Request, session: SessionDep) -> User:
-    """The authenticated user (bearer token first, then the session cookie), else 401.
-
-    A credential that authenticated a moment ago comes from ``app.state.credentials``
-    (:mod:`app.api.credential_cache`) with no query and no threadpool step; any other is read
-    in one step. The user is the request session's own copy (``merge(load=False)``: no query).
-    """
+async def _credential(request: Request, read: CredentialReader) -> Credential:
+    """The request's credential (bearer token first, then the session cookie with its CSRF
+    header on a mutating request), from ``app.state.credentials`` when it authenticated a
+    moment ago (:mod:`app.api.credential_cache`), else by ``read`` (and kept); else 401/403."""
     cache: CredentialCache = request.app.state.credentials
+
+    async def cached(key: tuple[str, str], authenticate: Any, secret: str) -> Credential | None:
+        found = cache.get(key)
+        if found is None:
+            found = await read(authenticate, secret)
+            if found is not None:
+                cache.put(key, found)
+        return found
+
     header = request.headers.get("authorization")
     if header is not None:
         scheme, _, token = header.partition(" ")
         token = token.strip()
         if scheme.lower() != "bearer" or not token:
             raise _unauthorized("Authorization must be 'Bearer <token>'")
-        found = await _cached(
-            cache, ("token", hash_token(token)), authenticate_token, session, token
-        )
+        found = await cached(("token", hash_token(token)), authenticate_token, token)
         if found is None:
             raise _unauthorized("invalid, expired or revoked API token")
         request.state.auth = "token"
@@ -189,9 +180,7 @@ async def current_user(request: Request, session: SessionDep) -> User:
         sid = request.session.get(SESSION_ID)
         if not isinstance(sid, str) or not sid:
             raise _unauthorized("not authenticated")
-        found = await _cached(
-            cache, ("session", hash_token(sid)), authenticate_web_session, session, sid
-        )
+        found = await cached(("session", hash_token(sid)), authenticate_web_session, sid)
         if found is None:
             request.session.clear()
             raise _unauthorized("session expired or revoked: log in again")
@@ -202,6 +191,21 @@ async def current_user(request: Request, session: SessionDep) -> User:
         request.state.auth = "session"
         request.state.web_session_id = found.row_id
     found.note_touch(request)
+    return found
+
+
+async def current_user(request: Request, session: SessionDep) -> User:
+    """The authenticated user (bearer token first, then the session cookie), else 401.
+
+    A credential that authenticated a moment ago comes from ``app.state.credentials``
+    (:mod:`app.api.credential_cache`) with no query and no threadpool step; any other is read
+    in one step. The user is the request session's own copy (``merge(load=False)``: no query).
+    """
+
+    async def read(authenticate: Callable[[Session, str], Any], secret: str) -> Credential | None:
+        return await run_in_threadpool(read_credential, authenticate, session, secret)
+
+    found = await _credential(request, read)
     return session.merge(found.user, load=False)
 
 
@@ -214,49 +218,17 @@ async def stop_user(request: Request) -> User:
     A cached credential needs no query; an uncached one is read on the stop path's own
     threads and engine (:class:`app.services.stop_path.StopReads`), never the request
     threadpool, the shared pool or, on SQLite, the write transaction every other mutating
-    request opens. The rules are :func:`current_user`'s: bearer first, then the cookie with
-    its CSRF header. The user is the cached detached copy (the stop path only reads it); the
-    credential's last-use time goes with the stop's audit row (``request.state.touches``).
+    request opens. The rules are :func:`current_user`'s (the same function checks them). The
+    user is the cached detached copy (the stop path only reads it); the credential's last-use
+    time goes with the stop's audit row (``request.state.touches``).
     """
-    cache: CredentialCache = request.app.state.credentials
-    header = request.headers.get("authorization")
-    if header is not None:
-        scheme, _, token = header.partition(" ")
-        token = token.strip()
-        if scheme.lower() != "bearer" or not token:
-            raise _unauthorized("Authorization must be 'Bearer <token>'")
-        key = ("token", hash_token(token))
-        found = cache.get(key)
-        if found is None:
-            reads = request.app.state.cell.stop_reads
-            found = await reads.run(_read_credential, authenticate_token, token)
-            if found is not None:
-                cache.put(key, found)
-        if found is None:
-            raise _unauthorized("invalid, expired or revoked API token")
-        request.state.auth = "token"
-        request.state.token_scopes = found.scopes
-    else:
-        sid = request.session.get(SESSION_ID)
-        if not isinstance(sid, str) or not sid:
-            raise _unauthorized("not authenticated")
-        key = ("session", hash_token(sid))
-        found = cache.get(key)
-        if found is None:
-            reads = request.app.state.cell.stop_reads
-            found = await reads.run(_read_credential, authenticate_web_session, sid)
-            if found is not None:
-                cache.put(key, found)
-        if found is None:
-            request.session.clear()
-            raise _unauthorized("session expired or revoked: log in again")
-        sent = request.headers.get(CSRF_HEADER, "")
-        if not hmac.compare_digest((found.csrf_token or "").encode(), sent.encode()):
-            raise HTTPException(403, f"missing or wrong {CSRF_HEADER} header")
-        request.state.auth = "session"
-        request.state.web_session_id = found.row_id
-    found.note_touch(request)
-    return found.user
+    reads = request.app.state.cell.stop_reads
+
+    async def read(authenticate: Callable[[Session, str], Any], secret: str) -> Credential | None:
+        found: Credential | None = await reads.run(_read_credential, authenticate, secret)
+        return found
+
+    return (await _credential(request, read)).user
 
 
 def _read_credential(
