@@ -206,7 +206,12 @@ async def live(websocket: WebSocket) -> None:
         return
     runtime: svc.CellRuntime = websocket.app.state.cell
     hub = runtime.live
-    await websocket.accept()
+    try:
+        await websocket.accept()
+    except (WebSocketDisconnect, RuntimeError):
+        # The page was left while its credential was read (every navigation does this): a
+        # client leaving is not an error, and uvicorn would log the escape as a traceback.
+        return
     period = 1.0 / _hz(websocket)
     seq = hub.seq
     hello = {"type": "hello", "user": user.username, "role": user.role, **runtime.status()}
