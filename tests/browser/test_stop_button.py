@@ -17,6 +17,9 @@ def _problem(status: int, detail: str) -> dict[str, Any]:
 
 
 def _press_and_read(page: Any) -> str:
+    # A message left on screen from the last press would satisfy the wait below at once.
+    if page.is_visible("#stop-failed"):
+        page.click("#stop-failed-close")
     page.click("#stop-button")
     page.wait_for_selector("#stop-failed:not([hidden])", timeout=10_000)
     return str(page.inner_text("#stop-failed-text"))
