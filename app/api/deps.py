@@ -285,37 +285,44 @@ def require_roles(*roles: str, scope: str | None = None) -> Any:
     A token must also hold ``scope``, by default the one :func:`app.scopes.route_scope` derives
     from the request (``jobs:write`` for ``POST /api/v1/jobs``).
     """
-    unknown = [r for r in roles if r not in ROLES]
-    if not roles or unknown:
-        raise ValueError(f"require_roles: unknown or no roles {unknown or roles}")
+    _known_roles("require_roles", roles)
 
     # async: a check on values already loaded; a sync one would cost a threadpool hop.
     async def _require(user: CurrentUser, request: Request) -> User:
-        if user.role not in roles:
-            raise HTTPException(403, f"role {user.role!r} may not do this")
-        if getattr(request.state, "auth", None) == "token":
-            needed = scope or route_scope(request.url.path, request.method)
-            if needed is not None and needed not in request.state.token_scopes:
-                raise HTTPException(403, f"this API token lacks the scope {needed!r}")
+        _authorize(user, request, roles, scope)
         return user
 
     return Depends(_mark(_require, tuple(roles)))
 
 
+def _known_roles(name: str, roles: tuple[str, ...]) -> None:
+    unknown = [r for r in roles if r not in ROLES]
+    if not roles or unknown:
+        raise ValueError(f"{name}: unknown or no roles {unknown or roles}")
+
+
+def _authorize(user: User, request: Request, roles: tuple[str, ...], scope: str | None) -> None:
+    """403 unless ``user`` has one of ``roles`` and a token holds ``scope`` (by default the
+    one :func:`app.scopes.route_scope` derives from the request)."""
+    if user.role not in roles:
+        raise HTTPException(403, f"role {user.role!r} may not do this")
+    if getattr(request.state, "auth", None) == "token":
+        needed = scope or route_scope(request.url.path, request.method)
+        if needed is not None and needed not in request.state.token_scopes:
+            raise HTTPException(403, f"this API token lacks the scope {needed!r}")
+
+
 def require_stop_roles(*roles: str, scope: str | None = None) -> Any:
     """:func:`require_roles` on :func:`stop_user`: the same roles and scopes, for the routes
     that stop the cell (nothing on their way may queue behind other requests)."""
-    unknown = [r for r in roles if r not in ROLES]
-    if not roles or unknown:
-        raise ValueError(f"require_stop_roles: unknown or no roles {unknown or roles}")
+    _known_roles("require_stop_roles", roles)
 
     async def _require_stop(user: StopUser, request: Request) -> User:
-        if not user.active or user.role not in roles:
+        # The stop path's user is the cached copy: refuse one deactivated since (a 403 as
+        # for a role, like before the check was shared).
+        if not user.active:
             raise HTTPException(403, f"role {user.role!r} may not do this")
-        if getattr(request.state, "auth", None) == "token":
-            needed = scope or route_scope(request.url.path, request.method)
-            if needed is not None and needed not in request.state.token_scopes:
-                raise HTTPException(403, f"this API token lacks the scope {needed!r}")
+        _authorize(user, request, roles, scope)
         return user
 
     return Depends(_mark(_require_stop, tuple(roles)))
