@@ -18,6 +18,7 @@ from starlette.middleware.sessions import SessionMiddleware
 
 from app import db_command
 from app.api import (
+    audit,
     auth,
     cell,
     cell_limits,
@@ -38,6 +39,7 @@ from app.api.body_limit import BodyLimitMiddleware
 from app.api.concurrency import MAX_IN_FLIGHT, ArrivalMiddleware, ConcurrencyLimitMiddleware
 from app.api.credential_cache import CredentialCache
 from app.api.deps import unmarked_routes
+from app.api.stop_gate import StopGateMiddleware
 from app.config import Settings, get_settings
 from app.db import make_engine
 from app.services.cell import CellRuntime
@@ -110,6 +112,8 @@ def create_app(
         max_in_flight=MAX_IN_FLIGHT,
         serialize_writes=engine.dialect.name == "sqlite",
     )
+    # Inside the session (a cookie's session is decoded), outside all that routes or queues.
+    app.add_middleware(StopGateMiddleware)
     # Signed (itsdangerous), HttpOnly, SameSite=Lax; Secure in production.
     app.add_middleware(
         SessionMiddleware,
@@ -126,6 +130,7 @@ def create_app(
     api = APIRouter(prefix=API_PREFIX, responses=problems.PROBLEM_RESPONSES)
     api.include_router(auth.router)
     api.include_router(users.router)
+    api.include_router(audit.router)
     api.include_router(paths.router)
     api.include_router(planning.router)
     api.include_router(workpieces.router)
@@ -138,11 +143,13 @@ def create_app(
     app.include_router(api)
 
     # The browser application (web/): its pages, and their static files from this machine.
-    from web import operator_pages, pages, report_pages
+    from web import admin_pages, cell_page, operator_pages, pages, report_pages
 
     app.include_router(pages.router)
     app.include_router(operator_pages.router)
     app.include_router(report_pages.router)
+    app.include_router(cell_page.router)
+    app.include_router(admin_pages.router)
     app.mount("/static", StaticFiles(directory=pages.STATIC_DIR), name="static")
     app.add_exception_handler(pages.LoginRequiredError, pages.login_redirect)
     app.add_exception_handler(StarletteHTTPException, pages.page_error)

@@ -3,7 +3,7 @@
 Run from the repository root::
 
     .venv/bin/python benchmarks/bench_stop.py [--stops 50] [--uploads 3] [--upload-mb 50]
-        [--imports 3] [--rows 9999] [--readers 20] [--keep DIR] [--json]
+        [--imports 3] [--rows 9999] [--readers 20] [--load-nice 10] [--keep DIR] [--json]
 
 What it measures (issue 14 §1): a real ``polishcell serve`` (SQLite, its worker on the built-in
 500 Hz simulated cell, set up as ``bench_loop.py`` does) while a load process of its own keeps
@@ -11,7 +11,9 @@ What it measures (issue 14 §1): a real ``polishcell serve`` (SQLite, its worker
 /workpieces``) again and again, ``--imports`` clients each importing a ``--rows``-row CSV into a
 path of its own (``PUT /paths/{id}/waypoints.csv`` with ``If-Match``) again and again, and
 ``--readers`` clients reading (``GET /paths/{id}`` with 100 waypoints, ``GET /cell``, ``GET
-/jobs``, a pause of ``--reader-pause-s`` between answers). Meanwhile this process, ``--stops``
+/jobs``, a pause of ``--reader-pause-s`` between answers), at niceness ``--load-nice`` (10:
+a real cell's clients are other machines and cost its service no CPU; ``0`` puts them on an
+equal footing with the server). Meanwhile this process, ``--stops``
 times: starts a job (ready jobs were made before the load began), waits for its polish phase,
 lets every upload and import get in flight (their count is shared with the load process),
 then stops it, in turn with ``POST /cell/stop``, ``POST /jobs/{id}/stop`` and ``POST
@@ -99,6 +101,7 @@ DEFAULTS = {
     "rows": 9999,
     "readers": 20,
     "reader_pause_s": 0.05,
+    "load_nice": 10,
 }
 #: The job's polish length; a stop ends it long before.
 JOB_SECONDS = 30.0
@@ -275,6 +278,7 @@ class LoadPlan:
     reader_pause_s: float
     import_paths: list[int]
     read_path: int
+    nice: int
 
 
 #: ``counts`` slots: ok/refused per kind (uploads, imports, reads), then the uploads and the
@@ -362,7 +366,13 @@ async def _load(plan: LoadPlan, stop: Any, hold: Any, counts: Any) -> None:
 
 def load_main(plan: LoadPlan, stop: Any, hold: Any, counts: Any) -> None:
     """The load process: uploads, imports and readers until ``stop`` is set; while ``hold``
-    is set the uploaders and importers send nothing new (the readers go on)."""
+    is set the uploaders and importers send nothing new (the readers go on).
+
+    At ``plan.nice``: the clients of a real cell (an MES, the browsers) run on other machines
+    and cost its service no CPU; here they share its two cores, and at the default niceness
+    they take one of them from the server's event loop and its worker."""
+    if plan.nice:
+        os.nice(plan.nice)
     asyncio.run(_load(plan, stop, hold, counts))
 
 
@@ -394,6 +404,7 @@ class Stop:
     applied: bool | None = None
     applied_ms: float = math.nan
     posted_ms: float = math.nan
+    posted_by: str = ""  # "gate" (before routing) or "route"
     queued_ms: float = math.nan  # from the send to the app's ASGI entry (job stops)
     in_flight: tuple[int, int] = (0, 0)  # uploads, imports, just before the stop
     periods: float = math.nan
@@ -574,6 +585,7 @@ def read_audit(data_dir: Path, results: Results) -> None:
         s.applied = worker.get("applied")
         s.applied_ms = float(worker.get("applied_after_ms", math.nan))
         s.posted_ms = float((after or {}).get("posted_after_ms", math.nan))
+        s.posted_by = str((after or {}).get("posted_by", ""))
         s.periods = float(worker.get("applied_after_periods", math.nan))
         if after is None:
             s.note = (s.note + "; no audit row").lstrip("; ")
@@ -624,7 +636,8 @@ def report(args: argparse.Namespace, head: dict[str, Any], r: Results) -> tuple[
         f"{head['cpus']} usable CPUs; load average {head['load']}",
         f"load: {args.uploads} × {args.upload_mb:g} MB STL uploads, {args.imports} × "
         f"{args.rows}-row CSV imports, {args.readers} readers (pause {args.reader_pause_s:g} s), "
-        f"looping in a process of their own; {len(r.stops)} stops in {r.elapsed_s:.0f} s",
+        f"looping in a process of their own at nice {args.load_nice}; {len(r.stops)} stops in "
+        f"{r.elapsed_s:.0f} s",
         f"load done meanwhile: uploads {r.load[0]} ok / {r.load[1]} refused, imports "
         f"{r.load[2]} ok / {r.load[3]} refused, reads {r.load[4]} ok / {r.load[5]} failed",
         "in flight at the stops (uploads, imports): min "
@@ -632,6 +645,9 @@ def report(args: argparse.Namespace, head: dict[str, Any], r: Results) -> tuple[
         f"max {max((s.in_flight for s in r.stops), default=(0, 0))}",
         f"job start p50 {f(pct(r.start_s, 50), 1)} s, "
         f"max {f(max(r.start_s, default=math.nan), 1)} s",
+        "stop word written by the stop gate (before routing) "
+        f"{sum(s.posted_by == 'gate' for s in r.stops)}, by the route "
+        f"{sum(s.posted_by == 'route' for s in r.stops)} of {len(r.stops)}",
         "",
         "==============================  ========  ========  ========  ======",
         "measure                         p50       p99       max       target",
@@ -684,6 +700,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rows", type=int, default=DEFAULTS["rows"])
     parser.add_argument("--readers", type=int, default=DEFAULTS["readers"])
     parser.add_argument("--reader-pause-s", type=float, default=DEFAULTS["reader_pause_s"])
+    parser.add_argument(
+        "--load-nice",
+        type=int,
+        default=DEFAULTS["load_nice"],
+        help="the load process's niceness (0: the server's own priority)",
+    )
     parser.add_argument("--keep", type=Path, metavar="DIR", help="use and keep this data dir")
     parser.add_argument("--json", action="store_true", help="also print every stop as JSON")
     args = parser.parse_args(argv)
@@ -713,6 +735,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.reader_pause_s,
                 imports,
                 read_path,
+                args.load_nice,
             )
             stop_load, hold = ctx.Event(), ctx.Event()
             hold.set()

@@ -1,10 +1,12 @@
 """``/api/v1/cell``: the served cell's state, moving it by hand, and its live data.
 
 Everyone signed in reads the cell and may press stop (``POST /cell/stop``: stopping is always
-safe; it reaches the worker before anything else, see :func:`stop`). Operators and admins jog
+safe; it reaches the worker before anything else, see :func:`stop`) or halt (``/cell/abort``,
+the same path). Operators and admins jog
 (hold-to-run: ``/cell/jog`` starts, ``/cell/jog/refresh`` every ~100 ms keeps it going, it
-stops 200 ms after the last one), switch freedrive, record the current pose into a path and
-zero the sensor. Every change is audited, except jog
+stops 200 ms after the last one), switch freedrive, record the current pose into a path,
+zero the sensor, reset a latched fault (``/cell/fault/reset``, once the robot and the tool are
+free) and back the tool off the part (``/cell/back-off``). Every change is audited, except jog
 refreshes (:mod:`app.services.cell`).
 
 ``/api/v1/cell/live`` is a websocket: a ``hello`` with the cell's status, then JSON messages —
@@ -22,14 +24,18 @@ import asyncio
 import contextlib
 import json
 import time
+from collections.abc import Callable
 from typing import Annotated, Any
 
 from fastapi import Depends, Request, Response, WebSocket
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
-from app.api.cell_schemas import CellStatus, FreedriveBody, JogBody, RecordBody
+from app.api.cell_schemas import BackOffBody, CellStatus, FreedriveBody, JogBody, RecordBody
+from app.api.credential_cache import TTL_S, Credential, read_credential
 from app.api.deps import (
+    SESSION_ID,
     CurrentUser,
     SessionDep,
     StopUser,
@@ -41,9 +47,10 @@ from app.api.deps import (
 from app.api.path_schemas import WaypointPublic
 from app.api.problems import PROBLEM_JSON
 from app.api.routing import api_router
+from app.api.stop_gate import posted_stop
 from app.db import session_scope
 from app.models import User
-from app.security import authenticate_token, token_scopes
+from app.security import authenticate_token, authenticate_web_session, hash_token, token_scopes
 from app.services import cell as svc
 from app.services.jobs import READ_ROLES
 
@@ -57,6 +64,8 @@ CONTROL = require_roles(*svc.CONTROL_ROLES)
 #: How often a live connection re-checks that its credential is still valid (a logout or a
 #: revoked token ends the feed within this time).
 REAUTH_S = 10.0
+#: How often the feed reads its credential into the cache for a STOP (below its TTL).
+WARM_S = TTL_S * 0.6
 MAX_LIVE_HZ = 30.0
 
 
@@ -108,7 +117,18 @@ async def stop(request: Request, user: StopUser) -> CellStatus:
     """
     runtime: svc.CellRuntime = request.app.state.cell
     touches = getattr(request.state, "touches", None)
-    return CellStatus.model_validate(runtime.stop_now(user, request_arrival_ns(request), touches))
+    status = runtime.stop_now(user, request_arrival_ns(request), touches, posted_stop(request))
+    return CellStatus.model_validate(status)
+
+
+@router.post("/abort", dependencies=[STOP], responses={503: _503})
+async def abort(request: Request, user: StopUser) -> CellStatus:
+    """Halt whatever moves now: no ramp-down, no retract; the tool stays where it is (it may
+    still press on the part). A job ends ``stopped`` ("aborted"). The same path as a stop."""
+    runtime: svc.CellRuntime = request.app.state.cell
+    touches = getattr(request.state, "touches", None)
+    status = runtime.abort_now(user, request_arrival_ns(request), touches, posted_stop(request))
+    return CellStatus.model_validate(status)
 
 
 @router.post("/jog", dependencies=[CONTROL], responses={409: _409, 503: _503})
@@ -162,6 +182,33 @@ def zero_sensor(runtime: Runtime, user: CurrentUser, session: SessionDep) -> Cel
     return CellStatus.model_validate(runtime.zero_sensor(session, user))
 
 
+_409_RESET = _problem(
+    "the fault may not be reset yet: the answer names every condition not met",
+    "the cell refused: cannot reset the fault yet: the robot is in protective stop: clear it "
+    "on the robot first; the tool presses on the part with 10.2 N (more than the contact "
+    "threshold of 2 N): back it off first",
+    409,
+)
+
+
+@router.post("/fault/reset", dependencies=[CONTROL], responses={409: _409_RESET, 503: _503})
+def reset_fault(runtime: Runtime, user: CurrentUser, session: SessionDep) -> CellStatus:
+    """Acknowledge and clear the latched fault (audited: who and when). Allowed only when the
+    cell idles, the robot's link is up and it is not stopped, and the tool is off the part
+    (force at most ``contact_threshold_n``); nothing resumes by itself."""
+    return CellStatus.model_validate(runtime.reset_fault(session, user))
+
+
+@router.post("/back-off", dependencies=[CONTROL], responses={409: _409, 503: _503})
+def back_off(
+    body: BackOffBody, runtime: Runtime, user: CurrentUser, session: SessionDep
+) -> CellStatus:
+    """The idle tool backs off ``distance_mm`` straight along minus its own axis (at the
+    cell's fault retract speed), then holds; refused (409) while anything moves or when the
+    robot cannot move. A stop ends it where it is."""
+    return CellStatus.model_validate(runtime.back_off(session, user, body.distance_mm))
+
+
 # --- the live feed ----------------------------------------------------------------------------
 
 
@@ -187,6 +234,41 @@ def _authenticate(websocket: WebSocket) -> User | None:
             return None
         session.expunge(user)
         return user
+
+
+def _read_for_stops(websocket: WebSocket) -> tuple[tuple[str, str], Credential] | None:
+    """The websocket's credential as the HTTP routes cache it (key and entry), or None.
+
+    An operator's page holds the live feed open and may send nothing else for minutes; its
+    STOP would then find the session's cache entry expired and be read on the stop path's
+    threads before it reaches the worker. The feed reads it again more often than the cache
+    forgets it (:data:`WARM_S`), so that STOP finds it cached and the stop gate writes it
+    before routing (app/api/stop_gate.py). Only reads; the feed's own check stays
+    :func:`_authenticate`.
+    """
+    header = websocket.headers.get("authorization")
+    authenticate: Callable[[Session, str], Any]
+    if header is not None:
+        scheme, _, secret = header.partition(" ")
+        secret = secret.strip()
+        if scheme.lower() != "bearer" or not secret:
+            return None
+        kind, authenticate = "token", authenticate_token
+    else:
+        sid = websocket.session.get(SESSION_ID) if "session" in websocket.scope else None
+        if not isinstance(sid, str) or not sid:
+            return None
+        kind, secret, authenticate = "session", sid, authenticate_web_session
+    with session_scope(websocket.app.state.engine) as session:
+        found = read_credential(authenticate, session, secret)
+    return None if found is None else ((kind, hash_token(secret)), found)
+
+
+async def _keep_fresh_for_stops(websocket: WebSocket) -> None:
+    fresh = await run_in_threadpool(_read_for_stops, websocket)
+    if fresh is not None:
+        # On the event loop: the cache is the loop's (app/api/credential_cache.py).
+        websocket.app.state.credentials.put(*fresh)
 
 
 def _hz(websocket: WebSocket) -> float:
@@ -215,7 +297,7 @@ async def live(websocket: WebSocket) -> None:
     period = 1.0 / _hz(websocket)
     seq = hub.seq
     hello = {"type": "hello", "user": user.username, "role": user.role, **runtime.status()}
-    checked = time.monotonic()
+    checked = warmed = time.monotonic()
     closed = asyncio.Event()
 
     async def watch_close() -> None:
@@ -244,6 +326,9 @@ async def live(websocket: WebSocket) -> None:
                         continue
                     last_snapshot = now
                 await websocket.send_text(json.dumps(message, allow_nan=False))
+            if now - warmed > WARM_S:
+                warmed = now
+                await _keep_fresh_for_stops(websocket)
             if now - checked > REAUTH_S:
                 checked = now
                 if await run_in_threadpool(_authenticate, websocket) is None:

@@ -3,6 +3,7 @@ rad/s, forces in N, times in s."""
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictBool
@@ -59,6 +60,15 @@ class LiveSnapshot(BaseModel):
     realtime: bool
 
 
+class FaultPublic(BaseModel):
+    """The latched fault: it stays until reset (``POST /cell/fault/reset``) or a job starts."""
+
+    reason: str
+    #: When the service heard of it (UTC); None if it was latched before the service heard.
+    since: datetime | None
+    job_id: int | None
+
+
 class CellStatus(BaseModel):
     model_config = ConfigDict(
         json_schema_extra={
@@ -71,6 +81,8 @@ class CellStatus(BaseModel):
                     "rate_hz": 500.0,
                     "worker": {"state": "running", "pid": 4242, "starts": 1, "last_exit": None},
                     "connected": True,
+                    "fault": None,
+                    "contact_threshold_n": 2.0,
                     "live": None,
                     "live_age_s": None,
                 }
@@ -86,6 +98,11 @@ class CellStatus(BaseModel):
     worker: WorkerState
     #: A worker is running and has sent a snapshot.
     connected: bool
+    #: The latched fault, None when there is none.
+    fault: FaultPublic | None = None
+    #: Above this force along the tool axis (N) an idle tool stands on the part: back it off
+    #: before a job; a fault is not reset above it.
+    contact_threshold_n: float
     live: LiveSnapshot | None
     #: Seconds since that snapshot (a stale one means the worker stalled).
     live_age_s: float | None
@@ -117,3 +134,18 @@ class RecordBody(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"path_id": 3}]})
 
     path_id: Annotated[int, Field(strict=True, ge=1, le=MAX_ID)]
+
+
+#: The longest back-off asked for by hand, mm (the worker's own bound: it does not look at the
+#: force while it moves).
+MAX_BACK_OFF_MM = 50.0
+
+
+class BackOffBody(BaseModel):
+    """The tool backs off this far straight along minus its own axis, away from the part."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"distance_mm": 10}]})
+
+    distance_mm: Annotated[
+        float, Field(strict=True, allow_inf_nan=False, gt=0.0, le=MAX_BACK_OFF_MM)
+    ] = 10.0

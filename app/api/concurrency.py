@@ -12,7 +12,7 @@ SQLite has one writer at a time. Writers that meet inside SQLite wait by its bus
 sleep-and-retry (1 to 100 ms naps, no order); queued here instead they go in arrival order
 and none waits longer than the writes ahead of it.
 
-A stop waits for neither (:func:`is_stop`): ``POST /api/v1/cell/stop``,
+A stop waits for neither (:func:`is_stop`): ``POST /api/v1/cell/stop`` (and ``/abort``),
 ``/api/v1/jobs/{id}/stop`` and ``/api/v1/jobs/{id}/abort`` pass straight through, because a
 stop queued behind a 50 MB upload or a 9,999-row import arrived seconds late or never. Their
 routes take no slot-bound resource either: they are async, read no shared connection and
@@ -32,10 +32,13 @@ from typing import Any
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 #: Requests inside the app at once; below app.db.POOL_SIZE and the threadpool's 40 threads.
-MAX_IN_FLIGHT = 16
+#: On one GIL and two cores more gain nothing: each request in flight adds a step to every
+#: turn of the event loop and a contender for the GIL, and a stop (which takes no slot) waits
+#: for both.
+MAX_IN_FLIGHT = 8
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 #: The stop routes (under the API prefix of app.main), which no other request may delay.
-_STOP_PATH = re.compile(r"/api/v1/(?:cell/stop|jobs/[^/]+/(?:stop|abort))")
+_STOP_PATH = re.compile(r"/api/v1/(?:cell/(?:stop|abort)|jobs/[^/]+/(?:stop|abort))")
 #: Where :class:`ArrivalMiddleware` leaves the arrival time in the request's scope.
 ARRIVAL_KEY = "polishcell.arrival_ns"
 
@@ -80,9 +83,11 @@ class ConcurrencyLimitMiddleware:
             self._slots = asyncio.Semaphore(self.max_in_flight)
             self._writer = asyncio.Lock()
         assert self._writer is not None
-        async with self._slots:
-            if self.serialize_writes and scope.get("method", "GET") not in SAFE_METHODS:
-                async with self._writer:
-                    await self.app(scope, receive, send)
-            else:
+        if self.serialize_writes and scope.get("method", "GET") not in SAFE_METHODS:
+            # The writer's turn first, then a slot: writers queued behind a long upload hold
+            # no slot, so they never crowd the readers out.
+            async with self._writer, self._slots:
+                await self.app(scope, receive, send)
+        else:
+            async with self._slots:
                 await self.app(scope, receive, send)

@@ -240,6 +240,44 @@ def _read_credential(
 StopUser = Annotated[User, Depends(stop_user)]
 
 
+class _NotCachedError(Exception):
+    pass
+
+
+async def cached_credential(request: Request) -> Credential | None:
+    """The request's credential if the cache holds it, reading nothing; else None.
+
+    The stop gate's (:mod:`app.api.stop_gate`): 401/403 as :func:`_credential` for a
+    credential it refuses (a wrong CSRF token), None where the route would have to read.
+    """
+
+    async def not_cached(authenticate: Callable[[Session, str], Any], secret: str) -> None:
+        raise _NotCachedError
+
+    try:
+        return await _credential(request, not_cached)
+    except _NotCachedError:
+        return None
+
+
+def _check_stop(user: User, request: Request, roles: tuple[str, ...], scope: str | None) -> None:
+    # The stop path's user is the cached copy: refuse one deactivated since (a 403 as for a
+    # role, like before the check was shared).
+    if not user.active:
+        raise HTTPException(403, f"role {user.role!r} may not do this")
+    _authorize(user, request, roles, scope)
+
+
+def stop_allowed(user: User, request: Request, roles: tuple[str, ...]) -> bool:
+    """Whether :func:`require_stop_roles` with ``roles`` (and the route's scope) admits
+    ``user``: the stop gate asks before it writes the stop word."""
+    try:
+        _check_stop(user, request, roles, None)
+    except HTTPException:
+        return False
+    return True
+
+
 def request_arrival_ns(request: Request) -> int:
     """When the request reached the app (CLOCK_MONOTONIC, ns; :mod:`app.api.concurrency`)."""
     return arrival_ns(request.scope)
@@ -318,11 +356,7 @@ def require_stop_roles(*roles: str, scope: str | None = None) -> Any:
     _known_roles("require_stop_roles", roles)
 
     async def _require_stop(user: StopUser, request: Request) -> User:
-        # The stop path's user is the cached copy: refuse one deactivated since (a 403 as
-        # for a role, like before the check was shared).
-        if not user.active:
-            raise HTTPException(403, f"role {user.role!r} may not do this")
-        _authorize(user, request, roles, scope)
+        _check_stop(user, request, roles, scope)
         return user
 
     return Depends(_mark(_require_stop, tuple(roles)))

@@ -45,6 +45,7 @@ from app.api.job_schemas import (
 from app.api.pagination import Limit, Offset, Page
 from app.api.params import PathId
 from app.api.routing import api_router
+from app.api.stop_gate import posted_stop
 from app.api.stop_schemas import JobStopAccepted
 from app.models import Job, User
 from app.services import job_results as results
@@ -93,8 +94,10 @@ def _public(view: svc.JobView) -> dict[str, Any]:
         "phase": job.phase,
         "reason": job.reason,
         "path_id": job.path_id,
+        "path_name": view.path_name,
         "path_version": job.path_version,
         "recipe_id": view.recipe_id,
+        "recipe_name": view.recipe_name,
         "recipe_version_id": job.recipe_version_id,
         "recipe_version": view.recipe_version,
         "mes_reference": job.mes_reference,
@@ -315,6 +318,7 @@ async def _stop(request: Request, user: User, job_id: int, abort: bool) -> JobSt
         abort=abort,
         arrival_ns=request_arrival_ns(request),
         touches=getattr(request.state, "touches", None),
+        early=posted_stop(request),
     )
     return JobStopAccepted.model_validate(accepted)
 
@@ -379,8 +383,9 @@ def job_telemetry(
 def job_metrics(
     job_id: int, request: Request, runtime: Runtime, user: CurrentUser, session: SessionDep
 ) -> JobMetrics:
-    """The job's metrics (notes §8: force RMS error, overshoot, path deviation, contact loss,
-    loop statistics…); ``final`` is false while it runs (computed from what is committed)."""
+    """The job's metrics (docs/reports.md, "Metrics": force RMS error, overshoot, path
+    deviation, contact loss, loop statistics…); ``final`` is false while it runs (computed
+    from what is committed)."""
     view = results.job_metrics_view(
         session, request.app.state.engine, user, job_id, 1.0 / runtime.cell.robot.rate_hz
     )

@@ -3,7 +3,8 @@
 The limits cap what a recipe may ask for (force, speeds, tool speed, air pressure, passes,
 retract distance) and describe the cell for the stability check (control rate, servo delay
 and lag, the range of ``K_e`` around a recipe's nominal to cover). The row is created with the
-model's defaults the first time anything reads it: that is not a user's change, so it is not
+model's defaults when the service starts (:func:`fit_to_caps`, lowered to the served cell
+file's caps) or the first time anything reads it: that is not a user's change, so it is not
 audited. A change (:func:`update_limits`) replaces every value, needs the version it is based
 on and is audited with the values before and after.
 
@@ -19,11 +20,13 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from sqlalchemy import Engine
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.exc import StaleDataError
 
 from app.cell_config import LIMIT_KEYS, CellSpec
+from app.db import WRITE_OPTION, session_scope
 from app.models import CellLimits, User, utcnow
 from app.services.common import (
     InvalidInputError,
@@ -203,6 +206,33 @@ def current(session: Session) -> CellLimits:
     limits = session.get(CellLimits, LIMITS_ID)
     assert limits is not None
     return limits
+
+
+def fit_to_caps(engine: Engine, caps: CellCaps) -> dict[str, tuple[float, float]]:
+    """Lower every stored limit above the served cell file's cap to the cap; what changed.
+
+    Run when the service starts, before any recipe is checked: a row made under an earlier
+    cell file with larger caps, or the model's defaults, can be above this file's caps, and a
+    limit above a cap lets recipes validate that fault every job. A missing row is made here
+    (the defaults, fitted; not audited, as :func:`current`); lowering a stored row is the
+    service's change, audited with no actor and the reason. Never a widening.
+    """
+    lowered: dict[str, tuple[float, float]] = {}
+    with session_scope(engine.execution_options(**{WRITE_OPTION: True})) as session:
+        existed = session.get(CellLimits, LIMITS_ID) is not None
+        limits = current(session)
+        before = state(limits)
+        for name, cap in caps.caps.items():
+            value = float(getattr(limits, name))
+            if value > cap.value:
+                setattr(limits, name, cap.value)
+                lowered[name] = (value, cap.value)
+        if lowered and existed:
+            limits.updated_at = utcnow()
+            session.flush()
+            after = {**state(limits), "reason": f"lowered to the caps of {caps.source}"}
+            audit(session, None, "limits.fit_to_cell", OBJECT_TYPE, LIMITS_ID, before, after)
+    return lowered
 
 
 def get_limits(session: Session, actor: User) -> CellLimits:

@@ -43,6 +43,7 @@ from app.models import (
     JOB_STATES,
     Job,
     JobTransition,
+    Recipe,
     RecipeVersion,
     TaughtPath,
     User,
@@ -156,6 +157,9 @@ class JobView:
     recipe_id: int
     recipe_version: int
     created_by: str | None
+    #: The names beside the numbers, as people read them ("" for a path that is gone).
+    recipe_name: str = ""
+    path_name: str = ""
 
 
 # --- helpers ----------------------------------------------------------------------------------
@@ -451,17 +455,25 @@ def list_jobs(
 
 
 def views(session: Session, jobs: Sequence[Job]) -> list[JobView]:
-    """``jobs`` with their recipe (id, version number) and creator's name, in two queries."""
+    """``jobs`` with their recipe (id, name, version number), path name and creator's name,
+    one query for each of the three."""
     version_ids = {j.recipe_version_id for j in jobs}
     user_ids = {j.created_by_id for j in jobs if j.created_by_id is not None}
-    versions: dict[int, tuple[int, int]] = {}
+    versions: dict[int, tuple[int, int, str]] = {}
     if version_ids:
         rows = session.execute(
-            select(RecipeVersion.id, RecipeVersion.recipe_id, RecipeVersion.version).where(
-                RecipeVersion.id.in_(version_ids)
-            )
+            select(RecipeVersion.id, RecipeVersion.recipe_id, RecipeVersion.version, Recipe.name)
+            .join(Recipe, Recipe.id == RecipeVersion.recipe_id)
+            .where(RecipeVersion.id.in_(version_ids))
         )
-        versions = {vid: (rid, number) for vid, rid, number in rows}
+        versions = {vid: (rid, number, name) for vid, rid, number, name in rows}
+    path_ids = {j.path_id for j in jobs}
+    path_names: dict[int, str] = {}
+    if path_ids:
+        found_paths = session.execute(
+            select(TaughtPath.id, TaughtPath.name).where(TaughtPath.id.in_(path_ids))
+        )
+        path_names = {pid: name for pid, name in found_paths}
     names: dict[int, str] = {}
     if user_ids:
         found = session.execute(select(User.id, User.username).where(User.id.in_(user_ids)))
@@ -472,6 +484,8 @@ def views(session: Session, jobs: Sequence[Job]) -> list[JobView]:
             recipe_id=versions[j.recipe_version_id][0],
             recipe_version=versions[j.recipe_version_id][1],
             created_by=None if j.created_by_id is None else names.get(j.created_by_id),
+            recipe_name=versions[j.recipe_version_id][2],
+            path_name=path_names.get(j.path_id, ""),
         )
         for j in jobs
     ]

@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, insert, select
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 from sqlalchemy.orm.exc import StaleDataError
@@ -58,7 +58,14 @@ from core.planner import (
     plan_summary,
     plan_trajectory,
 )
-from core.poses import MM_PER_M, pq_from_ur_pose_mm
+from core.poses import (
+    MM_PER_M,
+    matrix_from_rotvec,
+    pq_from_ur_pose_mm,
+    rotvec_from_matrix,
+    rpy_from_rotvec,
+)
+from core.spin import respin_along_path
 
 READ_ROLES = ("operator", "engineer", "admin", "mes")
 WRITE_ROLES = ("operator", "admin")
@@ -67,6 +74,9 @@ MAX_NAME_CHARS = 255
 DEFAULT_VMAX_MM_PER_S = 50.0
 DEFAULT_RAMP_S = 1.0
 OBJECT_TYPE = "path"
+#: The waypoints whose spin about the tool axis is the path's, not the operator's: a click
+#: fixes only the tool axis (core.spin), so their spin follows the order of the path.
+SPIN_FROM_PATH_SOURCES = frozenset({"clicked"})
 
 # Core speaks SI field names; the API speaks millimetres and waypoints.
 _API_FIELD = {
@@ -197,15 +207,45 @@ def _touch(session: Session, path: TaughtPath) -> None:
     _flush(session, path)
 
 
+def respin_clicked(rows: Sequence[WaypointData]) -> list[WaypointData]:
+    """``rows`` with the spin of the clicked ones derived from the travel along the path in
+    this order (:func:`core.spin.respin_along_path`); the rest as they are."""
+    which = np.array([w.source in SPIN_FROM_PATH_SOURCES for w in rows], dtype=bool)
+    if not which.any():
+        return list(rows)
+    p = np.array([[w.x, w.y, w.z] for w in rows], dtype=np.float64)
+    R = matrix_from_rotvec(np.array([[w.rx, w.ry, w.rz] for w in rows], dtype=np.float64))
+    rotvecs = rotvec_from_matrix(respin_along_path(p, R, which))
+    out = list(rows)
+    for i in (int(k) for k in np.flatnonzero(which)):
+        rx, ry, rz = (float(v) for v in rotvecs[i])
+        out[i] = replace(rows[i], rx=rx, ry=ry, rz=rz)
+    return out
+
+
 def _waypoint_row(path: TaughtPath, index: int, w: WaypointData) -> Waypoint:
     return Waypoint(path_id=path.id, index=index, **asdict(w))
 
 
 def _set_waypoints(session: Session, path: TaughtPath, rows: Sequence[WaypointData]) -> None:
-    """Replace the waypoints (indices 0…n-1): old rows go first, the unique index stays unique."""
-    path.waypoints.clear()
-    _flush(session, path)
-    path.waypoints.extend(_waypoint_row(path, i, w) for i, w in enumerate(rows))
+    """Replace the waypoints (indices 0…n-1): old rows go first, the unique index stays unique.
+
+    Two statements, not the ORM collection: clearing and refilling ``path.waypoints`` with
+    9,999 rows runs the backref's duplicate check per row (quadratic) and one unit-of-work
+    object per row, seconds of Python that held the GIL and delayed every other request,
+    stops included (benchmarks/bench_stop.py).
+    """
+    session.execute(
+        delete(Waypoint).where(Waypoint.path_id == path.id),
+        execution_options={"synchronize_session": "fetch"},
+    )
+    if rows:
+        session.execute(
+            insert(Waypoint),
+            [{"path_id": path.id, "index": i, **asdict(w)} for i, w in enumerate(rows)],
+        )
+    # The collection, if loaded, is stale now; its next read is one SELECT.
+    session.expire(path, ["waypoints"])
     _touch(session, path)
 
 
@@ -260,7 +300,12 @@ def waypoint_dicts(session: Session, path: TaughtPath) -> list[dict[str, Any]]:
     rows = session.execute(
         select(*columns).where(Waypoint.path_id == path.id).order_by(Waypoint.index)
     )
-    return [dict(zip(_WAYPOINT_COLUMNS, row, strict=True)) for row in rows]
+    out = [dict(zip(_WAYPOINT_COLUMNS, row, strict=True)) for row in rows]
+    if out:
+        rpy = rpy_from_rotvec([[w["rx"], w["ry"], w["rz"]] for w in out])
+        for w, angles in zip(out, rpy.tolist(), strict=True):
+            w["rpy_rad"] = angles
+    return out
 
 
 def waypoints_csv(session: Session, actor: User, path_id: int) -> str:
@@ -355,6 +400,8 @@ def append_waypoint(
     )
     if n >= MAX_WAYPOINTS:
         raise InvalidInputError([((), f"path {path.id} already has {MAX_WAYPOINTS} waypoints")])
+    if n == 1:
+        _respin_first(session, path, w)
     row = _waypoint_row(path, n, w)
     session.add(row)
     _touch(session, path)
@@ -370,6 +417,18 @@ def append_waypoint(
         {**_pose(row), "version": path.version},
     )
     return _keep_path(row, path)
+
+
+def _respin_first(session: Session, path: TaughtPath, second: WaypointData) -> None:
+    """A clicked first point travels towards the second: its spin is set when that comes
+    (until then it had base x, for want of a direction)."""
+    first = session.scalars(
+        select(Waypoint).where(Waypoint.path_id == path.id, Waypoint.index == 0)
+    ).one()
+    if first.source not in SPIN_FROM_PATH_SOURCES:
+        return
+    spun = respin_clicked([_data(first), replace(second, source="typed")])[0]
+    first.rx, first.ry, first.rz = spun.rx, spun.ry, spun.rz
 
 
 def update_waypoint(
@@ -415,7 +474,9 @@ def delete_waypoint(
     row = _at(path, index)
     _check_version(path, expected_version)
     before = {**_pose(row), "version": path.version}
-    _set_waypoints(session, path, [_data(w) for w in path.waypoints if w is not row])
+    rest = [_data(w) for w in path.waypoints if w is not row]
+    # The travel around the gap changed: clicked points take their spin from it.
+    _set_waypoints(session, path, respin_clicked(rest))
     _audit(session, actor, "path.waypoint.delete", path.id, before, {"version": path.version})
     return path
 
@@ -439,7 +500,9 @@ def reorder_waypoints(
     _check_version(path, expected_version)
     before = {"order": list(range(n)), "version": path.version}
     current = [_data(w) for w in path.waypoints]
-    _set_waypoints(session, path, [current[i] for i in order])
+    # The spin of a clicked point comes from the travel in the new order, as if it had been
+    # clicked in that order (issue 19: jumps of over 150° between reordered points).
+    _set_waypoints(session, path, respin_clicked([current[i] for i in order]))
     _audit(
         session,
         actor,
@@ -565,6 +628,7 @@ def read_for_planning(
     degree: int | None = None,
     timing: str = "accurate",
     spin: str = "fixed",
+    fit_tolerance_mm: float | None = None,
 ) -> tuple[npt.NDArray[np.float64], dict[str, Any]]:
     """The path's poses (n, 6) in mm/rad and the keyword arguments of :func:`plan_poses`.
 
@@ -613,6 +677,7 @@ def read_for_planning(
         "degree": degree,
         "timing": timing,
         "spin": spin,
+        "fit_tolerance_mm": fit_tolerance_mm,
     }
 
 
@@ -650,9 +715,11 @@ def planner_input(
     degree: int | None = None,
     timing: str = "accurate",
     spin: str = "fixed",
+    fit_tolerance_mm: float | None = None,
 ) -> PlannerInput:
     """The planner's input (SI) for waypoints given as UR poses (n, 6), mm and rad, base
-    frame: 50 mm/s when neither speed nor duration is given, ramps of 1 s by default."""
+    frame: 50 mm/s when neither speed nor duration is given, ramps of 1 s by default;
+    ``fit_tolerance_mm``: warn when the curve misses a taught point by more (default 0.5)."""
     poses = np.asarray(poses_mm_rad, dtype=np.float64).reshape(-1, 6)
     if v_max_mm_per_s is None and duration_s is None:
         v_max_mm_per_s = DEFAULT_VMAX_MM_PER_S
@@ -663,6 +730,8 @@ def planner_input(
         timing=timing,  # type: ignore[arg-type]
         spin=spin,  # type: ignore[arg-type]
     )
+    if fit_tolerance_mm is not None:
+        options = replace(options, fit_deviation_warn_m=fit_tolerance_mm / MM_PER_M)
     return PlannerInput(
         p_base_m=p_m,
         q_base_tcp=q,

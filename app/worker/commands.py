@@ -24,6 +24,7 @@ FloatArray = npt.NDArray[np.float64]
 __all__ = [
     "Abort",
     "Acknowledged",
+    "BackOffTool",
     "Command",
     "CommandRefused",
     "Event",
@@ -38,6 +39,7 @@ __all__ = [
     "PhaseChanged",
     "PoseRecorded",
     "RecordPose",
+    "ResetFault",
     "Shutdown",
     "SimFault",
     "SimFaultsReported",
@@ -141,6 +143,9 @@ class StartJob:
     surface_depth_m : (m,) array or None
         Simulated cells only: the true surface's depth along the planned tool axis at each
         sample (:attr:`core.contact.SurfaceAlongPath.depth_m`). Ignored by real devices.
+    surface_bounds_m : (2, 3) array or None
+        Simulated cells only, with a workpiece mesh: the part's box in the base frame (lowest
+        and highest corner, m); the simulated surface ends at it. None: no box.
     """
 
     job_id: int
@@ -151,6 +156,7 @@ class StartJob:
     force_cap_n: float | None = None
     servo_lag_s: float = 0.0
     surface_depth_m: FloatArray | None = None
+    surface_bounds_m: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -214,6 +220,28 @@ class ZeroSensor:
 
 
 @dataclass(frozen=True)
+class ResetFault:
+    """Clear the latched fault (:attr:`Snapshot.fault`) once it is safe to: the cell idles,
+    the robot's safety state is normal and the contact force along the tool axis is at most
+    ``contact_threshold_n``. Refused, naming every condition not met; it moves nothing and
+    resumes nothing (answered with :class:`Acknowledged` when ``request_id``)."""
+
+    contact_threshold_n: float
+    request_id: int = 0
+
+
+@dataclass(frozen=True)
+class BackOffTool:
+    """Idle, the tool backs off ``distance_m`` straight along minus its own z axis (away from
+    the part it presses on), at the limits' fault retract speed, then holds: the fault
+    back-off, asked for by an operator. Refused unless the cell idles and the robot can move;
+    a stop ends it where it is."""
+
+    distance_m: float
+    request_id: int = 0
+
+
+@dataclass(frozen=True)
 class SimFault:
     """A fault drill on a simulated cell (:class:`drivers.base.FaultInjectable`): ``inject``
     arms ``fault`` with ``value`` (its SI unit) ``after_s`` from now, ``clear`` ends every
@@ -245,6 +273,8 @@ Command = (
     | Freedrive
     | RecordPose
     | ZeroSensor
+    | ResetFault
+    | BackOffTool
     | SimFault
     | Shutdown
 )
@@ -271,6 +301,9 @@ class JobFinished:
     t: float
     telemetry_rows: int = 0
     telemetry_dropped: int = 0
+    #: The share of the planned path polished when it ended (:attr:`JobRun.progress`): a job
+    #: stopped at 40 % says 0.4, not the 1.0 of its last phase; NaN if it never ran.
+    progress: float = math.nan
 
 
 @dataclass(frozen=True)

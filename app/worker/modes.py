@@ -166,12 +166,10 @@ class JobRun:
 
     @property
     def progress(self) -> float:
-        """0 until the polish starts, the planned samples run through it, 1 after."""
-        if self.phase == PHASE_POLISH:
-            return float(self.index) / (self._m - 1)
-        if self.phase in (PHASE_APPROACH, "contact", "ramp"):
-            return 0.0
-        return 1.0
+        """The share of the planned samples polished: 0 until the polish starts, where the
+        polish got to after it (a stop at 40 % ramps down and retracts at 0.4; only a polish
+        run to its end reaches 1)."""
+        return float(self.index) / (self._m - 1)
 
     @property
     def stiffness_n_per_m(self) -> float:
@@ -424,12 +422,14 @@ class JobPreparation:
         period_s: float,
         limits: SafetyLimits,
         in_thread: bool = True,
-        prepare_surface: Callable[[FloatArray, FloatArray, FloatArray], object] | None = None,
+        prepare_surface: Callable[[FloatArray, FloatArray, FloatArray, FloatArray | None], object]
+        | None = None,
     ) -> None:
         self.command = command
         self.run: JobRun | None = None
         self.error: str | None = None
-        #: A simulated robot's job surface, built here too (``prepare_job_surface``).
+        #: A simulated robot's job surface (:class:`~drivers.base.SimulatedSurface`), built
+        #: here too.
         self.surface: object | None = None
         self._prepare_surface = prepare_surface
         self._thread = threading.Thread(
@@ -448,7 +448,9 @@ class JobPreparation:
             self.run = JobRun(self.command, period_s, limits)
             depth = self.command.surface_depth_m
             if depth is not None and self._prepare_surface is not None:
-                self.surface = self._prepare_surface(self.run.p_ref, self.run.axis, depth)
+                self.surface = self._prepare_surface(
+                    self.run.p_ref, self.run.axis, depth, self.command.surface_bounds_m
+                )
         except ValueError as e:
             self.error = f"cannot start: {e}"
         except Exception as e:

@@ -39,6 +39,7 @@ if TYPE_CHECKING:
     from app.worker.runner import Worker
     from app.worker.stop_word import StopWordReader
     from app.worker.telemetry import TelemetrySink
+    from drivers.base import ForceSensor, Robot
 
 __all__ = ["WorkerSpec", "drain", "worker_main"]
 
@@ -98,15 +99,23 @@ def worker_for_cell(
     telemetry_sink: TelemetrySink | None,
     realtime_priority: int | None,
     stop_word: StopWordReader | None = None,
+    *,
+    devices: tuple[Robot, ForceSensor] | None = None,
+    **loop_options: Any,
 ) -> Worker:
-    """The loop on a cell file's devices: what ``serve``'s worker process and ``polishcell
-    worker`` both run (the devices, the cell's limits, rate, contact-force hook and sensor rate).
+    """The loop on a cell file's devices: what ``serve``'s worker process, ``polishcell
+    worker`` and the offline simulation (:mod:`app.sim.runner`) all run (the devices, the
+    cell's limits, rate, contact-force hook and sensor rate).
+
+    ``devices`` are the cell's, built already (the offline run builds them on its virtual
+    clock); ``loop_options`` go to :class:`~app.worker.runner.Worker` as they are (its clock,
+    sleep, spin and preparation for virtual time).
     """
     from app.cell_config import build_devices
     from app.worker.contact import contact_force_for
     from app.worker.runner import Worker
 
-    robot, sensor = build_devices(cell)
+    robot, sensor = build_devices(cell) if devices is None else devices
     return Worker(
         robot,
         sensor,
@@ -119,6 +128,7 @@ def worker_for_cell(
         contact_force=contact_force_for(cell),
         sensor_rate_hz=cell.sensor_rate_hz,
         stop_word=stop_word,
+        **loop_options,
     )
 
 

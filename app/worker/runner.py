@@ -16,8 +16,8 @@ One tick (:meth:`Worker.tick`)::
     the Pacer's absolute deadline  # unless the robot paces itself
 
 Pacing: a robot whose ``wait_cycle`` already sleeps to the end of the cycle (ur_rtde's
-``waitPeriod``) says so with a true ``paces_itself`` attribute (read with ``getattr``, default
-False); the worker then leaves the timing to it. Otherwise :class:`app.worker.loop.Pacer`
+``waitPeriod``) is a :class:`~drivers.base.SelfPaced` with a true ``paces_itself``; the worker
+then leaves the timing to it. Otherwise :class:`app.worker.loop.Pacer`
 paces the loop on absolute deadlines.
 
 Faults: the monitor's reason, the sequencer's, or an exception from a driver. Motion stops at
@@ -70,7 +70,7 @@ from app.worker.stop_word import StopRequest, StopWordReader
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
 from app.worker.transitions import ModeControl, Outbox, RobotCallError
 from core.job import PHASE_DONE
-from drivers.base import FloatArray, ForceSample, ForceSensor, Robot, RobotState
+from drivers.base import FloatArray, ForceSample, ForceSensor, Robot, RobotState, SelfPaced
 
 __all__ = ["MAX_COMMANDS_PER_TICK", "Worker", "axial_force_n"]
 
@@ -189,7 +189,7 @@ class Worker(ModeControl):
         self.monitor = SafetyMonitor(limits, self.period_s, sensor_rate_hz)
         self.pacer = Pacer(self.period_s, clock, sleep, spin_s)
         self.stats = PeriodStats(self.period_s, limits.overrun_factor)
-        self.paced_by_robot = bool(getattr(robot, "paces_itself", False))
+        self.paced_by_robot = isinstance(robot, SelfPaced) and bool(robot.paces_itself)
         self.realtime = False
         self._realtime_priority = realtime_priority
         self.mode: Mode = "idle"

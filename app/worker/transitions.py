@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import queue
 import re
 from collections import deque
@@ -22,6 +23,7 @@ import numpy as np
 from app.worker.commands import (
     Abort,
     Acknowledged,
+    BackOffTool,
     Command,
     CommandRefused,
     Event,
@@ -36,6 +38,7 @@ from app.worker.commands import (
     ModeChanged,
     PoseRecorded,
     RecordPose,
+    ResetFault,
     Shutdown,
     SimFault,
     Snapshot,
@@ -45,10 +48,19 @@ from app.worker.commands import (
 )
 from app.worker.limits import SafetyLimits
 from app.worker.modes import BackOff, JobPreparation, JobRun, JogRun
-from app.worker.safety import SafetyMonitor
+from app.worker.safety import MOVING_SAFETY_STATES, SafetyMonitor
 from app.worker.sim_faults import answer_sim_fault
 from app.worker.telemetry import TelemetryChannel, TelemetrySink
-from drivers.base import DriverError, FloatArray, ForceSample, ForceSensor, Robot, RobotState
+from core.poses import matrix_from_rotvec
+from drivers.base import (
+    DriverError,
+    FloatArray,
+    ForceSample,
+    ForceSensor,
+    Robot,
+    RobotState,
+    SimulatedSurface,
+)
 
 __all__ = ["SHUTDOWN_STOP_BUDGET_S", "ModeControl", "Outbox", "RobotCallError"]
 
@@ -57,6 +69,8 @@ _NUMBER = re.compile(r"[-+]?\d[\d.e+-]*")
 #: On a Shutdown the running job ramps down and retracts (or a back-off finishes) for at most
 #: this long, s; then the robot is stopped where it is and the worker leaves.
 SHUTDOWN_STOP_BUDGET_S = 5.0
+#: The longest back-off an operator may ask for, m: it does not look at the force either.
+MAX_ASKED_BACKOFF_M = 0.05
 
 
 class RobotCallError(Exception):
@@ -121,6 +135,10 @@ class ModeControl:
     _faulted_this_tick: bool
     _contact_force: Callable[[ForceSample, RobotState], float]
     _refused: bool = False
+    #: A simulated job's surface is in use on the robot (cleared back at idle).
+    _job_surface: bool = False
+    #: The back-off running was asked for by an operator (BackOffTool), not a fault's.
+    _asked_backoff: bool = False
     _frozen: bool
     _tick_sample: ForceSample | None
     _tick_state: RobotState | None
@@ -167,7 +185,15 @@ class ModeControl:
                 self.job.request_stop(command.reason)
             elif self.jog is not None:
                 self._end_jog(command.reason, now)
-            # A back-off is already the gentle end: it goes on.
+            elif self.backoff is not None and self.backoff.job_id is None and self._asked_backoff:
+                # An operator's back-off: a stop wins, it ends where it is.
+                self._stop_robot()
+                why = f"stopped: {self._backoff_cut_short(self.backoff)}"
+                self.backoff = None
+                self.monitor.sent(None)
+                self._last_command = None
+                self._set_mode("idle", why, now)
+            # A fault's back-off is already the gentle end: it goes on.
         elif isinstance(command, Abort):
             self._stop_robot()
             self._cancel_preparation("stopped", "aborted", now)
@@ -227,6 +253,10 @@ class ModeControl:
             biased = getattr(self._contact_force, "sensor_biased", None)
             if callable(biased):
                 biased(state)
+        elif isinstance(command, ResetFault):
+            self._reset_fault(command, state, now)
+        elif isinstance(command, BackOffTool):
+            self._back_off_tool(command, state, now)
         elif isinstance(command, SimFault):
             answer = answer_sim_fault(self.robot, command, now)
             if isinstance(answer, str):
@@ -237,6 +267,83 @@ class ModeControl:
             self._begin_shutdown(command.reason, now)
         else:
             self._refuse(command, "unknown command", now)
+
+    def _reset_fault(self, command: ResetFault, state: RobotState, now: float) -> None:
+        """Clear the latched fault if every condition holds; else refuse naming each one."""
+        if self.last_fault is None:
+            self._refuse(command, "there is no fault to reset", now)
+            return
+        unmet = self._unsafe_to_leave(state, command.contact_threshold_n)
+        if unmet:
+            self._refuse(command, "cannot reset the fault yet: " + "; ".join(unmet), now)
+            return
+        # Only the latch: nothing that the fault stopped starts again.
+        self.last_fault = None
+        self._fault_latched = None
+
+    def _unsafe_to_leave(self, state: RobotState, threshold_n: float) -> list[str]:
+        """What must still change before a fault may be reset, in an operator's words."""
+        unmet = []
+        if self.mode != "idle" or self._preparing is not None:
+            unmet.append(f"the cell is in {self.mode}: wait until it idles")
+        if not state.connected:
+            unmet.append("the robot's link is down")
+        elif state.safety not in MOVING_SAFETY_STATES:
+            unmet.append(
+                f"the robot is in {state.safety.replace('_', ' ')}: clear it on the robot first"
+            )
+        force = self._contact_force_now(state)
+        if force is None:
+            unmet.append("the force sensor gives no reading")
+        elif not (math.isfinite(threshold_n) and force <= threshold_n):
+            unmet.append(
+                f"the tool presses on the part with {force:.1f} N (more than the contact "
+                f"threshold of {threshold_n:g} N): back it off first"
+            )
+        return unmet
+
+    def _back_off_tool(self, command: BackOffTool, state: RobotState, now: float) -> None:
+        """The fault back-off, asked for while idle: along minus the tool's own z axis."""
+        distance = command.distance_m
+        if not (math.isfinite(distance) and 0 < distance <= MAX_ASKED_BACKOFF_M):
+            self._refuse(
+                command,
+                f"distance: must be above 0 and at most {MAX_ASKED_BACKOFF_M * 1e3:g} mm",
+                now,
+            )
+            return
+        if self.mode != "idle" or self._preparing is not None:
+            self._refuse(command, f"the cell is in {self.mode}", now)
+            return
+        if not state.connected or state.safety not in MOVING_SAFETY_STATES:
+            what = "down" if not state.connected else state.safety.replace("_", " ")
+            self._refuse(command, f"the robot cannot move (its state: {what})", now)
+            return
+        pose = state.pose_base_tcp
+        if not np.isfinite(pose).all():
+            self._refuse(command, "the robot's actual pose is not finite", now)
+            return
+        axis = matrix_from_rotvec(pose[3:])[:, 2]
+        self.backoff = BackOff(
+            axis,
+            distance,
+            self.limits.fault_retract_speed_m_per_s,
+            self.period_s,
+            "backed off by the operator",
+        )
+        self._asked_backoff = True
+        self.monitor.reset()
+        self._set_mode("retract", f"the tool backs off {distance * 1e3:.1f} mm", now)
+
+    def _contact_force_now(self, state: RobotState) -> float | None:
+        sample = self._tick_sample
+        if sample is None:
+            return None
+        try:
+            force = float(self._contact_force(sample, state))
+        except Exception:
+            return None
+        return force if math.isfinite(force) else None
 
     def _freedrive(self, command: Freedrive, now: float) -> None:
         if command.on:
@@ -263,7 +370,9 @@ class ModeControl:
             self.period_s,
             self.limits,
             in_thread=self._prepare_in_thread,
-            prepare_surface=getattr(self.robot, "prepare_job_surface", None),
+            prepare_surface=(
+                self.robot.prepare_job_surface if isinstance(self.robot, SimulatedSurface) else None
+            ),
         )
         self.last_fault = None
         self._set_mode("job", f"job {job_id} accepted", now)
@@ -288,12 +397,10 @@ class ModeControl:
             self._emit(JobFinished(job_id, "failed", failure or "cannot start", now))
             self._set_mode("idle", f"job {job_id} failed", now)
             return
-        use = getattr(self.robot, "use_job_surface", None)
-        load = getattr(self.robot, "load_job_surface", None)
-        if prep.surface is not None and callable(use):
-            use(prep.surface)  # built on the preparation thread: a swap, not a build
-        elif command.surface_depth_m is not None and callable(load):
-            load(run.p_ref, run.axis, command.surface_depth_m)
+        if prep.surface is not None and isinstance(self.robot, SimulatedSurface):
+            # Built on the preparation thread: a swap, not a build.
+            self.robot.use_job_surface(prep.surface)
+            self._job_surface = True
         if self._frozen:
             # The plan's per-tick lists (tens of thousands of them) were made after open's
             # freeze: out of the collector's walks too, or each full collection in the loop
@@ -377,6 +484,7 @@ class ModeControl:
         self.monitor.sent(None)
         self._last_command = None
         self.backoff = backoff
+        self._asked_backoff = False
         self._set_mode(next_mode, f"fault: {reason}", now)
 
     def _plan_backoff(self, reason: str, job_id: int | None) -> BackOff | None:
@@ -499,7 +607,7 @@ class ModeControl:
             channel.finish()
             rows, dropped = channel.accepted, channel.dropped
             self._flushing.append((job.job_id, channel))
-        self._emit(JobFinished(job.job_id, outcome, reason, now, rows, dropped))
+        self._emit(JobFinished(job.job_id, outcome, reason, now, rows, dropped, job.progress))
         self.monitor.reset()
         self._last_command = None
         self._set_mode(next_mode, f"job {job.job_id} {outcome}", now)
@@ -514,7 +622,21 @@ class ModeControl:
     def _set_mode(self, mode: Mode, reason: str, now: float) -> None:
         if mode != self.mode:
             self.mode = mode
+            if mode == "idle" and self._job_surface:
+                self._clear_job_surface()
             self._emit(ModeChanged(mode, reason, now))
+
+    def _clear_job_surface(self) -> None:
+        """A simulated job's part goes with its job: once the job and any back-off after it
+        are over, whichever way it ended, or a later job would find the idle tool pressed
+        into the last one's surface. Not at the job's end itself: during a back-off the tool
+        is still leaving the part."""
+        self._job_surface = False
+        if isinstance(self.robot, SimulatedSurface):
+            try:
+                self.robot.clear_surface()
+            except Exception:
+                log.exception("clearing the simulated job surface failed")
 
     def _emit(self, event: Event) -> None:
         self.outbox.emit(event)

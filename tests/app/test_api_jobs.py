@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from datetime import UTC, datetime
+from pathlib import Path
 from typing import Any, get_args
 
+import numpy as np
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
@@ -12,8 +15,9 @@ from sqlalchemy import Engine, func, select
 
 from app.api.deps import route_permissions
 from app.api.job_schemas import JobState
+from app.config import Settings
 from app.db import session_scope
-from app.main import API_PREFIX
+from app.main import API_PREFIX, create_app
 from app.models import (
     JOB_STATES,
     AuditLog,
@@ -23,12 +27,13 @@ from app.models import (
     Recipe,
     RecipeVersion,
 )
+from app.pose_csv import parse_ur_poses_csv
 from app.security import user_by_name
 from app.services import jobs as svc
 from app.services.common import ConflictError
 from tests.app.api_helpers import locs as _locs
 from tests.app.api_helpers import problem as _problem
-from tests.app.test_api_paths import PATHS, _wp
+from tests.app.test_api_paths import PATHS, TABLE1, _wp
 
 JOBS = f"{API_PREFIX}/jobs"
 Headers = dict[str, dict[str, str]]
@@ -438,7 +443,9 @@ def test_a_recipe_the_limits_refuse_is_422_and_stores_nothing(
     client: TestClient, db: Engine, h: Headers, pid: int, rv: int
 ) -> None:
     with session_scope(db) as s:
-        s.add(CellLimits(id=1, max_force_n=10.0))
+        limits = s.get(CellLimits, 1)  # made when the service started
+        assert limits is not None
+        limits.max_force_n = 10.0
     before = _stored(db)
     assert before[3] == [False]
     body = _problem(
@@ -846,3 +853,83 @@ def test_transition_refuses_a_job_changed_meanwhile(
     got = client.get(f"{JOBS}/{jid}", headers=h["operator"]).json()
     assert got["state"] == "cancelled"
     assert [t["to_state"] for t in got["transitions"]] == ["draft", "cancelled"]
+
+
+@pytest.mark.parametrize("kind", ["ur", "sim"])
+def test_a_started_job_carries_its_cells_own_servo_lag_and_only_a_simulated_part(
+    settings: Settings, db: Engine, h: Headers, tmp_path: Path, kind: str
+) -> None:
+    """A UR's lag from its cell file's ``[robot] servo_lag_s``, never the simulator's 10 ms;
+    a simulated cell's from ``[sim] lag_s``, with the part along the plan (depth 0 on a path
+    with no workpiece). A real cell gets no simulated part."""
+    from app.cell_config import CELLS_DIR
+    from app.worker.commands import StartJob
+    from tests.fakes.worker import FakeSupervisor
+
+    text = (CELLS_DIR / ("ur10e.toml" if kind == "ur" else "sim.toml")).read_text("utf-8")
+    old, new = ("servo_lag_s = 0.010", "servo_lag_s = 0.004")
+    if kind == "sim":
+        old, new = ("lag_s = 0.010", "lag_s = 0.006")
+    assert old in text
+    cell = tmp_path / "cell.toml"
+    cell.write_text(text.replace(old, new, 1), encoding="utf-8")
+    app = create_app(
+        settings.model_copy(update={"cell_config": str(cell)}), supervisor_factory=FakeSupervisor
+    )
+    op = h["operator"]
+    with TestClient(app) as c:
+        poses = parse_ur_poses_csv(TABLE1.read_text())  # inside the UR10e's workspace box
+        points = [
+            dict(zip(("x", "y", "z", "rx", "ry", "rz"), map(float, p), strict=True)) for p in poses
+        ]
+        r = c.post(PATHS, json={"name": "Table 1", "waypoints": points}, headers=op)
+        assert r.status_code == 201, r.text
+        job = _create(c, op, r.json()["id"], _recipe_version(db))
+        assert c.post(f"{JOBS}/{job['id']}/release", headers=op).status_code == 200
+        assert c.post(f"{JOBS}/{job['id']}/start", headers=op).status_code == 200
+        sent = [m for m in app.state.cell.supervisor.sent if isinstance(m, StartJob)]
+    assert len(sent) == 1
+    if kind == "ur":
+        assert sent[0].servo_lag_s == 0.004 and sent[0].surface_depth_m is None
+    else:
+        depth = sent[0].surface_depth_m
+        assert sent[0].servo_lag_s == 0.006
+        assert depth is not None and depth.shape == sent[0].plan.t_s.shape and not depth.any()
+
+
+def test_a_simulated_job_on_a_workpiece_carries_the_meshs_box(
+    client: TestClient, db: Engine, h: Headers
+) -> None:
+    """The simulated part ends where the workpiece's mesh does: its box, in the base frame."""
+    import trimesh
+
+    from app.worker.commands import StartJob
+
+    op = h["operator"]
+    stl = trimesh.creation.box(extents=(200.0, 60.0, 20.0)).export(file_type="stl")
+    r = client.post(f"{API_PREFIX}/workpieces", files={"file": ("plate.stl", stl)}, headers=op)
+    assert r.status_code == 201, r.text
+    wp = r.json()["id"]
+    pose = {"x": 450.0, "y": -100.0, "z": 280.0, "rx": 0.0, "ry": 0.0, "rz": 0.0}
+    r = client.put(
+        f"{API_PREFIX}/workpieces/{wp}/pose", json=pose, headers={**op, "If-Match": '"1"'}
+    )
+    assert r.status_code == 200, r.text
+    points = [
+        {"x": 420.0 + 30.0 * i, "y": -100.0, "z": 290.0, "rx": 0.0, "ry": math.pi, "rz": 0.0}
+        for i in range(3)
+    ]
+    r = client.post(
+        PATHS, json={"name": "on the plate", "workpiece_id": wp, "waypoints": points}, headers=op
+    )
+    assert r.status_code == 201, r.text
+    job = _create(client, op, r.json()["id"], _recipe_version(db))
+    assert client.post(f"{JOBS}/{job['id']}/release", headers=op).status_code == 200
+    assert client.post(f"{JOBS}/{job['id']}/start", headers=op).status_code == 200
+    app: Any = client.app
+    sent = [m for m in app.state.cell.supervisor.sent if isinstance(m, StartJob)]
+    assert len(sent) == 1
+    bounds, depth = sent[0].surface_bounds_m, sent[0].surface_depth_m
+    assert bounds is not None and depth is not None
+    np.testing.assert_allclose(bounds, [[0.35, -0.13, 0.27], [0.55, -0.07, 0.29]], atol=1e-9)
+    np.testing.assert_allclose(depth, 0.0, atol=1e-9)  # the path lies on the plate's top

@@ -51,11 +51,14 @@ def _rows(db: Engine) -> tuple[list[tuple[Any, ...]], int]:
     return rows, n
 
 
-def test_first_read_creates_the_defaults_without_an_audit_row(
+def test_the_start_creates_the_defaults_without_an_audit_row(
     client: TestClient, db: Engine, h: Headers
 ) -> None:
     rows, n_audit = _rows(db)
-    assert rows == []
+    assert rows == [(1, *DEFAULTS.values())]
+    with session_scope(db) as s:
+        audited = s.scalars(select(AuditLog).where(AuditLog.object_type == svc.OBJECT_TYPE)).all()
+        assert audited == []
     r = client.get(LIMITS, headers=h["operator"])
     assert r.status_code == 200, r.text
     body = r.json()
@@ -265,5 +268,36 @@ def test_the_caps_are_the_served_cell_files(
             "max_force_n: 100 N is above the cell file's cap of 80 N ([limits] force_cap_n in"
         ), body["detail"]
         assert "soft-cell.toml" in body["detail"]
-        changed = {**DEFAULTS, "max_force_n": 80.0, "version": 1}
+        # The start fitted the stored row to this file's cap already.
+        now = client.get(LIMITS, headers=h["engineer"]).json()
+        assert now["max_force_n"] == 80.0
+        changed = {**DEFAULTS, "max_force_n": 80.0, "version": now["version"]}
         assert client.put(LIMITS, json=changed, headers=h["engineer"]).status_code == 200
+
+
+def test_the_start_lowers_stored_limits_above_a_smaller_cell_files_caps(
+    settings: Settings, db: Engine, h: Headers, tmp_path: Path
+) -> None:
+    """A row made under a 150 N cell, then served on an 80 N cell: the start lowers it to 80 N
+    (audited, no actor), so no recipe validates above the file's cap; the rest stays."""
+    with TestClient(create_app(settings, supervisor_factory=FakeSupervisor)) as client:
+        wide = {**DEFAULTS, "max_force_n": 140.0, "max_speed_mm_per_s": 300.0, "version": 1}
+        assert client.put(LIMITS, json=wide, headers=h["engineer"]).status_code == 200
+    text = (CELLS / "sim.toml").read_text(encoding="utf-8")
+    cell = tmp_path / "soft-cell.toml"
+    cell.write_text(text.replace("force_cap_n = 150.0", "force_cap_n = 80.0"), encoding="utf-8")
+    app = create_app(
+        settings.model_copy(update={"cell_config": str(cell)}), supervisor_factory=FakeSupervisor
+    )
+    with TestClient(app) as client:
+        body = client.get(LIMITS, headers=h["engineer"]).json()
+        assert body["max_force_n"] == 80.0
+        assert body["max_speed_mm_per_s"] == 300.0
+        assert body["version"] == 3
+    with session_scope(db) as s:
+        row = s.scalars(select(AuditLog).order_by(AuditLog.id.desc())).first()
+        assert row is not None
+        assert (row.action, row.actor_id) == ("limits.fit_to_cell", None)
+        assert row.before is not None and row.after is not None
+        assert (row.before["max_force_n"], row.after["max_force_n"]) == (140.0, 80.0)
+        assert "soft-cell.toml" in row.after["reason"]

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from core.gravity import GRAVITY_M_PER_S2, Payload
-from drivers.base import ForceSensor, Robot
-from drivers.sim.devices import SimCell, SimCellConfig, WristSensorConfig
+from drivers.base import ForceSensor, Robot, SelfPaced, SimulatedSurface
+from drivers.sim.devices import PART_THICKNESS_M, SimCell, SimCellConfig, WristSensorConfig
 from drivers.sim.robot import SimRobotConfig
+from drivers.ur import UrConfig, UrRobot
 
 DOWN = (0.0, math.pi, 0.0)
 
@@ -46,6 +47,10 @@ def test_it_is_a_robot_and_its_sensor_a_force_sensor() -> None:
     c = cell()
     assert isinstance(c, Robot) and isinstance(c.sensor, ForceSensor)
     assert c.rate_hz == 500.0 and c.paces_itself is False
+    # The optional capabilities the worker checks by type: a real arm simulates no part.
+    assert isinstance(c, SimulatedSurface) and isinstance(c, SelfPaced)
+    ur = UrRobot(UrConfig(host="192.0.2.1"))
+    assert isinstance(ur, SelfPaced) and not isinstance(ur, SimulatedSurface)
 
 
 def test_pressing_into_the_plane_gives_ke_times_the_depth() -> None:
@@ -72,8 +77,59 @@ def test_the_path_surface_gives_the_depth_along_the_plan() -> None:
     assert cycle(c, (0.4, -0.1, -0.001, *DOWN)) == pytest.approx(5.0)
     assert cycle(c, (0.45, -0.1, -0.001, *DOWN)) == pytest.approx(0.0)  # 1 mm above it there
     assert cycle(c, (0.45, -0.1, -0.0015, *DOWN)) == pytest.approx(2.5)
-    c.clear_surface()
-    assert cycle(c, (0.45, -0.1, -0.0015, *DOWN)) == pytest.approx(7.5)
+    c.clear_surface()  # the job is over; the tool still presses on its part until it is off
+    assert cycle(c, (0.45, -0.1, -0.0015, *DOWN)) == pytest.approx(2.5)
+    assert cycle(c, (0.45, -0.1, 0.001, *DOWN)) == 0.0
+    assert cycle(c, (0.45, -0.1, -0.0015, *DOWN)) == pytest.approx(7.5)  # the plane, now
+
+
+def test_the_path_surface_exists_only_over_the_parts_footprint() -> None:
+    """20 mm (the default margin) around the planned tool lines, square to the axis; beyond
+    it, and through the part, free space: the plan's surface is no infinite sheet."""
+    c = cell(ke_n_per_m=5000.0)
+    m = 101
+    p = np.c_[np.linspace(0.4, 0.5, m), np.full(m, -0.1), np.zeros(m)]
+    axis = np.tile([0.0, 0.0, -1.0], (m, 1))
+    c.use_job_surface(c.prepare_job_surface(p, axis, np.zeros(m)))
+    assert cycle(c, (0.45, -0.1 + 0.019, -0.002, *DOWN)) == pytest.approx(10.0)  # on its rim
+    assert cycle(c, (0.45, -0.1 + 0.021, -0.002, *DOWN)) == 0.0  # just beside the part
+    assert c.penetration_m == -math.inf
+    assert cycle(c, (0.519, -0.1, -0.002, *DOWN)) == pytest.approx(10.0)  # round its end
+    assert cycle(c, (0.5, -0.1 + 0.015, -0.002, *DOWN)) == pytest.approx(10.0)
+    assert cycle(c, (0.5 + 0.015, -0.1 + 0.015, -0.002, *DOWN)) == 0.0  # 21 mm from the end
+    # The arm's home, far from the part and 87 mm "into" the plane of its first tool line.
+    assert cycle(c, (0.4 - 0.9, 0.3, -0.087, *DOWN)) == 0.0
+    assert cycle(c, (0.5, -0.1, -PART_THICKNESS_M + 0.001, *DOWN)) > 400.0
+    assert cycle(c, (0.5, -0.1, -PART_THICKNESS_M - 0.001, *DOWN)) == 0.0  # through it
+
+
+def test_a_workpiece_box_ends_the_part_where_the_mesh_ends() -> None:
+    """With a mesh's box, the band around the path is air past the part's edge: a path along
+    a 60 mm wide plate's edge has material on one side only."""
+    c = cell(ke_n_per_m=5000.0)
+    m = 101
+    p = np.c_[np.linspace(0.4, 0.5, m), np.full(m, -0.1), np.zeros(m)]
+    axis = np.tile([0.0, 0.0, -1.0], (m, 1))
+    plate = np.array([[0.35, -0.1, -0.01], [0.55, -0.04, 0.0]])  # the path runs along y = -0.1
+    c.use_job_surface(c.prepare_job_surface(p, axis, np.zeros(m), plate))
+    assert cycle(c, (0.4, -0.1 + 0.015, -0.002, *DOWN)) == pytest.approx(10.0)  # on the plate
+    assert cycle(c, (0.4, -0.1 - 0.0005, -0.002, *DOWN)) == pytest.approx(10.0)  # its rounding
+    assert cycle(c, (0.4, -0.1 - 0.015, -0.002, *DOWN)) == 0.0  # past its edge
+    with pytest.raises(ValueError, match="bounds_m"):
+        c.prepare_job_surface(p, axis, np.zeros(m), plate[::-1])
+
+
+def test_an_approach_over_later_samples_does_not_move_the_search_on() -> None:
+    """The tool is located forward from where it last pressed: passing in free space over the
+    path's far end on the way to its start leaves the search at the start."""
+    c = cell(ke_n_per_m=5000.0)
+    m = 101
+    p = np.c_[np.linspace(0.4, 0.5, m), np.full(m, -0.1), np.zeros(m)]
+    axis = np.tile([0.0, 0.0, -1.0], (m, 1))
+    depth = np.linspace(0.0, 0.002, m)  # the far end lies 2 mm deeper
+    c.use_job_surface(c.prepare_job_surface(p, axis, depth))
+    assert cycle(c, (0.5, -0.1, -0.001, *DOWN)) == 0.0  # over the far end, not touching
+    assert cycle(c, (0.4, -0.1, -0.001, *DOWN)) == pytest.approx(5.0)  # the start: 1 mm in
 
 
 def test_the_sensor_reads_the_payload_its_bias_and_quantises() -> None:

@@ -4,14 +4,12 @@ it ends the job the gentle way, and a job that is not stopped runs exactly as be
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 import pytest
 
 from core import control as ctl
 from core.job import JobRecipe, JobSequencer
-from drivers.sim.cell import run_job
 
 DT = 0.002
 KE = 5000.0
@@ -113,21 +111,3 @@ def test_stop_when_finished_or_retracting_changes_nothing() -> None:
     s.run(5000)
     s.seq.request_stop()
     assert s.seq.phase == "done"
-
-
-def test_a_job_that_is_not_stopped_runs_as_before() -> None:
-    """The offline simulator's numbers for a fixed case (before the change: the same)."""
-    from core.planner import PlannerInput, plan_trajectory
-    from core.poses import quat_from_rotvec
-
-    p = np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]])
-    q = np.tile(quat_from_rotvec([0.0, math.pi, 0.0]), (2, 1))
-    traj = plan_trajectory(PlannerInput(p, q, v_max_m_per_s=0.02, t_acc_s=0.3, t_dec_s=0.3))
-    r = run_job(traj, np.zeros(traj.n_samples), RECIPE, ctl.PolishcellController(), seed=3)
-    assert r.outcome == "done"
-    retract = r.force_desired_n[np.array([ph == "retract" for ph in r.phase])]
-    ramp = round(RECIPE.ramp_down_s / DT)
-    # The first retract tick is the one that left the polish (the recipe's force), then the
-    # half-cosine from the recipe's force to zero over ramp_down_s.
-    expected = RECIPE.force_n * 0.5 * (1 + np.cos(np.pi * np.arange(ramp) / ramp))
-    np.testing.assert_allclose(retract[:ramp], expected, rtol=1e-9, atol=1e-9)

@@ -35,7 +35,17 @@ from app.worker.limits import SafetyLimits
 from app.worker.telemetry import db_telemetry_sink, job_metrics, phase_names, read_telemetry
 from core.metrics import METRIC_NAMES
 from core.planner import Trajectory
-from tests.worker.conftest import RATE_HZ, RECIPE, REST_POSE, Rig, make_rig, start_job
+from tests.worker.conftest import (
+    DOWN_ROTVEC,
+    RATE_HZ,
+    RECIPE,
+    REST_POSE,
+    START,
+    Rig,
+    make_rig,
+    plan_path,
+    start_job,
+)
 
 PERIOD = 1.0 / RATE_HZ
 
@@ -574,3 +584,48 @@ def test_abort_while_the_job_is_being_prepared(trajectory: Trajectory) -> None:
     rig.tick(50)
     assert rig.worker.job is None and rig.robot.servoed == []
     rig.worker.close()
+
+
+#: A path 200 mm above the flat plane the simulated cell has without a job: a tool pressed
+#: into where that path's part was reads only what that part would push.
+_RAISED = (START[0], START[1], 0.2)
+
+
+@pytest.mark.parametrize("ending", ["done", "stopped", "aborted", "failed"])
+def test_a_jobs_part_is_gone_once_the_job_has_ended_however_it_ended(ending: str) -> None:
+    traj = plan_path(start=_RAISED)
+    rig = make_rig(rest_pose=(_RAISED[0], _RAISED[1], _RAISED[2] + 0.003, *DOWN_ROTVEC))
+    rig.worker.open()
+    rig.tick(3)
+    run_job_to_phase(rig, traj, "polish")
+    rig.tick(100)
+    assert rig.cell.force_true_n > 5.0  # the part is there while its job runs
+    if ending == "stopped":
+        rig.send(Stop())
+    elif ending == "aborted":
+        rig.send(Abort())
+    elif ending == "failed":
+        rig.cell.inject("sensor_nan")
+    rig.tick_until(lambda: bool(finished(rig)) and rig.worker.mode == "idle")
+    assert finished(rig)[0].state == ("stopped" if ending == "aborted" else ending)
+    rig.cell.clear()
+    # An abort leaves the tool pressed on the part: the part stays until the tool is off it.
+    assert (rig.cell.force_true_n > 5.0) == (ending == "aborted")
+    # Lifted by hand, then pushed 2 mm into where the path's end was (the search is there or
+    # before it).
+    end = traj.p_base_m[-1]
+    rig.cell.move_to([end[0], end[1], end[2] + 0.003, *DOWN_ROTVEC])
+    rig.tick(2)
+    rig.cell.move_to([end[0], end[1], end[2] - 0.002, *DOWN_ROTVEC])
+    seen = len(rig.events_of(Snapshot))
+    rig.tick(50)
+    assert rig.cell.force_true_n == 0.0
+    snaps = rig.events_of(Snapshot)[seen:]
+    assert snaps and all(s.mode == "idle" for s in snaps)
+    assert max(abs(s.force_measured_n) for s in snaps) < 3.0  # 0.5 N of noise
+    # The next job has its own part again.
+    rig.cell.move_to([_RAISED[0], _RAISED[1], _RAISED[2] + 0.003, *DOWN_ROTVEC])
+    rig.send(start_job(traj, job_id=2))
+    rig.tick_until(lambda: rig.phase() == "polish")
+    rig.tick(100)
+    assert rig.cell.force_true_n > 5.0
