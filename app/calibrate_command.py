@@ -12,6 +12,9 @@ N·m, sensor frame), in any order; other columns (a time, a TCP position) are ig
 lines and lines starting with ``#`` are skipped. Each row should be the mean of about a second
 of samples with the arm at rest and nothing touching the tool.
 
+The two comment lines above the table are the calibration's results; pasted into the cell
+file with it, they are what the cell page shows (:func:`read_calibration` reads them back).
+
 Bad input exits 2 with one line: a missing column, a value that is not a finite number (named
 by row and column), or fewer than three sufficiently different orientations (the fit's own
 reason). Collecting the readings by moving the arm is the worker's job (``docs/cell.md``).
@@ -22,7 +25,9 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import re
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +38,13 @@ from app.plan_command import UsageError
 from core.gravity import Payload, fit_payload, orientation_spread
 from core.poses import MM_PER_M, matrix_from_rotvec
 
+#: The first comment line of the printed table; the summary line follows it.
+CALIBRATION_MARK = "# polishcell calibrate-payload "
+_NUMBER = r"([0-9.]+(?:e[+-]?[0-9]+)?)"
+_SUMMARY = re.compile(
+    rf"^# (\d+) readings at (\d+) distinct orientations, condition {_NUMBER}; "
+    rf"residual rms {_NUMBER} N, {_NUMBER} N·m\s*$"
+)
 ROTATION_COLUMNS = ("rx", "ry", "rz")
 WRENCH_COLUMNS = ("fx", "fy", "fz", "tx", "ty", "tz")
 _MAX_BYTES = 16 << 20
@@ -106,6 +118,54 @@ def parse_readings_csv(text: str) -> tuple[np.ndarray, np.ndarray]:
     return matrix_from_rotvec(np.array(rotvecs)), np.array(wrenches, dtype=np.float64)
 
 
+@dataclass(frozen=True)
+class PayloadCalibration:
+    """What a payload fit reported: the readings' file, how many readings at how many
+    distinct orientations, the condition number, and the residual RMS (N and N·m)."""
+
+    readings_file: str
+    readings: int
+    orientations: int
+    condition: float
+    residual_force_n: float
+    residual_torque_nm: float
+
+
+def summary_line(calibration: PayloadCalibration) -> str:
+    """The summary comment as :func:`run` prints it (without its ``# ``)."""
+    c = calibration
+    return (
+        f"{c.readings} readings at {c.orientations} distinct orientations, "
+        f"condition {c.condition:.3g}; residual rms {c.residual_force_n:.3g} N, "
+        f"{c.residual_torque_nm:.3g} N·m"
+    )
+
+
+def read_calibration(text: str) -> PayloadCalibration | None:
+    """The last calibration the cell file's comments hold (the two lines :func:`run` prints
+    above its ``[payload]`` table), or None."""
+    lines = text.splitlines()
+    found = None
+    for i, line in enumerate(lines[:-1]):
+        if not line.startswith(CALIBRATION_MARK):
+            continue
+        match = _SUMMARY.match(lines[i + 1])
+        if match is None:
+            continue
+        values = [float(v) for v in match.groups()[2:]]
+        if not all(math.isfinite(v) for v in values):
+            continue
+        found = PayloadCalibration(
+            readings_file=line[len(CALIBRATION_MARK) :].strip(),
+            readings=int(match.group(1)),
+            orientations=int(match.group(2)),
+            condition=values[0],
+            residual_force_n=values[1],
+            residual_torque_nm=values[2],
+        )
+    return found
+
+
 def _vector(values: np.ndarray, digits: int) -> str:
     # Adding 0.0 turns a rounded -0.0 into 0.0: "-0.000" in a cell file reads as a sign.
     return "[" + ", ".join(f"{round(float(v), digits) + 0.0:.{digits}f}" for v in values) + "]"
@@ -154,12 +214,17 @@ def run(args: argparse.Namespace) -> int:
     spread = orientation_spread(R)
     residual = payload.residual_rms
     assert residual is not None
-    summary = (
-        f"{wrenches.shape[0]} readings at {spread.distinct} distinct orientations, "
-        f"condition {spread.condition:.3g}; residual rms {residual.force_n:.3g} N, "
-        f"{residual.torque_nm:.3g} N·m"
+    summary = summary_line(
+        PayloadCalibration(
+            readings_file=str(source),
+            readings=int(wrenches.shape[0]),
+            orientations=int(spread.distinct),
+            condition=float(spread.condition),
+            residual_force_n=float(residual.force_n),
+            residual_torque_nm=float(residual.torque_nm),
+        )
     )
-    lines = [f"# polishcell calibrate-payload {source}", f"# {summary}"]
+    lines = [f"{CALIBRATION_MARK}{source}", f"# {summary}"]
     if current is not None:
         lines.append(f"# the cell file has: {_describe(current)}")
     lines.append(payload_toml(payload))

@@ -34,7 +34,6 @@ from core.gravity import Payload, R_base_sensor_from_pose_base_tcp
 from core.poses import MM_PER_M
 from drivers.base import ForceSensor, Robot
 from drivers.netft import RDT_PORT, NetFtConfig, NetFtSensor
-from drivers.sim.cell import CellConfig, SensorConfig
 from drivers.sim.devices import SimCell, SimCellConfig, WristSensorConfig
 from drivers.sim.robot import SimRobot, SimRobotConfig
 from drivers.sim.servo import UR_SERVO_DELAY_S, UR_SERVO_LAG_S
@@ -83,6 +82,13 @@ MAX_PAYLOAD_KG = 50.0
 MAX_JOG_SPEED_MM_PER_S = 250.0
 MAX_SIM_RATE_HZ = 10_000.0
 MAX_UR_RATE_HZ = 500.0
+#: A real UR's servo lag, s, when its cell file gives none (``[robot] servo_lag_s``): the
+#: first-order time constant of the arm's tracking behind its servoL delay that the sequencer
+#: pre-compensates corner cutting for. An assumption (the same as the simulated arm's), not a
+#: measurement: measure the arm's and set it.
+DEFAULT_UR_SERVO_LAG_S = 0.010
+#: Longest servo lag a cell file may give, s (the simulator's own bound).
+MAX_SERVO_LAG_S = 1.0
 _ZERO_POSE: Pose6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 #: SimRobot's resting pose (tool pointing down), mm and rad.
 _SIM_INITIAL_POSE_MM_RAD: Pose6 = (400.0, -100.0, 300.0, 0.0, math.pi, 0.0)
@@ -181,10 +187,16 @@ class SimSpec:
 
 @dataclass(frozen=True)
 class RobotSpec:
-    """The arm: its kind and the driver's configuration (SI)."""
+    """The arm: its kind and the driver's configuration (SI).
+
+    ``servo_lag_s`` is the arm's first-order servo lag, s, that a job's sequencer
+    pre-compensates: a simulated arm's own (``[sim] lag_s``, 0 for an ideal one), a UR's from
+    ``[robot] servo_lag_s`` (default :data:`DEFAULT_UR_SERVO_LAG_S`).
+    """
 
     kind: RobotKind
     config: SimRobotConfig | UrConfig
+    servo_lag_s: float = 0.0
 
     @property
     def rate_hz(self) -> float:
@@ -304,28 +316,6 @@ class CellSpec:
             ),
             initial_pose=sim.initial_pose,
             seed=seed,
-        )
-
-    def sim_cell_config(self) -> CellConfig:
-        """The offline simulation's :class:`drivers.sim.cell.CellConfig` (the surface, the
-        servo and a tool-axis sensor model: the tool weighs the sim sensor's true mass, the
-        compensation assumes the payload's)."""
-        sim = self.sim or SimSpec()
-        sensor = self.sensor.sim or SimSensorSpec()
-        return CellConfig(
-            ke_n_per_m=sim.ke_n_per_m,
-            de_n_s_per_m=sim.de_n_s_per_m,
-            delay_s=sim.delay_s,
-            lag_s=sim.lag_s,
-            ideal_robot=sim.ideal_robot,
-            sensor=SensorConfig(
-                noise_n=sensor.noise_n,
-                bias_n=sensor.bias_n,
-                quantisation_n=sensor.quantisation_n,
-                rate_hz=sensor.rate_hz,
-                tool_mass_kg=self.sim_true_payload().mass_kg,
-                compensation_mass_kg=self.payload.mass_kg,
-            ),
         )
 
 
@@ -625,7 +615,7 @@ def _robot(t: _Table, sim: SimSpec) -> RobotSpec | None:
             _backstop(
                 [m for m in config.validate() if m.startswith("rate_hz")], "robot", keys, t.errors
             )
-        return RobotSpec("sim", config)
+        return RobotSpec("sim", config, 0.0 if sim.ideal_robot else sim.lag_s)
     d = UrConfig(host="-")
     ur = UrConfig(
         host=t.host("host"),
@@ -653,11 +643,12 @@ def _robot(t: _Table, sim: SimSpec) -> RobotSpec | None:
             scale=1 / MM_PER_M,
         ),
     )
+    lag = t.real("servo_lag_s", DEFAULT_UR_SERVO_LAG_S, lo=0.0, hi=MAX_SERVO_LAG_S)
     t.done(" for kind = 'ur'")
     if not t.failed:
         keys = {f.name: _mm_key(f.name) for f in fields(UrConfig)}
         _backstop(ur.validate(), "robot", keys, t.errors)
-    return RobotSpec("ur", ur)
+    return RobotSpec("ur", ur, lag)
 
 
 def _sensor(t: _Table, robot: RobotSpec | None) -> SensorSpec | None:
@@ -924,6 +915,12 @@ def load_cell_config(
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise CellConfigError([f"not valid TOML: {e}"], source) from None
+    return _parse(data, source, default_name)
+
+
+def cell_from_table(data: dict[str, Any], source: str, default_name: str = "cell") -> CellSpec:
+    """A cell file's TOML already read: a table embedded in another file (a scenario's
+    ``[cell]``). Checked as :func:`load_cell_config` checks a file (``CellConfigError``)."""
     return _parse(data, source, default_name)
 
 

@@ -2,7 +2,9 @@
 
 ``polishcell compare NAME ... [--controllers a,b,c] [--set KEY=VALUE ...]``: each NAME is a
 built-in name, a glob-like pattern over the built-ins (``realistic-*``, ``paper-4.2-*-ke5000``)
-or a TOML file. Without ``--controllers`` each scenario runs with its own controller. Every
+or a TOML file. Without ``--controllers`` each scenario runs with its own controller. The
+figures are a served job's (the measured force, noise and all); ``--force true`` takes them
+from the spring's true force instead, what the part felt. Every
 scenario and controller is validated (and every path planned) before the first run, so bad
 input exits 2 without a table. The table goes to stdout, one row per scenario × controller;
 one summary line goes to stderr.
@@ -48,6 +50,12 @@ def add_parser(sub: Any) -> None:
         help=(
             "comma-separated controllers (default: each scenario's own): " + ", ".join(CONTROLLERS)
         ),
+    )
+    p.add_argument(
+        "--force",
+        choices=("measured", "true"),
+        default="measured",
+        help="figures from the measured force (default: a served job's) or the true one",
     )
     p.add_argument(
         "--set",
@@ -110,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
             sim = sc.simulate(s, c)
             r = sim.result
             cells = [s.name, sim.controller_name]
-            cells += [format_number(r.metrics[k]) for k in COLUMNS]
+            figures = r.true_metrics if args.force == "true" else r.metrics
+            cells += [format_number(figures[k]) for k in COLUMNS]
             cells.append(r.outcome)
             lines.append("| " + " | ".join(cells) + " |")
             outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1

@@ -19,9 +19,9 @@ matplotlib.use("Agg")
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from app.sim.runner import SimResult
 from core.metrics import tangential
 from core.poses import MM_PER_M
-from drivers.sim.cell import SimResult
 
 FloatArray = npt.NDArray[np.float64]
 

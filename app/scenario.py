@@ -1,10 +1,13 @@
 """Scenarios: one TOML file describes one simulated polishing job, start to finish.
 
-A scenario names the path, the true workpiece surface, the teach error, the recipe, the force
-controller, the robot, the force sensor and any disturbance. :func:`load_scenario` reads and
-validates it (with ``--set`` overrides), :func:`build` turns it into what
-:func:`drivers.sim.cell.run_job` takes, and :func:`run` runs it. The built-in scenarios are
-the TOML files of ``app/scenarios/`` (:data:`BUILTINS`).
+A scenario names the cell it runs on (a cell file, default the built-in ``sim``) and adds what
+a scenario needs: the path, the true workpiece surface, the teach error, the recipe, the force
+controller, where the arm starts and any disturbance. :func:`load_scenario` reads and
+validates it (with ``--set`` overrides), :func:`build` turns it into the job the service would
+send (:class:`~app.worker.commands.StartJob`) and the cell, and :func:`simulate` runs it on the
+worker's own loop against that cell's :class:`~drivers.sim.devices.SimCell`, in virtual time
+(:func:`app.sim.runner.run_offline`): the cell's safety limits apply as on a served job. The
+built-in scenarios are the TOML files of ``app/scenarios/`` (:data:`BUILTINS`).
 
 Schema
 ------
@@ -17,6 +20,11 @@ range is a :class:`ScenarioError` naming the dotted key (``recipe.foo: unknown k
     name = "realistic-table2-ke5000-f10"   # default: the file name; a built-in's must match it
     description = "one line"
     seed = 1                        # int ≥ 0: sensor noise and the random force disturbance
+    cell = "sim"                    # a built-in cell, a cell file (relative to this one) or
+                                    # a [cell] table holding a cell file's keys:
+                                    # the arm, the sensor, the payload, the limits; the keys
+                                    # of [robot], [sensor] and surface.ke_n_per_m /
+                                    # de_n_s_per_m a scenario gives replace the file's
 
     [path]                          # required; exactly one of table, points, on_surface
     table = "paper-table2"          # paper-table1 | 2 | 3 | 3-corrected (shipped)
@@ -36,7 +44,7 @@ range is a :class:`ScenarioError` naming the dotted key (``recipe.foo: unknown k
     duration_s = 10
     t_acc_s = 1.0
     t_dec_s = 1.0
-    rate_hz = 500                   # control rate: the simulation's tick
+    rate_hz = 500                   # control rate (default: the cell's robot.rate_hz)
 
     [surface]
     shape = "taught"                # default. "taught": the true surface passes through the
@@ -85,8 +93,10 @@ range is a :class:`ScenarioError` naming the dotted key (``recipe.foo: unknown k
     delay_s = 0.024                 # ur only
     lag_s = 0.010                   # ur only
     approach_mm = 10                # the tool starts this far above the standoff point
+    start = "approach"              # approach: there, turned to the plan; rest: at the cell's
+                                    # [sim] initial_pose_mm_rad, as a served job starts
 
-    [sensor]                        # drivers.sim.cell.SensorConfig
+    [sensor]                        # SensorConfig: set on the cell's sim sensor
     noise_n = 0.5, bias_n = 0, quantisation_n = 0, rate_hz (default: every tick),
     tool_mass_kg = 0.6, compensation_mass_kg (default: the tool's)
 
@@ -130,7 +140,26 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from app.cell_config import (
+    CellConfigError,
+    CellSpec,
+    SimSensorSpec,
+    SimSpec,
+    builtin_cells,
+    cell_from_table,
+    load_cell_config,
+    resolve_cell_config,
+)
 from app.pose_csv import parse_ur_poses_csv
+from app.sim.runner import (
+    RUN_MARGIN_S,
+    OfflineJob,
+    SimResult,
+    rest_above_start,
+    run_offline,
+    sim_result,
+)
+from app.worker.commands import JobPlan, StartJob
 from core import contact
 from core.control import CONTROLLERS, GAIN_NAMES, AxisInput, ForceController
 from core.job import JobRecipe
@@ -142,7 +171,7 @@ from core.planner import (
     plan_trajectory,
 )
 from core.poses import pq_from_ur_pose_mm, quat_from_two_vectors, quat_multiply
-from drivers.sim.cell import CellConfig, SensorConfig, SimResult, run_job
+from drivers.sim.robot import SimRobotConfig
 from drivers.sim.servo import UR_SERVO_DELAY_S, UR_SERVO_LAG_S
 
 FloatArray = npt.NDArray[np.float64]
@@ -154,8 +183,6 @@ MM = 1e-3
 PAPER_TABLES = ("paper-table1", "paper-table2", "paper-table3", "paper-table3-corrected")
 
 DEFAULT_VMAX_MM_PER_S = 50.0
-#: run_job's default limit: the trajectory plus this.
-RUN_MARGIN_S = 30.0
 
 #: Short ``--set`` keys and the dotted key each stands for.
 ALIASES: dict[str, str] = {
@@ -447,6 +474,36 @@ class RobotSpec:
     delay_s: float = UR_SERVO_DELAY_S
     lag_s: float = UR_SERVO_LAG_S
     approach_m: float = 0.01
+    #: "approach": the tool starts ``approach_m`` above the standoff point, turned to the
+    #: plan; "rest": at the cell's resting pose (``[sim] initial_pose_mm_rad``), as a served job.
+    start: str = "approach"
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """A scenario's ``[sensor]``, along the tool axis: what it sets on the cell file's sim
+    sensor (:func:`scenario_cell`).
+
+    Attributes
+    ----------
+    noise_n : float
+        Standard deviation of white noise on each force axis, N.
+    bias_n : float
+        Offset left on the sensor's z force after compensation, N.
+    quantisation_n : float
+        Resolution (0: none), N.
+    rate_hz : float or None
+        Output rate; the reading is held between samples. None: every control tick.
+    tool_mass_kg, compensation_mass_kg : float
+        The tool's true mass and the mass the gravity compensation assumes (None: the same).
+    """
+
+    noise_n: float = 0.5
+    bias_n: float = 0.0
+    quantisation_n: float = 0.0
+    rate_hz: float | None = None
+    tool_mass_kg: float = 0.6
+    compensation_mass_kg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -477,24 +534,15 @@ class Scenario:
     robot: RobotSpec
     sensor: SensorConfig
     disturbance: DisturbanceSpec
+    #: The simulated cell the job runs on: the cell file the scenario names (default the
+    #: built-in ``sim``) with the scenario's own ``[robot]``, ``[sensor]`` and surface spring
+    #: keys, where it gives them, in place of the file's.
+    cell: CellSpec = field(default_factory=lambda: load_cell_config("sim"))
     source: Path | None = None
     #: The TOML data after the overrides, as read.
     data: Mapping[str, Any] = field(default_factory=dict)
     #: Dotted key → the key as typed on the command line, for each ``--set``.
     overrides: Mapping[str, str] = field(default_factory=dict)
-
-    def cell_config(self) -> CellConfig:
-        return CellConfig(
-            ke_n_per_m=self.surface.ke_n_per_m,
-            de_n_s_per_m=self.surface.de_n_s_per_m,
-            delay_s=self.robot.delay_s,
-            lag_s=self.robot.lag_s,
-            ideal_robot=self.robot.ideal,
-            approach_m=self.robot.approach_m,
-            surface_sine_amplitude_m=self.disturbance.surface_sine_amplitude_m,
-            surface_sine_hz=self.disturbance.surface_sine_hz,
-            sensor=self.sensor,
-        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -629,6 +677,7 @@ def _validate(data: dict[str, Any], path: Path | None, builtin: bool) -> Scenari
     if "\n" in description.strip():
         raise top.error("description", "must be one line")
     seed = top.integer("seed", 0)
+    base_cell = _cell_file(top, path)
     surface = _surface(top.table("surface"), path)
     path_spec = _path(top.table("path"), surface)
     teach_error = _teach_error(top.table("teach_error"), surface)
@@ -636,6 +685,8 @@ def _validate(data: dict[str, Any], path: Path | None, builtin: bool) -> Scenari
     controller = _controller(top.table("controller"))
     robot = _robot(top.table("robot"))
     sensor = _sensor(top.table("sensor"))
+    cell = scenario_cell(base_cell, data, surface, robot, sensor, path_spec)
+    path_spec = dataclasses.replace(path_spec, rate_hz=cell.robot.rate_hz)
     disturbance = _disturbance(top.table("disturbance"), recipe, path_spec)
     top.done()
     return Scenario(
@@ -650,8 +701,117 @@ def _validate(data: dict[str, Any], path: Path | None, builtin: bool) -> Scenari
         robot=robot,
         sensor=sensor,
         disturbance=disturbance,
+        cell=cell,
         source=path,
         data=data,
+    )
+
+
+def _cell_file(top: _Table, toml_path: Path | None) -> CellSpec:
+    """``cell = NAME | FILE`` or a ``[cell]`` table: a built-in cell (``sim``), a cell file
+    relative to the scenario's, or a cell file's keys embedded; default the built-in ``sim``.
+    It must be a simulated cell."""
+    if not top.has("cell"):
+        name: str | Path = "sim"
+    elif isinstance(top.data["cell"], dict):
+        # Embedded: the cell file's own keys in a [cell] table of the scenario.
+        source = f"{toml_path or 'scenario'} [cell]"
+        try:
+            cell = cell_from_table(top.data["cell"], source, "embedded")
+        except CellConfigError as exc:
+            # Each of the cell reader's errors starts with its dotted key.
+            key, _, reason = exc.errors[0].partition(": ")
+            raise ScenarioError(f"cell.{key}", reason) from None
+        return _simulated(top, cell)
+    else:
+        text = top.data["cell"]
+        if not isinstance(text, str) or not text:
+            raise top.error(
+                "cell", f"must be a cell's name, a cell file or a table (got {_show(text)})"
+            )
+        name = text
+        if text not in builtin_cells():
+            base = toml_path.parent if toml_path is not None else Path.cwd()
+            name = (base / text).resolve()
+            if not name.is_file():
+                raise top.error("cell", f"no such cell file {str(name)!r}")
+    try:
+        cell = load_cell_config(resolve_cell_config(name))
+    except CellConfigError as exc:
+        raise top.error("cell", "; ".join(exc.errors)) from None
+    return _simulated(top, cell)
+
+
+def _simulated(top: _Table, cell: CellSpec) -> CellSpec:
+    if cell.robot.kind != "sim" or cell.sensor.kind != "sim":
+        raise top.error(
+            "cell",
+            f"{cell.name!r} is not a simulated cell (robot {cell.robot.kind!r}, sensor "
+            f"{cell.sensor.kind!r}): a scenario runs on robot and sensor kind 'sim'",
+        )
+    return cell
+
+
+def scenario_cell(
+    base: CellSpec,
+    data: Mapping[str, Any],
+    surface: SurfaceSpec,
+    robot: RobotSpec,
+    sensor: SensorConfig,
+    path: PathSpec,
+) -> CellSpec:
+    """The cell file with the keys the scenario gives in ``[robot]``, ``[sensor]``,
+    ``surface.ke_n_per_m``/``de_n_s_per_m`` and ``path.rate_hz`` in place of its own.
+
+    A key the scenario leaves out keeps the cell file's value (the built-in ``sim`` cell's
+    are the scenario defaults the module docstring lists). ``sensor.tool_mass_kg`` is what the
+    simulated sensor truly carries and ``compensation_mass_kg`` the payload the worker
+    compensates (default: the tool's, a calibrated payload).
+    """
+
+    def given(table: str) -> Mapping[str, Any]:
+        value = data.get(table, {})
+        return value if isinstance(value, dict) else {}
+
+    r, s, f, p = given("robot"), given("sensor"), given("surface"), given("path")
+    sim = base.sim or SimSpec()
+    arm = base.robot.config
+    assert isinstance(arm, SimRobotConfig)
+    ideal = robot.ideal if "model" in r else arm.ideal
+    delay = robot.delay_s if "delay_s" in r else arm.delay_s
+    lag = robot.lag_s if "lag_s" in r else arm.lag_s
+    rate = path.rate_hz if "rate_hz" in p else arm.rate_hz
+    arm = dataclasses.replace(arm, rate_hz=rate, delay_s=delay, lag_s=lag, ideal=ideal)
+    sim = dataclasses.replace(
+        sim,
+        ke_n_per_m=surface.ke_n_per_m if "ke_n_per_m" in f else sim.ke_n_per_m,
+        de_n_s_per_m=surface.de_n_s_per_m if "de_n_s_per_m" in f else sim.de_n_s_per_m,
+        delay_s=delay,
+        lag_s=lag,
+        ideal_robot=ideal,
+    )
+    simsensor = base.sensor.sim or SimSensorSpec()
+    payload = base.payload
+    true_mass = simsensor.true_mass_kg
+    if "tool_mass_kg" in s or "compensation_mass_kg" in s:
+        tool = sensor.tool_mass_kg if "tool_mass_kg" in s else base.sim_true_payload().mass_kg
+        comp = sensor.compensation_mass_kg if "compensation_mass_kg" in s else None
+        payload = dataclasses.replace(payload, mass_kg=tool if comp is None else comp)
+        true_mass = None if comp is None else tool
+    simsensor = dataclasses.replace(
+        simsensor,
+        noise_n=sensor.noise_n if "noise_n" in s else simsensor.noise_n,
+        bias_n=sensor.bias_n if "bias_n" in s else simsensor.bias_n,
+        quantisation_n=sensor.quantisation_n if "quantisation_n" in s else simsensor.quantisation_n,
+        rate_hz=sensor.rate_hz if "rate_hz" in s else simsensor.rate_hz,
+        true_mass_kg=true_mass,
+    )
+    return dataclasses.replace(
+        base,
+        robot=dataclasses.replace(base.robot, config=arm),
+        sensor=dataclasses.replace(base.sensor, sim=simsensor),
+        payload=payload,
+        sim=sim,
     )
 
 
@@ -903,7 +1063,10 @@ def _robot(t: _Table) -> RobotSpec:
         delay_s=t.req_number("delay_s", UR_SERVO_DELAY_S, nonneg=True, at_most=1.0),
         lag_s=t.req_number("lag_s", UR_SERVO_LAG_S, nonneg=True, at_most=1.0),
         approach_m=t.req_number("approach_mm", 10.0, nonneg=True) * MM,
+        start=t.string("start", "approach", ("approach", "rest")),
     )
+    if spec.start == "rest" and t.has("approach_mm"):
+        raise t.error("approach_mm", "only applies to start 'approach' (this job starts at rest)")
     t.done()
     return spec
 
@@ -1066,14 +1229,21 @@ def random_force_n(spec: DisturbanceSpec, n: int, rate_hz: float, seed: int) -> 
 
 
 class Built(NamedTuple):
-    """What :func:`drivers.sim.cell.run_job` takes."""
+    """What the offline run (:func:`app.sim.runner.run_offline`) takes, and what went into it.
+
+    ``controller`` is the scenario's controller, checked; with a desired-force disturbance,
+    the :class:`DisturbedController` the worker's own controller runs inside. ``cell`` is the
+    scenario's cell with the arm resting where the job starts; ``command`` the job as the
+    service would send it.
+    """
 
     trajectory: Trajectory
     depth_m: FloatArray
     recipe: JobRecipe
     controller: ForceController
-    cell: CellConfig
+    cell: CellSpec
     seed: int
+    command: StartJob
 
 
 _PLANNER_KEYS = {
@@ -1235,23 +1405,36 @@ def _build(scenario: Scenario, controller_name: str | None) -> Built:
     if traj.n_samples < 2:
         raise ScenarioError("path.rate_hz", "gives fewer than 2 samples over the move")
     depth = surface_depth_m(scenario, traj, p)
-    controller = make_controller(scenario, controller_name)
+    name = scenario.controller.name if controller_name is None else controller_name
+    controller = make_controller(scenario, name)
     if scenario.disturbance.on_force:
         n = math.ceil((traj.duration_s + RUN_MARGIN_S) * spec.rate_hz) + 2
         d = random_force_n(scenario.disturbance, n, spec.rate_hz, scenario.seed)
         controller = DisturbedController(controller, d, scenario.recipe.force_n)
-    cell = scenario.cell_config()
-    errors = cell.validate()
-    if errors:
-        raise ScenarioError("scenario", "; ".join(errors))
-    return Built(traj, depth, scenario.recipe, controller, cell, scenario.seed)
+    sim = scenario.cell.sim or SimSpec()
+    command = StartJob(
+        job_id=1,
+        plan=JobPlan.from_trajectory(traj),
+        recipe=scenario.recipe,
+        controller=name,
+        gains=_controller_gains(scenario, name),
+        # As the service sends it (app.services.cell): the servo lag the sequencer
+        # pre-compensates, none on an ideal arm.
+        servo_lag_s=0.0 if sim.ideal_robot else sim.lag_s,
+        surface_depth_m=depth,
+    )
+    cell = scenario.cell
+    if scenario.robot.start == "approach":
+        cell = rest_above_start(
+            cell, command, scenario.recipe.standoff_m + scenario.robot.approach_m
+        )
+    return Built(traj, depth, scenario.recipe, controller, cell, scenario.seed, command)
 
 
 def build(scenario: Scenario, controller_name: str | None = None) -> Built:
     """Plan the path, place the surface along it and make the controller and the cell.
 
-    Returns ``(trajectory, depth_m, recipe, controller, cell, seed)`` for
-    :func:`drivers.sim.cell.run_job`.
+    Returns :class:`Built` for :func:`app.sim.runner.run_offline`.
 
     Raises
     ------
@@ -1278,10 +1461,42 @@ class Simulation:
     force_desired_seen_n: FloatArray | None
 
 
+def offline_job(scenario: Scenario, built: Built) -> OfflineJob:
+    """The offline run of a built scenario: its cell, its job, its seed and disturbances."""
+    shift = None
+    d = scenario.disturbance
+    if d.surface_sine_amplitude_m:
+        amplitude, w = d.surface_sine_amplitude_m, 2 * math.pi * d.surface_sine_hz
+
+        def shift(t_s: float) -> float:
+            # The part moves along the tool axis: away from the tool first (the surface
+            # "rises" by -amplitude·sin), as the paper's 0.18 Hz injection.
+            return -amplitude * math.sin(w * t_s)
+
+    wrap = None
+    ctrl = built.controller
+    if isinstance(ctrl, DisturbedController):
+        disturbed = ctrl
+
+        def wrap(inner: ForceController) -> ForceController:
+            # The worker's own controller runs inside the disturbance.
+            disturbed.inner = inner
+            disturbed.name = inner.name
+            disturbed.reset(1.0 / built.cell.robot.rate_hz)
+            return disturbed
+
+    limit = built.trajectory.duration_s + RUN_MARGIN_S
+    return OfflineJob(built.cell, built.command, built.seed, shift, wrap, limit)
+
+
 def simulate(scenario: Scenario, controller_name: str | None = None) -> Simulation:
-    """Build and run; see :func:`build` for the errors."""
+    """Build and run on the worker's loop; see :func:`build` for the errors."""
     built = build(scenario, controller_name)
-    result = run_job(*built[:5], seed=built.seed)
+    try:
+        run = run_offline(offline_job(scenario, built))
+    except ValueError as exc:
+        raise ScenarioError("cell", str(exc)) from None
+    result = sim_result(run)
     seen: FloatArray | None = None
     ctrl = built.controller
     if isinstance(ctrl, DisturbedController):

@@ -6,11 +6,16 @@
 the planner's warnings, one ``warning:`` line each, as ``polishcell plan`` prints them) on
 stderr. ``--list`` prints the built-in scenarios, one a line with its description.
 
-``metrics.json`` holds every key of :data:`core.metrics.METRIC_NAMES`
-(``metrics_to_jsonable``: NaN is ``null``) plus ``scenario``, ``controller`` (the
-:data:`core.control.CONTROLLERS` key), ``outcome`` (done, failed or timeout), ``fault`` (the
-reason a job failed, else empty), ``seed``, ``overrides`` (the ``--set`` strings) and
-``warnings`` (the planner's).
+The job runs on the worker's own loop against the scenario's cell, in virtual time
+(:func:`app.scenario.simulate`), with the cell's safety limits: a job they stop ends
+``failed`` with the worker's reason, as a served one would.
+
+``metrics.json`` holds every key of :data:`core.metrics.METRIC_NAMES` as a served job stores
+them (from the measured force; ``metrics_to_jsonable``: NaN is ``null``), the same from the
+true force under ``true_force``, plus ``scenario``, ``controller`` (the
+:data:`core.control.CONTROLLERS` key), ``outcome`` (done, stopped, failed or timeout),
+``fault`` (why a job did not end done, else empty), ``seed``, ``overrides`` (the ``--set``
+strings) and ``warnings`` (the planner's).
 
 Everything is validated and the job is simulated before anything is written; the files are
 written into a temporary directory beside DIR and moved into place, so bad input or a failed

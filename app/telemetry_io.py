@@ -1,20 +1,16 @@
 """Files of a simulated run: ``telemetry.csv`` (one row per control tick) and ``metrics.json``.
 
-``telemetry.csv`` columns (:data:`TELEMETRY_COLUMNS`):
+``telemetry.csv`` is a served job's telemetry CSV (``GET /jobs/{id}/telemetry.csv``,
+:mod:`app.services.job_results`): the worker's columns
+(:data:`app.worker.telemetry.TELEMETRY_COLUMNS`) with every ``*_m`` column in mm (``*_mm``)
+and ``t_s`` from the job's first tick, ``phase`` first as a name (the final tick says
+``done``, ``stopped`` or ``failed``), an empty field where there was no value (no command on
+the last tick). After them, what only a simulation knows (:data:`app.sim.runner.SIM_COLUMNS`):
+``force_true_n``, the spring's true force along the tool axis (N), and ``penetration_mm``,
+how far the tool is into the part behind the tick's sample (negative: clear of it).
 
-``t_s``
-    Time since the job started, s.
-``phase``
-    The job phase of the tick: approach, contact, ramp, polish or retract. A job's final tick
-    says ``done`` (or ``failed``, with the reason in ``metrics.json``) instead: that is the
-    tick on which it ended.
-``force_desired_n``, ``force_measured_n``, ``force_true_n``
-    The job's desired force, the sensor reading and the spring's true force, N.
-``x_ref_mm``, ``x_cmd_mm``, ``x_act_mm``
-    Planned, commanded and actual TCP projected on the current planned tool axis (depth,
-    positive into the surface), mm.
-``x, y, z, rx, ry, rz``
-    Actual TCP pose: position in mm, rotation vector in rad (UR format), robot base frame.
+``metrics.json`` holds a served job's figures (the measured force), the same figures with the
+true force under ``true_force``, and what identifies the run.
 """
 
 from __future__ import annotations
@@ -26,45 +22,24 @@ from typing import Any
 
 import numpy as np
 
+from app.services.job_results import csv_columns
+from app.sim.runner import COLUMNS, SimResult
 from core.metrics import metrics_to_jsonable
-from core.poses import MM_PER_M
-from drivers.sim.cell import SimResult
 
-TELEMETRY_COLUMNS = (
-    "t_s",
-    "phase",
-    "force_desired_n",
-    "force_measured_n",
-    "force_true_n",
-    "x_ref_mm",
-    "x_cmd_mm",
-    "x_act_mm",
-    "x",
-    "y",
-    "z",
-    "rx",
-    "ry",
-    "rz",
-)
+_STORED = [n for n in COLUMNS if n != "phase"]
+_CSV = csv_columns(_STORED)
+#: The header of ``telemetry.csv``: ``phase``, then the stored columns in file units.
+TELEMETRY_COLUMNS: tuple[str, ...] = ("phase", *(name for _n, name, _f in _CSV))
 
 
 def telemetry_text(r: SimResult) -> str:
-    """The CSV text of a run (``%.9g`` numbers: reproducible to the byte)."""
-    numeric = np.column_stack(
-        [
-            r.force_desired_n,
-            r.force_measured_n,
-            r.force_true_n,
-            r.x_ref_m * MM_PER_M,
-            r.x_cmd_m * MM_PER_M,
-            r.x_act_m * MM_PER_M,
-            r.p_act_m * MM_PER_M,
-            r.rotvec_act,
-        ]
-    )
+    """The CSV text of a run (``%.9g`` numbers, as a served job's: reproducible to the byte)."""
+    cols = r.columns
+    factors = np.array([f for _n, _c, f in _CSV])
+    data = np.column_stack([cols[n] for n in _STORED]) * factors
     lines = [",".join(TELEMETRY_COLUMNS)]
-    for t, phase, row in zip(r.t_s.tolist(), r.phase, numeric.tolist(), strict=True):
-        lines.append(f"{t:.6f},{phase}," + ",".join(f"{v:.9g}" for v in row))
+    for phase, row in zip(r.phase, data.tolist(), strict=True):
+        lines.append(phase + "".join("," if v != v else f",{v:.9g}" for v in row))
     return "\n".join(lines) + "\n"
 
 
@@ -81,8 +56,10 @@ def metrics_document(
     overrides: list[str] | None = None,
     warnings: list[str] | None = None,
 ) -> dict[str, Any]:
-    """``metrics_to_jsonable`` of the run's metrics plus what identifies the run."""
+    """``metrics_to_jsonable`` of the run's metrics (a served job's), those with the true
+    force (``true_force``), and what identifies the run."""
     doc: dict[str, Any] = dict(metrics_to_jsonable(r.metrics))
+    doc["true_force"] = dict(metrics_to_jsonable(r.true_metrics))
     doc.update(
         scenario=scenario,
         controller=controller,

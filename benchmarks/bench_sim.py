@@ -1,8 +1,11 @@
 """Simulation speed: controller step time, and a 10 s job at 500 Hz on a 100,000-triangle mesh.
 
-Prints a markdown table. Targets (issue 3): controller step ≤ 5 µs (median); the mesh job end
-to end ≤ 0.25 s, i.e. ≥ 40× real time. Medians of repeated runs, in one process; the machine
-is shared, so compare ratios within a run rather than numbers across runs.
+The job is the offline run ``polishcell simulate`` makes (:func:`app.sim.runner.run_offline`:
+the worker's loop on the built-in ``sim`` cell's devices in virtual time, its safety limits
+applied), on a 100k-triangle mesh. Prints a markdown table. Targets: controller step ≤ 5 µs
+(median); the mesh job ≥ 69× real time (issue 15: the retired offline model's speed). Medians
+of repeated runs, in one process; the machine is shared, so compare ratios within a run rather
+than numbers across runs.
 
     .venv/bin/python benchmarks/bench_sim.py [--repeats N]
 """
@@ -20,12 +23,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from app.cell_config import SimSpec, load_cell_config
+from app.sim.runner import OfflineJob, rest_above_start, run_offline
+from app.worker.commands import JobPlan, StartJob
 from core import control as ctl
 from core.contact import SineSurface, SurfaceAlongPath
 from core.job import JobRecipe
 from core.planner import PlannerInput, PlannerOptions, plan_trajectory
 from core.poses import quat_from_two_vectors
-from drivers.sim.cell import CellConfig, run_job
+
+#: The offline model this replaced ran this job at 69× real time (issue 15).
+TARGET_SPEED = 69.0
 
 RATE_HZ = 500.0
 STEP_CALLS = 20_000
@@ -97,24 +105,32 @@ def mesh_job(vertices: np.ndarray, faces: np.ndarray, surface: SineSurface) -> d
         vertices, faces, traj.t_s, traj.p_base_m, traj.tool_axis_base
     )
     t2 = time.perf_counter()
-    result = run_job(
-        traj,
-        along.depth_m,
-        JobRecipe(force_n=10.0),
-        ctl.PolishcellController(),
-        CellConfig(ke_n_per_m=5000.0),
-        seed=1,
+    cpu2 = time.process_time()
+    recipe = JobRecipe(force_n=10.0)
+    cell = load_cell_config("sim")
+    command = StartJob(
+        job_id=1,
+        plan=JobPlan.from_trajectory(traj),
+        recipe=recipe,
+        controller="polishcell",
+        servo_lag_s=(cell.sim or SimSpec()).lag_s,
+        surface_depth_m=along.depth_m,
     )
+    # As a scenario starts it: 10 mm above the standoff point, turned to the plan.
+    cell = rest_above_start(cell, command, recipe.standoff_m + 0.01)
+    run = run_offline(OfflineJob(cell, command, seed=1))
     t3 = time.perf_counter()
-    assert result.outcome == "done", result.fault
+    cpu3 = time.process_time()
+    assert run.outcome == "done", run.reason
     return {
         "plan": t1 - t0,
         "mesh": t2 - t1,
         "job": t3 - t2,
+        "job_cpu": cpu3 - cpu2,
         "total": t3 - t0,
-        "ticks": float(result.t_s.shape[0]),
-        "sim_s": float(result.t_s[-1]),
-        "rms": result.metrics["force_rms_error_n"],
+        "ticks": float(run.columns["t_s"].shape[0]),
+        "sim_s": run.duration_s,
+        "rms": run.metrics["force_rms_error_n"],
     }
 
 
@@ -140,16 +156,20 @@ def main(argv: list[str] | None = None) -> None:
     runs = [mesh_job(vertices, faces, surface) for _ in range(args.repeats)]
     med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
     print(f"\n## 10 s job at 500 Hz on a {faces.shape[0]:,}-triangle mesh\n")
-    print("| stage | s (median) |")
+    print("| stage (job_cpu: the job's CPU time, apart from the machine's load) | s (median) |")
     print("|---|---|")
-    for stage in ("plan", "mesh", "job", "total"):
+    for stage in ("plan", "mesh", "job", "job_cpu", "total"):
         print(f"| {stage} | {med[stage]:.3f} |")
     speed = med["sim_s"] / med["total"]
-    verdict = "PASS" if med["total"] <= 0.25 else "FAIL"
+    loop_speed = med["sim_s"] / med["job"]
+    verdict = "PASS" if speed >= TARGET_SPEED else "FAIL"
     print(
         f"\n{med['ticks']:.0f} ticks ({med['sim_s']:.1f} s simulated incl. approach and retract), "
-        f"{speed:.0f}× real time; target ≤ 0.25 s: **{verdict}**; "
-        f"force RMS error {med['rms']:.3f} N."
+        f"{speed:.1f}× real time end to end ({loop_speed:.1f}× for the worker's loop alone, "
+        f"{med['job'] / med['ticks'] * 1e6:.0f} µs a tick, "
+        f"{med['sim_s'] / med['job_cpu']:.1f}× on the CPU time the loop got); "
+        f"target ≥ {TARGET_SPEED:g}×: "
+        f"**{verdict}**; force error, RMS {med['rms']:.3f} N (measured, as a served job's)."
     )
 
 

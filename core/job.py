@@ -4,7 +4,11 @@
 
 approach
     Free-space move from where the tool is to a standoff point above the first planned pose,
-    along the planned tool axis, at ``approach_speed_m_per_s``.
+    along the planned tool axis: at ``transfer_speed_m_per_s`` while farther than
+    ``transfer_clearance_m`` from that point (accelerating and braking at
+    :data:`TRANSFER_ACCEL_M_PER_S2`), then at ``approach_speed_m_per_s``. A job that starts
+    at the robot's home a metre away crossed it at the approach speed before (10 mm/s: two
+    minutes); the last centimetres, where a mis-placed part would be met, are as slow as ever.
 contact
     Guarded move along the tool axis at ``contact_speed_m_per_s`` (≤ 10 mm/s) until the
     measured force passes ``contact_threshold_n``; past ``max_search_m`` without contact the
@@ -68,6 +72,11 @@ MAX_CONTACT_CONFIRM_S = 0.5
 MIN_RETRACT_M = 0.001
 #: Longest retract, ``retract_m / retract_speed_m_per_s``, s.
 MAX_RETRACT_S = 60.0
+#: Fastest free-space transfer towards the part, m/s, and the acceleration to and from it.
+MAX_TRANSFER_SPEED_M_PER_S = 0.25
+TRANSFER_ACCEL_M_PER_S2 = 0.5
+#: Widest slow zone before the standoff point, m.
+MAX_TRANSFER_CLEARANCE_M = 0.2
 
 
 @dataclass(frozen=True)
@@ -88,6 +97,8 @@ class JobRecipe:
     contact_threshold_n: float = 1.5
     contact_confirm_s: float = 0.006
     approach_speed_m_per_s: float = 0.05
+    transfer_speed_m_per_s: float = 0.1
+    transfer_clearance_m: float = 0.02
     standoff_m: float = 0.005
     contact_speed_m_per_s: float = 0.008
     max_search_m: float = 0.03
@@ -112,6 +123,7 @@ class JobRecipe:
             "ramp_down_s",
             "contact_confirm_s",
             "retract_speed_m_per_s",
+            "transfer_speed_m_per_s",
         ):
             message = positive_number_error(name, getattr(self, name))
             if message is not None:
@@ -119,6 +131,16 @@ class JobRecipe:
         value = self.standoff_m
         if not (math.isfinite(value) and value >= 0):
             errors.append(f"standoff_m: must be ≥ 0 and finite (got {value})")
+        value = self.transfer_clearance_m
+        if not (math.isfinite(value) and 0 <= value <= MAX_TRANSFER_CLEARANCE_M):
+            errors.append(
+                f"transfer_clearance_m: must be 0 to {MAX_TRANSFER_CLEARANCE_M:g} m (got {value})"
+            )
+        if self.transfer_speed_m_per_s > MAX_TRANSFER_SPEED_M_PER_S:
+            errors.append(
+                f"transfer_speed_m_per_s: at most {MAX_TRANSFER_SPEED_M_PER_S:g} m/s "
+                f"(got {self.transfer_speed_m_per_s:g})"
+            )
         value = self.retract_m
         if not (math.isfinite(value) and value >= MIN_RETRACT_M):
             errors.append(
@@ -259,6 +281,7 @@ class JobSequencer:
         self.above_s = 0.0
         self.start = np.asarray(p_start_m, dtype=np.float64).copy()
         self.standoff = p[0] - recipe.standoff_m * self.axis[0]
+        self._transfer_v = 0.0
         self.cmd = JobCommand(self.start.copy(), self.phase, 0.0, 0, self.offset)
 
     def track(self, p_actual_m: FloatArray) -> tuple[int, float]:
@@ -284,6 +307,19 @@ class JobSequencer:
     @property
     def finished(self) -> bool:
         return self.phase in (PHASE_DONE, PHASE_FAILED)
+
+    def _approach_speed(self, dist_m: float) -> float:
+        """This tick's free-space speed, ``dist_m`` from the standoff point (module docstring):
+        never below the approach speed, at most the transfer speed, braking so as to be at the
+        approach speed where the slow zone begins."""
+        r = self.recipe
+        slow = r.approach_speed_m_per_s
+        fast = max(r.transfer_speed_m_per_s, slow)
+        far = dist_m - r.transfer_clearance_m
+        brake = slow if far <= 0 else math.sqrt(slow * slow + 2 * TRANSFER_ACCEL_M_PER_S2 * far)
+        speed = min(fast, brake, self._transfer_v + TRANSFER_ACCEL_M_PER_S2 * self.dt)
+        self._transfer_v = max(speed, slow)
+        return self._transfer_v
 
     def _enter(self, phase: str) -> None:
         self.phase = phase
@@ -328,7 +364,7 @@ class JobSequencer:
         if self.phase == PHASE_APPROACH:
             to_go = self.standoff - cmd.p_cmd_m
             dist = float(np.linalg.norm(to_go))
-            step = r.approach_speed_m_per_s * self.dt
+            step = self._approach_speed(dist) * self.dt
             if dist <= step:
                 cmd.p_cmd_m[:] = self.standoff
                 self._enter(PHASE_CONTACT)

@@ -13,6 +13,7 @@ simulator runs faster than real time), and ``plan_trajectory`` does both at a co
 speeds, warnings) without evaluating a pose.
 
 Everything here is SI: metres, seconds, radians; quaternions wxyz in the robot base frame.
+Messages name taught points counted from 1, as the teach page and the 3D view number them.
 """
 
 from __future__ import annotations
@@ -389,7 +390,7 @@ def plan_path(
         near = int(np.argmin(np.abs(fit.u_data - exc.u)))
         raise PlanningError(
             [
-                f"p_base_m: the path comes to a stop and turns back at taught point {near}: it "
+                f"p_base_m: the path comes to a stop and turns back at taught point {near + 1}: it "
                 "cannot be run at constant speed; split it into one stroke per direction"
             ]
         ) from exc
@@ -441,7 +442,7 @@ def _geometry_warnings(
         out.append(
             PlanWarning(
                 "fit_deviation",
-                f"the curve misses taught point {j} by {fit.max_deviation * 1e3:.2f} mm "
+                f"the curve misses taught point {j + 1} by {fit.max_deviation * 1e3:.2f} mm "
                 f"(fit deviation above {opts.fit_deviation_warn_m * 1e3:.2f} mm)",
                 fit.max_deviation,
             )
@@ -462,7 +463,7 @@ def _geometry_warnings(
                 PlanWarning(
                     "curve_excursion",
                     f"the curve strays {dist[k] * 1e3:.1f} mm from the taught polyline between "
-                    f"points {span} and {span + 1}: {advice}",
+                    f"points {span + 1} and {span + 2}: {advice}",
                     float(dist[k]),
                 )
             )
@@ -477,7 +478,7 @@ def _geometry_warnings(
             PlanWarning(
                 "tight_curvature",
                 f"the curve turns with a radius of {radius[k] * 1e3:.1f} mm near taught point "
-                f"{near} (below {opts.min_radius_warn_m * 1e3:.0f} mm): the tool cannot follow "
+                f"{near + 1} (below {opts.min_radius_warn_m * 1e3:.0f} mm): the tool cannot follow "
                 "it at constant speed and contact; teach more points there or use fit "
                 "'composite'",
                 float(radius[k]),
@@ -489,7 +490,7 @@ def _geometry_warnings(
         out.append(
             PlanWarning(
                 "orientation_jump",
-                f"taught orientations of points {j} and {j + 1} are "
+                f"taught orientations of points {j + 1} and {j + 2} are "
                 f"{math.degrees(float(angles[j])):.1f}° apart (more than "
                 f"{math.degrees(opts.orientation_jump_warn_rad):.0f}°): check the teach",
                 float(angles[j]),

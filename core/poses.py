@@ -25,8 +25,11 @@ where millimetres appear.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial.transform import Rotation
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -52,6 +55,7 @@ __all__ = [
     "quat_slerp",
     "rotvec_from_matrix",
     "rotvec_from_quat",
+    "rpy_from_rotvec",
     "tool_axis_from_quat",
     "ur_pose_mm_from_pq",
 ]
@@ -498,6 +502,34 @@ def rotvec_from_matrix(R: npt.ArrayLike, tolerance: float = 1e-6) -> FloatArray:
         rotation and either may be returned.
     """
     return rotvec_from_quat(quat_from_matrix(R, tolerance), canonical=True)
+
+
+def rpy_from_rotvec(r: npt.ArrayLike) -> FloatArray:
+    """Roll, pitch, yaw (rad) from rotation vectors, as the UR pendant shows them beside the
+    rotation vector: ``R = Rz(yaw) · Ry(pitch) · Rx(roll)`` about the base's fixed axes.
+
+    Parameters
+    ----------
+    r : array-like, shape (..., 3)
+        Rotation vectors ``θ·axis`` in rad.
+
+    Returns
+    -------
+    rpy : array, shape (..., 3)
+        ``[roll, pitch, yaw]``, roll and yaw in (-π, π], pitch in [-π/2, π/2]; at pitch ±π/2
+        yaw is 0 and roll carries the turn.
+    """
+    v = check_rotvec(r)
+    flat = v.reshape(-1, 3)
+    if flat.shape[0] == 0:
+        return np.zeros(v.shape, dtype=np.float64)
+    # scipy's "xyz" (lower case) is extrinsic: x first, then y, then z, about fixed axes. At
+    # pitch ±π/2 (tool axis horizontal) roll and yaw turn about one axis: scipy then sets yaw
+    # to 0 and says so in a warning, which is the convention wanted here, not a fault.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Gimbal lock detected", UserWarning)
+        rpy = Rotation.from_rotvec(flat).as_euler("xyz")
+    return np.asarray(rpy, dtype=np.float64).reshape(v.shape)
 
 
 def quat_multiply(q1: npt.ArrayLike, q2: npt.ArrayLike) -> FloatArray:

@@ -137,6 +137,50 @@ class Robot(Protocol):
     ) -> None: ...
 
 
+@runtime_checkable
+class SelfPaced(Protocol):
+    """Optional, beside :class:`Robot`: an arm whose :meth:`Robot.wait_cycle` may itself sleep
+    to the end of the cycle (ur_rtde's ``waitPeriod``; the simulated arm in real time). The
+    worker checks with ``isinstance`` and, where ``paces_itself`` is true, leaves the timing
+    to it instead of pacing the loop on its own deadlines."""
+
+    #: ``wait_cycle`` sleeps to the cycle's deadline.
+    paces_itself: bool
+
+
+@runtime_checkable
+class SimulatedSurface(Protocol):
+    """Optional, beside :class:`Robot`: a simulated arm that also simulates the part a job
+    presses on. Only the simulated cell implements it; a real arm never does (its part is
+    real). The worker checks with ``isinstance``: it builds a job's surface on its preparation
+    thread, swaps it in when the job starts, and clears it when the job has ended and nothing
+    moves any more (after a back-off), so the part exists only while its job does.
+
+    The surface along a plan exists only over the part's footprint (the rule:
+    :class:`drivers.sim.devices.SimCell`); elsewhere the tool is in free space.
+    """
+
+    def prepare_job_surface(
+        self,
+        p_ref_m: FloatArray,
+        axis: FloatArray,
+        depth_m: FloatArray,
+        bounds_m: FloatArray | None = None,
+    ) -> object:
+        """A job's surface, built without using it (it may take tens of ms): the true surface
+        lies ``depth_m[k]`` (m) beyond planned point ``p_ref_m[k]`` (m, base frame) along the
+        planned tool axis ``axis[k]``; ``bounds_m`` (2, 3), where known (a workpiece mesh):
+        the part's box in the base frame, lowest and highest corner (m), which the footprint
+        ends at too. ValueError for shapes or values it cannot use."""
+
+    def use_job_surface(self, prepared: object) -> None:
+        """Swap in a surface from :meth:`prepare_job_surface`; within a tick."""
+
+    def clear_surface(self) -> None:
+        """The job's part is gone: no job surface any more, from the first cycle the tool is
+        off it. Idempotent, never raises."""
+
+
 @dataclass(frozen=True)
 class ForceSample:
     """One reading of a six-axis force/torque sensor.

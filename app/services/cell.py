@@ -7,7 +7,8 @@ facts:
 - ``PhaseChanged`` → the job's ``phase``;
 - ``JobFinished`` → :func:`app.services.jobs.transition` to done, stopped or failed, with the
   worker's reason;
-- ``TelemetryFlushed`` → the job's ``metrics`` (notes §8, from the committed telemetry);
+- ``TelemetryFlushed`` → the job's ``metrics`` (docs/reports.md, "Metrics", from the
+  committed telemetry);
 - the worker's death (``kill -9``, a crash, a lost robot) → the job it was running is failed
   with the reason, its metrics computed from the chunks that were committed; a new worker
   starts idle.
@@ -44,6 +45,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -55,7 +57,8 @@ from sqlalchemy.orm import Session
 from app.cell_config import CellSpec
 from app.db import WRITE_OPTION, session_scope
 from app.live import LiveHub
-from app.models import Job, RecipeVersion, TaughtPath, User, Waypoint
+from app.models import Job, RecipeVersion, User, Waypoint
+from app.services import cell_limits
 from app.services import jobs as job_svc
 from app.services import paths as path_svc
 from app.services.common import (
@@ -67,9 +70,11 @@ from app.services.common import (
     require,
 )
 from app.services.recipes import controller_kwargs, data_of, job_recipe, runnable_errors
+from app.services.sim_part import sim_part_along_plan
 from app.services.stop_path import StopReads, StopRecord, StopRecorder, worker_answer
 from app.worker.commands import (
     Acknowledged,
+    BackOffTool,
     CommandRefused,
     Event,
     Fault,
@@ -83,6 +88,7 @@ from app.worker.commands import (
     PhaseChanged,
     PoseRecorded,
     RecordPose,
+    ResetFault,
     SimFault,
     SimFaultAction,
     SimFaultsReported,
@@ -97,13 +103,18 @@ from app.worker.stop_word import StopKind
 from app.worker.supervisor import WorkerSupervisor, WorkerUnavailableError
 from app.worker.telemetry import metrics_from_telemetry, read_telemetry
 from core.metrics import metrics_to_jsonable
-from core.planner import Trajectory
 from core.poses import MM_PER_M
 from drivers.base import FaultName
 from drivers.sim.faults import FAULTS, after_error, value_error
-from drivers.sim.servo import UR_SERVO_LAG_S
 
-__all__ = ["CONTROL_ROLES", "DRILL_ROLES", "STOP_ROLES", "CellRuntime", "interrupt_running_jobs"]
+__all__ = [
+    "CONTROL_ROLES",
+    "DRILL_ROLES",
+    "STOP_ROLES",
+    "CellRuntime",
+    "PostedStop",
+    "interrupt_running_jobs",
+]
 
 log = logging.getLogger("polishcell.cell")
 
@@ -119,6 +130,10 @@ ANSWER_TIMEOUT_S = 2.0
 OBJECT_TYPE = "cell"
 #: The worker's answers to the last stops, kept for ``GET /cell``'s readers and the benchmark.
 RECENT_STOPS = 64
+#: Above this force along the tool axis, N, an idle tool stands on the part: the next job's
+#: free-space approach would fail on it, and a fault may not be reset. The contact threshold
+#: of the recipes the simulated cell runs; a recipe's own threshold applies during its job.
+STANDING_CONTACT_N = 2.0
 
 
 def _mm_rad(pose: Any) -> list[float] | None:
@@ -180,6 +195,7 @@ def event_message(event: Event) -> dict[str, Any] | None:
             "state": event.state,
             "reason": event.reason,
             "t_s": event.t,
+            "progress": _finite(event.progress),
         }
     if isinstance(event, Fault):
         return {"type": "fault", "reason": event.reason, "job_id": event.job_id, "t_s": event.t}
@@ -192,6 +208,26 @@ def event_message(event: Event) -> dict[str, Any] | None:
     if isinstance(event, TelemetryFlushed):
         return {"type": "metrics", "job_id": event.job_id}
     return None
+
+
+@dataclass(frozen=True)
+class PostedStop:
+    """A stop the gate wrote to the worker's stop word before its route ran."""
+
+    kind: StopKind
+    job_id: int
+    seq: int
+    answer: Future[Event]
+    posted_after_ms: float
+
+
+def _posted_by(early: PostedStop | None, seq: int) -> str:
+    """Who wrote a stop's word, for its audit row: the stop gate or the route."""
+    return "gate" if early is not None and early.seq == seq else "route"
+
+
+def _stop_reason(kind: StopKind, actor: User) -> str:
+    return "aborted" if kind == "abort" else f"stopped by {actor.username}"
 
 
 def interrupt_running_jobs(engine: Engine, cell: str) -> list[int]:
@@ -293,6 +329,11 @@ class CellRuntime:
         self._stop_reads_lock = threading.Lock()
         self.stop_recorder = StopRecorder(self._write_engine, 1.0 / cell.robot.rate_hz)
         self.recent_stops: deque[dict[str, Any]] = deque(maxlen=RECENT_STOPS)
+        # When the service heard of the latest fault (the worker's clock is not the wall's),
+        # and the worker's time of the last reset: snapshots before it still carry the fault.
+        self._fault_since: datetime | None = None
+        self._fault_job: int | None = None
+        self._reset_t = -math.inf
 
     # -- lifetime ----------------------------------------------------------------------------
 
@@ -300,11 +341,19 @@ class CellRuntime:
         """Interrupt what was running before; then start the worker."""
         try:
             interrupt_running_jobs(self.engine, self.name)
+            self._fit_limits_to_caps()
         except DBAPIError as e:
-            # An unmigrated database (``/readyz`` says so): there are no jobs to interrupt.
-            log.warning("could not look for interrupted jobs: %s", e.orig)
+            # An unmigrated database (``/readyz`` says so): no jobs to interrupt, no limits.
+            log.warning("could not look for interrupted jobs or fit the limits: %s", e.orig)
         if self.run_worker:
             self.supervisor.start()
+
+    def _fit_limits_to_caps(self) -> None:
+        lowered = cell_limits.fit_to_caps(self.engine, cell_limits.CellCaps.of(self.cell))
+        for name, (was, cap) in lowered.items():
+            log.warning(
+                "cell limit %s was %g, above the cell file's cap: lowered to %g", name, was, cap
+            )
 
     def close(self) -> None:
         if self.run_worker:
@@ -347,9 +396,17 @@ class CellRuntime:
                 "last_exit": sup.last_exit,
             },
             "connected": snap is not None and self._worker_state == "running",
+            "fault": self._fault_public(snap),
+            "contact_threshold_n": STANDING_CONTACT_N,
             "live": None if snap is None else snapshot_message(snap),
             "live_age_s": None if snap is None else max(time.monotonic() - self._snapshot_at, 0),
         }
+
+    def _fault_public(self, snap: Snapshot | None) -> dict[str, Any] | None:
+        """The latched fault: its reason, since when (as the service heard it), its job."""
+        if snap is None or snap.fault is None or snap.t <= self._reset_t:
+            return None
+        return {"reason": snap.fault, "since": self._fault_since, "job_id": self._fault_job}
 
     def _require_idle(self, what: str) -> Snapshot:
         snap = self._snapshot
@@ -439,51 +496,19 @@ class CellRuntime:
             )
         except InvalidInputError as e:
             raise ConflictError(f"job {job.id} cannot start: its path does not plan: {e}") from None
-        sim = self.cell.robot.kind == "sim"
-        depth = self._surface_depth(session, actor, job, traj) if sim else None
+        part = None
         if self.cell.sim is not None:
-            lag = self.cell.sim.lag_s if not self.cell.sim.ideal_robot else 0.0
-        else:
-            lag = UR_SERVO_LAG_S
+            part = sim_part_along_plan(session, actor, job, traj, self.data_dir)
         return StartJob(
             job_id=job.id,
             plan=JobPlan.from_trajectory(traj),
             recipe=job_recipe(data),
             controller=version.controller,
             gains=controller_kwargs(data),
-            servo_lag_s=lag,
-            surface_depth_m=depth,
+            servo_lag_s=self.cell.robot.servo_lag_s,
+            surface_depth_m=None if part is None else part.depth_m,
+            surface_bounds_m=None if part is None else part.bounds_m,
         )
-
-    def _surface_depth(self, session: Session, actor: User, job: Job, traj: Trajectory) -> Any:
-        """The simulated part along the plan: the workpiece's mesh if the path has one, else
-        the taught surface itself (depth 0: the part is exactly where it was taught)."""
-        path = session.get(TaughtPath, job.path_id)
-        workpiece_id = None if path is None else path.workpiece_id
-        if workpiece_id is None:
-            return np.zeros(traj.n_samples)
-        from app.services.workpieces import StoredMeshError, get_workpiece, load_mesh_m
-        from core.contact import SurfaceAlongPath
-        from core.poses import matrix_from_rotvec
-
-        try:
-            wp = get_workpiece(session, actor, workpiece_id)
-            mesh = load_mesh_m(session, actor, workpiece_id, self.data_dir)
-        except (StoredMeshError, NotFoundError) as e:
-            raise ConflictError(f"job {job.id} cannot start in simulation: {e}") from None
-        R = matrix_from_rotvec([wp.pose_rx_rad, wp.pose_ry_rad, wp.pose_rz_rad])
-        t = np.array([wp.pose_x_mm, wp.pose_y_mm, wp.pose_z_mm]) / MM_PER_M
-        vertices = np.asarray(mesh.vertices, dtype=np.float64) @ R.T + t
-        try:
-            found = SurfaceAlongPath.from_mesh(
-                vertices, np.asarray(mesh.faces), traj.t_s, traj.p_base_m, traj.tool_axis_base
-            )
-        except ValueError as e:
-            raise ConflictError(
-                f"job {job.id} cannot start in simulation: workpiece {wp.id}'s mesh along the "
-                f"path: {e}"
-            ) from None
-        return found.depth_m
 
     def _running_job(self, session: Session, actor: User, job_id: int) -> Job:
         job = job_svc.get_job(session, actor, job_id)
@@ -510,6 +535,34 @@ class CellRuntime:
         )
         return seq, answer, posted_after_ms
 
+    def post_stop_early(
+        self, actor: User, kind: StopKind, job_id: int, arrival_ns: int
+    ) -> PostedStop | None:
+        """The stop gate's write (:mod:`app.api.stop_gate`): the stop word, before routing.
+
+        The gate has checked the credential, its CSRF token, the role and the scope; this
+        checks only what needs no query: ``job_id`` (0: whatever moves) is the job this runtime
+        gave the worker. None when it is not, or no worker runs: the route then answers as
+        it would have (404, 409, 503) and writes nothing twice.
+        """
+        if job_id and job_id != self._job_here:
+            return None
+        try:
+            seq, answer, posted = self._post_stop(
+                kind, job_id, _stop_reason(kind, actor), arrival_ns
+            )
+        except UnavailableError:
+            return None
+        return PostedStop(kind, job_id, seq, answer, posted)
+
+    def _posted(
+        self, early: PostedStop | None, kind: StopKind, job_id: int, actor: User, arrival_ns: int
+    ) -> tuple[int, Future[Event], float]:
+        """The gate's write of this very stop, else a write now."""
+        if early is not None and (early.kind, early.job_id) == (kind, job_id):
+            return early.seq, early.answer, early.posted_after_ms
+        return self._post_stop(kind, job_id, _stop_reason(kind, actor), arrival_ns)
+
     def _stop_answered(
         self, seq: int, kind: str, job_id: int, arrival_ns: int, done: Future[Event]
     ) -> None:
@@ -528,26 +581,52 @@ class CellRuntime:
         self.live.publish(message)
 
     def stop_now(
-        self, actor: User, arrival_ns: int, touches: list[Any] | None = None
+        self,
+        actor: User,
+        arrival_ns: int,
+        touches: list[Any] | None = None,
+        early: PostedStop | None = None,
     ) -> dict[str, Any]:
         """Stop whatever moves (a job ramps down and retracts, a jog stops); always allowed.
 
-        Written to the worker's stop word first; the audit row follows (no database here).
-        ``arrival_ns``: the request's arrival, CLOCK_MONOTONIC. 503 if there is no worker.
+        Written to the worker's stop word first (by the stop gate already: ``early``); the
+        audit row follows (no database here). ``arrival_ns``: the request's arrival,
+        CLOCK_MONOTONIC. 503 if there is no worker.
         """
+        return self._cell_stop("stop", actor, arrival_ns, touches, early)
+
+    def abort_now(
+        self,
+        actor: User,
+        arrival_ns: int,
+        touches: list[Any] | None = None,
+        early: PostedStop | None = None,
+    ) -> dict[str, Any]:
+        """Halt whatever moves now: no ramp-down, no retract (a job ends ``stopped``,
+        "aborted"); always allowed, like :meth:`stop_now`. The tool stays where it is."""
+        return self._cell_stop("abort", actor, arrival_ns, touches, early)
+
+    def _cell_stop(
+        self,
+        kind: StopKind,
+        actor: User,
+        arrival_ns: int,
+        touches: list[Any] | None,
+        early: PostedStop | None,
+    ) -> dict[str, Any]:
         require(actor, STOP_ROLES)
-        seq, answer, posted = self._post_stop("stop", 0, f"stopped by {actor.username}", arrival_ns)
+        seq, answer, posted = self._posted(early, kind, 0, actor, arrival_ns)
         snap = self._snapshot
         after = {
             "mode": None if snap is None else snap.mode,
             "stop_seq": seq,
             "posted_after_ms": posted,
+            "posted_by": _posted_by(early, seq),
         }
-        self.stop_recorder.record(
-            StopRecord(
-                actor, "cell.stop", OBJECT_TYPE, self.name, after, answer, arrival_ns, touches or []
-            )
+        record = StopRecord(
+            actor, f"cell.{kind}", OBJECT_TYPE, self.name, after, answer, arrival_ns, touches or []
         )
+        self.stop_recorder.record(record)
         return self.status()
 
     async def stop_job_now(
@@ -558,21 +637,27 @@ class CellRuntime:
         abort: bool,
         arrival_ns: int,
         touches: list[Any] | None = None,
+        early: PostedStop | None = None,
     ) -> dict[str, Any]:
         """Ask the worker to stop (ramp down, retract) or abort (stop now) job ``job_id``.
 
         The job must be the one this runtime gave the worker (no query); else the answer is
         an error, read on the stop path's own threads: 404 no such job, 409 not running here,
-        503 no worker. The job's end arrives with the worker's ``JobFinished``; the audit row
-        follows. Returns what the 202 says.
+        503 no worker. ``early``: the stop gate wrote the word already. The job's end arrives
+        with the worker's ``JobFinished``; the audit row follows. Returns what the 202 says.
         """
         require(actor, job_svc.WRITE_ROLES)
-        if job_id != self._job_here:
-            await self.stop_reads.run(self._not_running_here, actor, job_id)
         kind: StopKind = "abort" if abort else "stop"
-        reason = "aborted" if abort else f"stopped by {actor.username}"
-        seq, answer, posted = self._post_stop(kind, job_id, reason, arrival_ns)
-        after = {"requested": kind, "stop_seq": seq, "posted_after_ms": posted}
+        gated = early is not None and (early.kind, early.job_id) == (kind, job_id)
+        if not gated and job_id != self._job_here:
+            await self.stop_reads.run(self._not_running_here, actor, job_id)
+        seq, answer, posted = self._posted(early, kind, job_id, actor, arrival_ns)
+        after = {
+            "requested": kind,
+            "stop_seq": seq,
+            "posted_after_ms": posted,
+            "posted_by": _posted_by(early, seq),
+        }
         self.stop_recorder.record(
             StopRecord(
                 actor, f"job.{kind}", "job", job_id, after, answer, arrival_ns, touches or []
@@ -703,6 +788,34 @@ class CellRuntime:
         audit(session, actor, "cell.zero_sensor", OBJECT_TYPE, self.name, None, None)
         return self.status()
 
+    def reset_fault(self, session: Session, actor: User) -> dict[str, Any]:
+        """Acknowledge and clear the latched fault; 409 naming each condition not met (the
+        cell idles, the robot can move, the tool is off the part). Nothing resumes."""
+        require(actor, CONTROL_ROLES)
+        snap = self._require_idle("reset the fault")
+        fault = self._fault_public(snap)
+        if fault is None:
+            raise ConflictError("there is no fault to reset")
+        answer = self._ask(lambda rid: ResetFault(STANDING_CONTACT_N, request_id=rid))
+        if isinstance(answer, Acknowledged):
+            self._reset_t = max(self._reset_t, answer.t)
+        since = fault["since"]
+        before = {"fault": fault["reason"], "since": None if since is None else since.isoformat()}
+        audit(session, actor, "cell.fault_reset", OBJECT_TYPE, self.name, before, {"fault": None})
+        return self.status()
+
+    def back_off(self, session: Session, actor: User, distance_mm: float) -> dict[str, Any]:
+        """The tool backs off ``distance_mm`` along minus its own axis (idle only; 409 if the
+        cell is busy or the robot cannot move); a stop ends it."""
+        require(actor, CONTROL_ROLES)
+        self._require_idle("back the tool off")
+        self._ask(lambda rid: BackOffTool(distance_mm / MM_PER_M, request_id=rid))
+        snap = self._snapshot
+        force = None if snap is None else _finite(snap.force_measured_n)
+        after = {"distance_mm": distance_mm, "force_before_n": force}
+        audit(session, actor, "cell.back_off", OBJECT_TYPE, self.name, None, after)
+        return self.status()
+
     def record(self, session: Session, actor: User, path_id: int) -> Waypoint:
         """Append the robot's actual TCP pose to a path as a hand-guided waypoint."""
         require(actor, CONTROL_ROLES)
@@ -773,6 +886,9 @@ class CellRuntime:
             return
         if isinstance(event, Acknowledged):
             return
+        if isinstance(event, Fault):
+            self._fault_since = datetime.now(UTC)
+            self._fault_job = event.job_id
         # The database work goes to the bookkeeping thread, in order and retried while the
         # database is busy (app/services/stop_path.py): this pump must keep hearing the worker.
         later = self.stop_recorder.later
@@ -812,9 +928,14 @@ class CellRuntime:
                 return
             before = {"state": job.state, "reason": job.reason}
             job_svc.transition(session, None, job, event.state, event.reason)
-            job.metrics = {
-                "telemetry": {"rows": event.telemetry_rows, "dropped": event.telemetry_dropped}
+            telemetry: dict[str, Any] = {
+                "rows": event.telemetry_rows,
+                "dropped": event.telemetry_dropped,
             }
+            if math.isfinite(event.progress):
+                # How far the polish got: the job page's "40 % of the path", not its phase's.
+                telemetry["polished_fraction"] = event.progress
+            job.metrics = {"telemetry": telemetry}
             audit(session, None, f"job.{event.state}", "job", job.id, before, {"state": job.state})
         log.info("job %d %s: %s", event.job_id, event.state, event.reason)
 

@@ -1,8 +1,8 @@
 """The simulated cell as devices: a :class:`~drivers.base.Robot` whose every cycle also feeds
 a :class:`~drivers.sim.sensor.SimForceSensor` what a wrist sensor would read there.
 
-:class:`SimCell` is what the worker runs against in simulation (the default cell). It is the
-coupling of :func:`drivers.sim.cell.run_job` taken apart into devices: the arm is a
+:class:`SimCell` is what the worker runs against in simulation (the default cell), served or
+offline (:mod:`app.sim.runner`: the one simulated cell). The arm is a
 :class:`~drivers.sim.robot.SimRobot` (servo delay and lag); after each of its ticks the cell
 finds the actual tool on the surface, computes the spring's force along the tool axis and
 pushes the reading of a six-axis wrist sensor (:class:`WristSensorConfig`). The worker reads
@@ -11,10 +11,25 @@ payload itself (:mod:`app.worker.contact`), as it must on a real cell.
 
 The surface is either
 
-- the true surface along a job's planned path (:meth:`SimCell.load_job_surface`, the depth of
-  :class:`core.contact.SurfaceAlongPath`): the tool is located on the plan where it really is
-  (:func:`core.job.locate_on_plan`), exactly as the offline simulator does; or
-- a flat plane ``z = plane_z_m`` (material below it) when no job surface is loaded.
+- the true surface along a job's planned path (:meth:`SimCell.prepare_job_surface` and
+  :meth:`SimCell.use_job_surface`, the :class:`~drivers.base.SimulatedSurface` the worker
+  checks for; the depth of :class:`core.contact.SurfaceAlongPath`): the tool is located on the
+  plan where it really is (:func:`core.job.locate_on_plan`), exactly as the offline simulator
+  does; or
+- a flat plane ``z = plane_z_m`` (material below it) when no job surface is loaded (none is
+  before the first job, and the worker clears a job's when the job has ended).
+
+A job's part exists only over its footprint. The rule: a point is over the part when its
+distance from the nearest planned tool line, measured square to the planned tool axis, is at
+most ``surface_margin_m`` (20 mm by default: the band the strokes sweep, widened by a pad's
+radius and a rim, and rounded off 20 mm beyond the path's two ends) and, where the job gives
+the workpiece's box (a mesh's bounds), the surface point under the tool lies in that box; the
+material reaches :data:`PART_THICKNESS_M` beyond the surface along the axis. Anywhere else the
+tool is in free space: no spring, the sensor reads its payload, bias and noise only. So the
+approach from the arm's home, however far from the part, touches nothing, and nothing is
+pressed against the surface along the plan's tool axis far out to the side of it (the surface
+along a plan is not an infinite sheet). Along the plan the tool is located from where it last
+touched, forward: the search moves on only while the tool presses.
 
 The reading is the full wrench in the **sensor** frame, as a real wrist sensor gives it
 (``[Fx, Fy, Fz, Tx, Ty, Tz]``, N and N·m, about the sensor origin):
@@ -60,19 +75,33 @@ from core.gravity import (
     gravity_wrench_sensor,
     wrench_sensor_from_wrench_tool,
 )
-from core.job import locate_on_plan, offset_on_plan, rows_as_lists
+from core.job import locate_on_plan, rows_as_lists
 from drivers.base import Device, FaultName, FloatArray, InjectedFault, RobotState
 from drivers.sim.faults import FORCE_SPIKE_S, check_fault
 from drivers.sim.robot import SimRobot, SimRobotConfig
 from drivers.sim.sensor import SimForceSensor
 
-__all__ = ["SimCell", "SimCellConfig", "WristSensorConfig"]
+__all__ = [
+    "DEFAULT_SURFACE_MARGIN_M",
+    "PART_THICKNESS_M",
+    "SimCell",
+    "SimCellConfig",
+    "WristSensorConfig",
+]
 
 _NOISE_BLOCK = 4096
 Pose6 = tuple[float, float, float, float, float, float]
 DEFAULT_POSE: Pose6 = (0.4, -0.1, 0.3, 0.0, math.pi, 0.0)
 _ZERO_POSE: Pose6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 _FAULTS: tuple[FaultName, ...] = get_args(FaultName)
+#: How far a job's simulated part reaches beyond its planned path, square to the tool axis, m:
+#: the pad's radius and a rim of material around the strokes (module docstring).
+DEFAULT_SURFACE_MARGIN_M = 0.02
+#: How deep a job's simulated part is beyond its surface along the tool axis, m: deeper, the
+#: tool has gone through it (at the default 5000 N/m this is 500 N, far above any cap).
+PART_THICKNESS_M = 0.1
+#: How far past a workpiece's box (a mesh's bounds) its surface still counts, m: rounding.
+BOX_TOLERANCE_M = 0.001
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,6 +158,9 @@ class SimCellConfig:
         Surface stiffness and damping along the tool axis.
     plane_z_m : float
         Height of the flat plane used when no job surface is loaded, m.
+    surface_margin_m : float
+        How far a job's part reaches beyond the planned path, square to the tool axis, m
+        (:data:`DEFAULT_SURFACE_MARGIN_M`).
     sensor : WristSensorConfig
         The force sensor: its mounting, its true payload, its noise.
     initial_pose : six floats
@@ -141,6 +173,7 @@ class SimCellConfig:
     ke_n_per_m: float = 5000.0
     de_n_s_per_m: float = 0.0
     plane_z_m: float = 0.0
+    surface_margin_m: float = DEFAULT_SURFACE_MARGIN_M
     sensor: WristSensorConfig = field(default_factory=WristSensorConfig)
     initial_pose: Pose6 = DEFAULT_POSE
     seed: int = 0
@@ -153,6 +186,9 @@ class SimCellConfig:
             errors.append(f"de_n_s_per_m: must be ≥ 0 and finite (got {self.de_n_s_per_m})")
         if not math.isfinite(self.plane_z_m):
             errors.append(f"plane_z_m: must be finite (got {self.plane_z_m})")
+        margin = self.surface_margin_m
+        if not (math.isfinite(margin) and margin > 0):
+            errors.append(f"surface_margin_m: must be positive (got {margin})")
         return errors + self.sensor.validate()
 
 
@@ -212,9 +248,22 @@ def _gravity_in_tool(rx: float, ry: float, rz: float) -> tuple[float, float, flo
 
 
 class _PathSurface:
-    """The true surface along a planned path: depth along the axis at each sample."""
+    """The true surface along a planned path, over the part's footprint only.
 
-    def __init__(self, p_ref_m: FloatArray, axis: FloatArray, depth_m: FloatArray) -> None:
+    Depth along the axis at each sample, and the footprint rule (module docstring): a point is
+    over the part when it lies within ``margin_m`` of the planned tool lines, measured square
+    to the planned axis; the material reaches :data:`PART_THICKNESS_M` beyond the surface.
+    Elsewhere the penetration is ``-inf``: free space, no spring.
+    """
+
+    def __init__(
+        self,
+        p_ref_m: FloatArray,
+        axis: FloatArray,
+        depth_m: FloatArray,
+        margin_m: float,
+        bounds_m: FloatArray | None = None,
+    ) -> None:
         p = np.asarray(p_ref_m, dtype=np.float64)
         a = np.asarray(axis, dtype=np.float64)
         d = np.asarray(depth_m, dtype=np.float64)
@@ -231,13 +280,80 @@ class _PathSurface:
         self._a: list[list[float]] = rows_as_lists(a)
         self._d: list[float] = rows_as_lists(d)
         self._j = 0
+        self._margin2 = margin_m * margin_m
+        # Nothing farther than this from every planned point is over the part and in it: a
+        # box test that spares the search on every tick of a long approach through free space.
+        reach = math.hypot(margin_m, float(np.abs(d).max()) + PART_THICKNESS_M)
+        self._lo: list[float] = (p.min(axis=0) - reach).tolist()
+        self._hi: list[float] = (p.max(axis=0) + reach).tolist()
+        self._part: tuple[list[float], list[float]] | None = None
+        if bounds_m is not None:
+            b = np.asarray(bounds_m, dtype=np.float64)
+            if b.shape != (2, 3) or not np.isfinite(b).all() or (b[0] > b[1]).any():
+                raise ValueError(
+                    f"bounds_m must be the part box's lowest and highest corner, (2, 3), "
+                    f"finite, lowest ≤ highest; got {b.tolist()}"
+                )
+            self._part = ((b[0] - BOX_TOLERANCE_M).tolist(), (b[1] + BOX_TOLERANCE_M).tolist())
 
-    def penetration(self, point: list[float]) -> float:
-        # The tool only moves forward along a job's plan; the search starts where it was.
-        self._j, f = locate_on_plan(self._p, self._a, point, self._j, len(self._p) - 1)
-        j = self._j
+    def penetration(self, point: list[float], shift_m: float = 0.0) -> float:
+        """Penetration of ``point`` (m, base frame) into the part, the surface moved
+        ``shift_m`` towards the tool; ``-inf`` off the part."""
+        lo, hi = self._lo, self._hi
+        x, y, z = point[0], point[1], point[2]
+        if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]):
+            return -math.inf
+        j, f = locate_on_plan(self._p, self._a, point, self._j, len(self._p) - 1)
+        offset, lateral2, a = _offset_and_lateral2(self._p, self._a, point, j, f)
+        if lateral2 > self._margin2:
+            return -math.inf
         depth = self._d[j] if f == 0.0 else self._d[j] + f * (self._d[j + 1] - self._d[j])
-        return offset_on_plan(self._p, self._a, point, j, f) - depth
+        pen = offset - depth + shift_m
+        if pen > PART_THICKNESS_M:
+            return -math.inf  # through the part: the search stays where it was
+        if pen > 0.0 and self._part is not None:
+            # The surface point under the tool must lie on the part (within its box): past the
+            # edge of a mesh the band around the path is air.
+            plo, phi = self._part
+            for i in range(3):
+                q = point[i] - pen * a[i]
+                if not plo[i] <= q <= phi[i]:
+                    return -math.inf
+        if pen > 0.0:
+            # The tool moves forward along a job's plan only while it presses: the search
+            # starts where it last touched, and a free-space approach that passes over later
+            # samples does not move it on.
+            self._j = j
+        return pen
+
+
+def _offset_and_lateral2(
+    p: list[list[float]], axis: list[list[float]], point: list[float], j: int, f: float
+) -> tuple[float, float, tuple[float, float, float]]:
+    """The offset of ``point`` along the plan's tool axis at ``(j, f)`` (m), its squared
+    distance from that tool line (m²) and that axis (unit), as
+    :func:`core.job.offset_on_plan` (plain floats)."""
+    pj, aj = p[j], axis[j]
+    if f == 0.0:
+        bx, by, bz = pj
+        ax, ay, az = aj
+    else:
+        pn, an = p[j + 1], axis[j + 1]
+        bx, by, bz = (
+            pj[0] + f * (pn[0] - pj[0]),
+            pj[1] + f * (pn[1] - pj[1]),
+            pj[2] + f * (pn[2] - pj[2]),
+        )
+        ax, ay, az = (
+            aj[0] + f * (an[0] - aj[0]),
+            aj[1] + f * (an[1] - aj[1]),
+            aj[2] + f * (an[2] - aj[2]),
+        )
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        ax, ay, az = ax / norm, ay / norm, az / norm
+    dx, dy, dz = point[0] - bx, point[1] - by, point[2] - bz
+    along = dx * ax + dy * ay + dz * az
+    return along, max(dx * dx + dy * dy + dz * dz - along * along, 0.0), (ax, ay, az)
 
 
 @dataclass
@@ -313,6 +429,7 @@ class SimCell(Device):
         self._rng = np.random.default_rng(self.config.seed)
         self._noise: list[list[float]] = []
         self._surface: _PathSurface | None = None
+        self._clear_when_free = False
         self._prev_pen = 0.0
         self._cycle = 0
         self.surface_shift_m = 0.0
@@ -337,33 +454,55 @@ class SimCell(Device):
         """Use the true surface along a job's plan (one depth per planned sample, m)."""
         self.use_job_surface(self.prepare_job_surface(p_ref_m, axis, depth_m))
 
-    @staticmethod
-    def prepare_job_surface(p_ref_m: FloatArray, axis: FloatArray, depth_m: FloatArray) -> object:
+    def prepare_job_surface(
+        self,
+        p_ref_m: FloatArray,
+        axis: FloatArray,
+        depth_m: FloatArray,
+        bounds_m: FloatArray | None = None,
+    ) -> object:
         """Build a job's surface without using it: the worker builds it on its preparation
         thread (tens of ms for a minute of plan) and swaps it in within a tick
         (:meth:`use_job_surface`)."""
-        return _PathSurface(p_ref_m, axis, depth_m)
+        return _PathSurface(p_ref_m, axis, depth_m, self.config.surface_margin_m, bounds_m)
 
     def use_job_surface(self, prepared: object) -> None:
         """Swap in a surface from :meth:`prepare_job_surface`."""
         if not isinstance(prepared, _PathSurface):
             raise TypeError("use_job_surface: not a prepared job surface")
         self._surface = prepared
+        self._clear_when_free = False
         self._prev_pen = 0.0
+        # Each job's noise and sample phase start from the seed: its readings do not depend on
+        # how long the cell idled before it, so a served job and the offline run of it
+        # (app.sim.runner) read the same.
+        self._rng = np.random.default_rng(self.config.seed)
+        self._noise = []
+        self._cycle = 0
 
     def clear_surface(self) -> None:
-        """Back to the flat plane."""
+        """The job's part is gone, back to the flat plane: now if the tool is off it, else on
+        the first cycle it is (a tool a protective stop left pressed into the part still
+        presses, until it is jogged away)."""
+        if self._surface is not None and self.penetration_m > 0.0:
+            self._clear_when_free = True
+        else:
+            self._drop_surface()
+
+    def _drop_surface(self) -> None:
         self._surface = None
+        self._clear_when_free = False
         self._prev_pen = 0.0
 
     def _penetration(self, pose: FloatArray) -> float:
+        """The penetration this cycle, the knob's ``surface_shift_m`` included (m)."""
         point: list[float] = pose[:3].tolist()
         if self._surface is not None:
-            return self._surface.penetration(point)
+            return self._surface.penetration(point, self.surface_shift_m)
         _, _, az = _tool_axis(float(pose[3]), float(pose[4]), float(pose[5]))
         if az > -1e-6:
             return -math.inf  # the tool does not point down into the plane
-        return (point[2] - self.config.plane_z_m) / az
+        return (point[2] - self.config.plane_z_m) / az + self.surface_shift_m
 
     def _next_noise(self) -> list[float]:
         if not self._noise:
@@ -381,7 +520,10 @@ class SimCell(Device):
             self._take_due(now)
         pose = self.arm.state().pose_base_tcp
         cfg = self.config
-        pen = self._penetration(pose) + self.surface_shift_m
+        pen = self._penetration(pose)
+        if self._clear_when_free and not pen > 0.0:
+            self._drop_surface()
+            pen = self._penetration(pose)
         rate = (pen - self._prev_pen) / self._dt if math.isfinite(self._prev_pen) else 0.0
         self._prev_pen = pen
         self.penetration_m = pen

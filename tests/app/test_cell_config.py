@@ -164,6 +164,26 @@ def test_ur_speeds_convert_from_millimetres() -> None:
     assert spec.robot.config.stop_deceleration_m_per_s2 == pytest.approx(5.0)
 
 
+def test_the_servo_lag_a_job_compensates_is_the_cell_files_own() -> None:
+    """A UR's from ``[robot] servo_lag_s`` (default 10 ms); a simulated arm's from ``[sim]``,
+    0 for an ideal one: never the simulator's constant standing in for a real arm's."""
+    assert load_cell_config(text=UR).robot.servo_lag_s == pytest.approx(0.010)
+    lagged = UR.replace('host = "192.0.2.10"', 'host = "192.0.2.10"\nservo_lag_s = 0.004')
+    assert load_cell_config(text=lagged).robot.servo_lag_s == pytest.approx(0.004)
+    assert load_cell_config(text=SIM + "[sim]\nlag_s = 0.02\n").robot.servo_lag_s == 0.02
+    ideal = SIM + "[sim]\nlag_s = 0.02\nideal_robot = true\n"
+    assert load_cell_config(text=ideal).robot.servo_lag_s == 0.0
+    wrong = UR.replace('host = "192.0.2.10"', 'host = "192.0.2.10"\nservo_lag_s = -1')
+    assert any(e.startswith("robot.servo_lag_s: must be") for e in errors_of(wrong))
+    # On a simulated arm the lag is the [sim] servo's: the key is not the arm's.
+    assert any(
+        "robot.servo_lag_s" in e
+        for e in errors_of(
+            SIM.replace('kind = "sim"\n[sensor]', 'kind = "sim"\nservo_lag_s = 0.01\n[sensor]', 1)
+        )
+    )
+
+
 def test_every_safety_limit_has_a_key_and_defaults_hold() -> None:
     assert set(LIMIT_KEYS.values()) == {f.name for f in dataclasses.fields(SafetyLimits)}
     assert "workspace_min_mm" in LIMIT_KEYS
@@ -464,14 +484,16 @@ def test_rate_warnings_name_the_key() -> None:
     assert any(w.startswith("sensor.expected_rate_hz: 100 Hz is below") for w in warnings)
 
 
-def test_sim_cell_config_carries_the_surface_servo_and_tool() -> None:
+def test_the_sim_devices_carry_the_surface_servo_and_tool() -> None:
+    # Was sim_cell_config() (the retired offline model's config); the one simulated cell's
+    # devices carry the same.
     spec = load_cell_config(
         text=SIM + "[payload]\nmass_kg = 0.9\n[sim]\nke_n_per_m = 2000\nlag_s = 0.02\n"
     )
-    cell = spec.sim_cell_config()
+    cell = spec.sim_device_config(realtime=False)
     assert cell.validate() == []
-    assert (cell.ke_n_per_m, cell.lag_s, cell.sensor.tool_mass_kg) == (2000.0, 0.02, 0.9)
-    assert cell.sensor.compensation_mass_kg == 0.9
+    assert (cell.ke_n_per_m, cell.robot.lag_s, cell.sensor.payload.mass_kg) == (2000.0, 0.02, 0.9)
+    assert spec.payload.mass_kg == 0.9  # compensated with what it carries
 
 
 def test_true_mass_is_the_mis_calibration_knob() -> None:
@@ -484,8 +506,8 @@ def test_true_mass_is_the_mis_calibration_knob() -> None:
     true = spec.sim_true_payload()
     assert true.mass_kg == 0.7
     assert_allclose(true.force_bias_n, [1.0, 2.0, 3.2])
-    offline = spec.sim_cell_config().sensor
-    assert (offline.tool_mass_kg, offline.compensation_mass_kg) == (0.7, 0.6)
+    carried = spec.sim_device_config(realtime=False).sensor.payload
+    assert (carried.mass_kg, spec.payload.mass_kg) == (0.7, 0.6)
     assert load_cell_config(text=SIM).sim_true_payload().mass_kg == 0.0
     bad = SIM + "true_mass_kg = -1\n"
     assert any(e.startswith("sensor.true_mass_kg: must be 0–50 kg") for e in errors_of(bad))

@@ -298,7 +298,7 @@ def test_back_and_forth_stroke_is_refused_by_point(tmp_path: Path, vmax: str) ->
     assert run.code == 2
     lines = run.stderr.strip().splitlines()
     assert len(lines) == 1
-    assert "turns back at taught point 1" in lines[0]
+    assert "turns back at taught point 2" in lines[0]  # B, counted from 1
     assert "stroke" in lines[0]
     assert not out.exists()
     assert [str(w.message) for w in caught] == []
@@ -312,9 +312,10 @@ def test_table3_warns_orientation_jump(plan: Cache) -> None:
     run = plan("table3")
     assert "orientation_jump" in run.warning_codes
     jumps = [line for line in run.stderr_lines if line.startswith("warning: orientation_jump:")]
-    # P4 as printed is ~172° from P3 and ~177° from P5 (see the fixture README).
-    assert any("points 3 and 4" in line and "172." in line for line in jumps)
-    assert any("points 4 and 5" in line and "177." in line for line in jumps)
+    # P4 as printed is ~172° from P3 and ~177° from P5 (see the fixture README; the paper
+    # counts from P0, the messages from 1).
+    assert any("points 4 and 5" in line and "172." in line for line in jumps)
+    assert any("points 5 and 6" in line and "177." in line for line in jumps)
 
 
 def test_table1_interpolate_warns_curve_excursion(plan: Cache) -> None:

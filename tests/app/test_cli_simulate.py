@@ -29,15 +29,19 @@ from app.telemetry_io import TELEMETRY_COLUMNS
 from core.metrics import METRIC_NAMES
 
 REPO = Path(__file__).resolve().parents[2]
+#: A served job's telemetry CSV (app.services.job_results), then what only a simulation knows.
 COLUMNS = (
-    "t_s,phase,force_desired_n,force_measured_n,force_true_n,"
-    "x_ref_mm,x_cmd_mm,x_act_mm,x,y,z,rx,ry,rz"
+    "phase,t_s,index,force_desired_n,force_measured_n,fx_n,fy_n,fz_n,tx_n_mm,ty_n_mm,tz_n_mm,"
+    "cmd_x_mm,cmd_y_mm,cmd_z_mm,cmd_rx_rad,cmd_ry_rad,cmd_rz_rad,"
+    "act_x_mm,act_y_mm,act_z_mm,act_rx_rad,act_ry_rad,act_rz_rad,"
+    "plan_x_mm,plan_y_mm,plan_z_mm,axis_x,axis_y,axis_z,v_plan_mm_per_s,offset_mm,"
+    "stiffness_n_per_mm,loop_period_s,force_true_n,penetration_mm"
 )
 JOB_PHASES = {"approach", "contact", "ramp", "polish", "retract"}
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 SUMMARY = re.compile(
     r"^simulated (?P<name>\S+) with (?P<controller>\S+) \(seed (?P<seed>\d+)\): "
-    r"(?P<outcome>done|failed|timeout)"
+    r"(?P<outcome>done|stopped|failed|timeout)"
 )
 #: A small built-in, sped up so that a run takes a fraction of a second.
 QUICK = ("realistic-table2-ke5000-f10", "--set", "vmax_mm_per_s=200")
@@ -106,25 +110,36 @@ def test_telemetry_has_the_documented_columns_and_phases(simulated: tuple[Path, 
     header, rows = read_telemetry(out / "telemetry.csv")
     assert ",".join(header) == COLUMNS == ",".join(TELEMETRY_COLUMNS)
     assert all(len(r) == len(header) for r in rows)
-    phases = [r[1] for r in rows]
+    phases = [r[0] for r in rows]
     # A finished job's final tick says "done"; every other tick is a job phase.
     assert set(phases[:-1]) <= JOB_PHASES
     assert phases[-1] == "done"
     order = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
     assert order == ["approach", "contact", "ramp", "polish", "retract", "done"]
-    data = np.array([[float(v) for i, v in enumerate(r) if i != 1] for r in rows])
-    assert np.isfinite(data).all()
-    t = data[:, 0]
+    col = {name: i - 1 for i, name in enumerate(header)}
+    data = np.array([[float(v) if v else np.nan for v in r[1:]] for r in rows])
+    # Only the final tick, which sends nothing, has an empty command.
+    cmd = data[:, col["cmd_x_mm"] : col["cmd_rz_rad"] + 1]
+    assert np.isfinite(cmd[:-1]).all() and np.isnan(cmd[-1]).all()
+    cmd_or_estimate = {n for n in col if n.startswith("cmd_")} | {"stiffness_n_per_mm"}
+    assert np.isfinite(data[:, [i for n, i in col.items() if n not in cmd_or_estimate]]).all()
+    t = data[:, col["t_s"]]
+    assert t[0] == 0.0
     np.testing.assert_allclose(np.diff(t), 1 / 500, atol=1e-6)
     metrics = json.loads((out / "metrics.json").read_text("utf-8"))
     assert len(rows) == metrics["samples"]
     # Actual TCP position in mm near the paper's Table 2 points, rotation vectors in rad.
-    xyz, rot = data[:, 7:10], data[:, 10:13]
+    xyz = data[:, [col["act_x_mm"], col["act_y_mm"], col["act_z_mm"]]]
+    rot = data[:, [col["act_rx_rad"], col["act_ry_rad"], col["act_rz_rad"]]]
     assert np.all(np.abs(xyz[:, 0] + 780) < 150) and np.all(np.abs(xyz[:, 2] - 55) < 40)
     assert np.all(np.linalg.norm(rot, axis=1) <= np.pi + 1e-9)
+    # The spring presses only where the tool is into the part: F = K_e · penetration.
+    pen = data[:, col["penetration_mm"]] / 1000
+    f_true = data[:, col["force_true_n"]]
+    np.testing.assert_allclose(f_true, 5000.0 * np.maximum(pen, 0.0), rtol=1e-6, atol=1e-6)
     # The force plot's true force matches a fresh in-process run of the same scenario.
     r = sc.run(sc.load_scenario("realistic-table2-ke5000-f10"))
-    np.testing.assert_allclose(data[:, 3], r.force_true_n, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(f_true, r.force_true_n, rtol=1e-8, atol=1e-8)
 
 
 def test_metrics_json_has_every_metric_and_the_run(simulated: tuple[Path, Run]) -> None:
@@ -134,8 +149,17 @@ def test_metrics_json_has_every_metric_and_the_run(simulated: tuple[Path, Run]) 
     assert doc["scenario"] == "realistic-table2-ke5000-f10"
     assert doc["controller"] == "polishcell"
     assert doc["outcome"] == "done" and doc["fault"] == "" and doc["seed"] == 1
-    assert doc["loop_period_p50_us"] is None  # NaN → null: a simulation has no loop timing
+    # The worker's loop in virtual time: every period exactly the cell's (changed with the one
+    # simulator: the offline model had no loop, and these were null).
+    for key in ("loop_period_p50_us", "loop_period_p99_us", "loop_period_max_us"):
+        assert doc[key] == pytest.approx(2000.0, abs=1e-6), key
+    assert doc["overruns"] == 0
     assert isinstance(doc["samples"], int)
+    # The figures with the true force: no sensor noise in them.
+    truth = doc["true_force"]
+    assert set(METRIC_NAMES) <= set(truth)
+    assert truth["samples"] == doc["samples"]
+    assert truth["force_rms_error_n"] < doc["force_rms_error_n"]
     assert all(w.startswith("curve_excursion") for w in doc["warnings"])
 
 
@@ -315,12 +339,16 @@ def table_rows(stdout: str) -> list[list[str]]:
 
 
 def test_compare_prints_a_row_per_scenario_and_controller() -> None:
+    # Shortened moves (4 s instead of 10): the table's shape is what this checks, and eight
+    # jobs on the worker's loop cost a tick's 0.5 ms each.
     run = cli(
         "compare",
         "paper-4.2-curved-ke*",
         "paper-4.4-sine",
         "--controllers",
         "abbifc,constant-relative",
+        "--set",
+        "duration_s=4",
     )
     assert run.code == 0, run.stderr
     header, *rows = table_rows(run.stdout)
@@ -358,6 +386,21 @@ def test_compare_defaults_to_each_scenarios_own_controller() -> None:
         ("paper-4.4-sine", "abbifc"),
         ("realistic-table2-ke5000-f10", "polishcell"),
     ]
+
+
+def test_compare_takes_the_true_force_when_asked() -> None:
+    """Measured by default (a served job's figures: the 0.5 N of sensor noise in them); the
+    true force without it, the numbers ``metrics.json`` keeps under ``true_force``."""
+    args = ("compare", *QUICK[:1], "--set", "vmax_mm_per_s=200")
+    measured = table_rows(cli(*args).stdout)[1]
+    true = table_rows(cli(*args, "--force", "true").stdout)[1]
+    r = sc.run(sc.load_scenario(QUICK[0], ["vmax_mm_per_s=200"]))
+    assert float(measured[2]) == pytest.approx(r.metrics["force_rms_error_n"], rel=5e-3)
+    assert float(true[2]) == pytest.approx(r.true_metrics["force_rms_error_n"], rel=5e-3)
+    assert float(true[2]) < 0.5 * float(measured[2])
+    assert measured[-1] == true[-1] == "done"
+    bad = cli(*args, "--force", "both")
+    assert bad.code == 2 and "--force" in bad.stderr and bad.stdout == ""
 
 
 @pytest.mark.parametrize(

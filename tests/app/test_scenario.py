@@ -80,7 +80,7 @@ def test_every_builtin_loads_validates_and_builds(name: str) -> None:
     built = sc.build(s)
     assert built.depth_m.shape == (built.trajectory.n_samples,)
     assert np.isfinite(built.depth_m).all()
-    assert built.cell.validate() == []
+    assert built.cell.sim_device_config(realtime=False).validate() == []
     assert built.seed == s.seed
 
 
@@ -179,7 +179,15 @@ def test_same_seed_same_telemetry_other_seed_other_noise(realistic: sc.Simulatio
 def test_the_ideal_paper_scenario_tracks_the_path_exactly() -> None:
     r = sc.run(sc.load_scenario("paper-4.2-curved-ke5000"))
     assert r.outcome == "done", r.fault
-    assert r.metrics["path_max_error_mm"] < 1e-6  # B_a = B_t
+    # B_a = B_t: the arm is exactly where the last tick sent it. A tick's telemetry pairs the
+    # pose read at its start with the sample it commands (the worker's rows, as served), so the
+    # tangential error is exactly one sample back; the path_*_error_mm figures carry that
+    # sample's travel (0.15 mm here, at 76 mm/s and 500 Hz), where the offline model had 0.
+    polish = np.flatnonzero([p == "polish" for p in r.phase])[1:]
+    d = r.p_act_m[polish] - r.p_ref_m[polish - 1]
+    a = r.tool_axis[polish - 1]
+    tangential = d - np.einsum("ij,ij->i", d, a)[:, None] * a
+    assert float(np.abs(tangential).max()) < 1e-9
     assert r.metrics["contact_lost_s"] == 0.0
 
 
@@ -426,6 +434,14 @@ def test_controller_gain_tables_and_ke_known() -> None:
             + '[surface]\nshape = "curved"\n',
             "path.on_surface.tool: must be one of normal, vertical",
         ),
+        ("cell = 5\n" + MINIMAL, "cell: must be a cell's name, a cell file or a table (got 5)"),
+        ('cell = "nope.toml"\n' + MINIMAL, "cell: no such cell file"),
+        ('cell = "ur10e"\n' + MINIMAL, "cell: 'ur10e' is not a simulated cell"),
+        (MINIMAL + '[robot]\nstart = "home"\n', "robot.start: must be one of approach, rest"),
+        (
+            MINIMAL + '[robot]\nstart = "rest"\napproach_mm = 5\n',
+            "robot.approach_mm: only applies to start 'approach'",
+        ),
     ],
 )
 def test_bad_files_name_the_key_and_the_reason(tmp_path: Path, text: str, message: str) -> None:
@@ -570,3 +586,60 @@ def test_any_override_is_accepted_or_refused_with_a_scenario_error(key: str, val
     except sc.ScenarioError as exc:
         assert exc.key and exc.reason
         assert "\n" not in str(exc)
+
+
+def test_a_scenario_runs_on_the_cell_it_names_with_its_own_keys_in_place() -> None:
+    paper = sc.load_scenario("paper-4.2-curved-ke2000")
+    realistic = sc.load_scenario("realistic-table2-ke5000-f10")
+    assert paper.cell.name == "paper-soft-part" and realistic.cell.name == "sim"
+    # The limits are the cell file's: 40 mm of push for the paper's soft parts, 10 on the sim.
+    assert paper.cell.limits.max_push_beyond_contact_m == pytest.approx(0.040)
+    assert realistic.cell.limits.max_push_beyond_contact_m == pytest.approx(0.010)
+    # What the scenario gives replaces the file's: the part's spring, the ideal arm, no noise.
+    assert paper.cell.sim is not None and paper.cell.sim.ke_n_per_m == 2000.0
+    assert paper.cell.sim.ideal_robot and paper.cell.sensor.sim is not None
+    assert paper.cell.sensor.sim.noise_n == 0.0
+    # What it leaves out is the file's (the sim cell's torque noise, its payload).
+    assert paper.cell.sensor.sim.torque_noise_nm == 0.005
+    assert paper.cell.payload.mass_kg == 0.6
+    assert (
+        sc.load_scenario("paper-4.2-curved-ke2000", ["ke_n_per_m=3000"]).cell.sim.ke_n_per_m
+        == 3000.0
+    )  # type: ignore[union-attr]
+    # The job the service would send: the plan at the cell's rate, the arm's lag to
+    # pre-compensate (none on an ideal arm), the part along the plan.
+    built = sc.build(realistic)
+    assert built.command.servo_lag_s == pytest.approx(0.010)
+    assert sc.build(paper).command.servo_lag_s == 0.0
+    np.testing.assert_array_equal(built.command.surface_depth_m, built.depth_m)
+
+
+EMBEDDED = """
+[cell]
+name = "inline"
+[cell.robot]
+kind = "sim"
+[cell.sensor]
+kind = "sim"
+noise_n = 0.2
+[cell.limits]
+max_push_beyond_contact_mm = 30.0
+"""
+
+
+def test_a_scenario_may_embed_its_cell(tmp_path: Path) -> None:
+    s = sc.load_scenario(write(tmp_path, MINIMAL + EMBEDDED))
+    assert s.cell.name == "inline"
+    assert s.cell.limits.max_push_beyond_contact_m == pytest.approx(0.030)
+    assert s.cell.sensor.sim is not None and s.cell.sensor.sim.noise_n == 0.2
+    # Checked as a cell file is, the key named from the scenario's top.
+    bad = MINIMAL + EMBEDDED.replace(
+        'kind = "sim"\n[cell.sensor]', 'kind = "sim"\nrate_hz = -1\n[cell.sensor]'
+    )
+    assert error_of(write(tmp_path, bad)).startswith("cell.robot.rate_hz: must be positive")
+    ur = (
+        MINIMAL
+        + '[cell]\n[cell.robot]\nkind = "ur"\nhost = "192.0.2.1"\nmodel = "e-series"\n'
+        + '[cell.sensor]\nkind = "ur-tcp"\n'
+    )
+    assert "is not a simulated cell" in error_of(write(tmp_path, ur))

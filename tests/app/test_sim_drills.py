@@ -35,7 +35,7 @@ from app.db import make_engine, session_scope
 from app.main import API_PREFIX, create_app
 from app.security import create_token, create_user, user_by_name
 from tests.app.conftest import PASSWORD
-from tests.app.test_cell_jobs import CELL_FILE, _finished, _ready_job, _wait
+from tests.app.test_cell_jobs import CELL_FILE, _finished, _ready_job, _recipe_version, _wait
 
 CELL = f"{API_PREFIX}/cell"
 FAULTS = f"{CELL}/sim/faults"
@@ -243,3 +243,74 @@ def test_a_delayed_drill_is_armed_first_and_a_protective_stop_shows_on_the_cell(
     job_id = _ready_job(c, service.db, op)
     assert c.post(f"{JOBS}/{job_id}/start", headers=op).status_code == 200
     assert _finished(c, op, job_id)["state"] == "done"
+
+
+TABLE1 = Path(__file__).resolve().parents[1] / "fixtures" / "paper-table1.csv"
+
+
+def _table1_job(service: Service, recipe_version_id: int) -> int:
+    """A released job on the paper's Table 1 path, imported from its CSV."""
+    c, op = service.client, service.operator
+    r = c.post(f"{API_PREFIX}/paths", json={"name": "Table 1", "waypoints": []}, headers=op)
+    assert r.status_code == 201, r.text
+    path_id = r.json()["id"]
+    r = c.put(
+        f"{API_PREFIX}/paths/{path_id}/waypoints.csv",
+        content=TABLE1.read_bytes(),
+        headers={**op, "content-type": "text/csv", "If-Match": f'"{r.json()["version"]}"'},
+    )
+    assert r.status_code == 200 and len(r.json()) == 9, r.text
+    r = c.post(
+        f"{API_PREFIX}/paths/{path_id}/plan",
+        json={"recipe_version_id": recipe_version_id},
+        headers=op,
+    )
+    assert r.status_code == 200, r.text
+    r = c.post(JOBS, json={"path_id": path_id, "recipe_version_id": recipe_version_id}, headers=op)
+    assert r.status_code == 201, r.text
+    job_id = int(r.json()["id"])
+    assert c.post(f"{JOBS}/{job_id}/release", headers=op).status_code == 200
+    return job_id
+
+
+def _idle_forces(service: Service, n: int = 5) -> list[float]:
+    """The measured force of ``n`` distinct idle snapshots from ``GET /cell``, N."""
+    seen: dict[float, float] = {}
+    c, op = service.client, service.operator
+
+    def enough() -> bool:
+        live = c.get(CELL, headers=op).json()["live"]
+        if live is not None and live["mode"] == "idle":
+            seen[live["t_s"]] = live["force_measured_n"]
+        return len(seen) >= n
+
+    _wait(enough, 10.0, f"{n} idle snapshots")
+    return list(seen.values())
+
+
+def test_table1_runs_to_done_from_home_after_a_failed_job(service: Service) -> None:
+    """The README's path on the served simulated cell, approaching from the arm's home 1.2 m
+    away: before, its first tick read 435 N (the plan's surface an infinite sheet under home),
+    and once that job had failed the idle arm read it on and on, so every later job failed.
+    Now a failed job leaves the idle cell at ~0 N and the next job polishes to done."""
+    _fresh_cell(service)  # the arm at its home, wherever the drills above left it
+    c, op = service.client, service.operator
+    # The 1.2 m from home at the free-space transfer speed (100 mm/s, core/job.py; at the
+    # guarded approach speed alone it took two minutes), the 1.7 m curve at 100 mm/s.
+    rv = _recipe_version(service.db, v_max_mm_per_s=100.0)
+    # A job that fails: the sensor sends NaN from the start.
+    failing = _table1_job(service, rv)
+    r = c.post(FAULTS, json={"fault": "sensor_nan"}, headers=service.engineer)
+    assert r.status_code == 200, r.text
+    assert c.post(f"{JOBS}/{failing}/start", headers=op).status_code == 200
+    job = _finished(c, op, failing, timeout_s=30.0)
+    assert job["state"] == "failed" and "non-finite" in job["reason"], job
+    assert c.delete(FAULTS, headers=service.engineer).status_code == 200
+    forces = _idle_forces(service)
+    assert max(abs(f) for f in forces) < 3.0, forces  # 0.5 N of sensor noise
+    # The next job runs, from home, to done.
+    job_id = _table1_job(service, rv)
+    assert c.post(f"{JOBS}/{job_id}/start", headers=op).status_code == 200
+    job = _finished(c, op, job_id, timeout_s=120.0)
+    assert (job["state"], job["reason"]) == ("done", "finished"), job
+    assert max(abs(f) for f in _idle_forces(service)) < 3.0

@@ -98,6 +98,9 @@ def test_a_non_finite_force_fails_the_job_and_stops() -> None:
         ({"force_n": 10.0, "contact_threshold_n": 12.0}, "contact_threshold_n"),
         ({"force_n": 10.0, "retract_m": -1.0}, "retract_m"),
         ({"force_n": 10.0, "ramp_s": math.nan}, "ramp_s"),
+        ({"force_n": 10.0, "transfer_speed_m_per_s": 0.3}, "transfer_speed_m_per_s"),
+        ({"force_n": 10.0, "transfer_speed_m_per_s": 0.0}, "transfer_speed_m_per_s"),
+        ({"force_n": 10.0, "transfer_clearance_m": -0.01}, "transfer_clearance_m"),
     ],
 )
 def test_bad_recipes_are_refused_by_name(kwargs: dict[str, float], match: str) -> None:
@@ -160,3 +163,28 @@ def test_first_order_lag_is_scipys_lfilter() -> None:
         got = np.array(first_order_lag(p.tolist(), alpha))
         assert np.allclose(got, expected, atol=1e-9), alpha
     assert first_order_lag([], 0.5) == []
+
+
+def test_a_far_start_is_crossed_at_the_transfer_speed_and_the_last_centimetres_slowly() -> None:
+    """From a home 1.2 m away: the transfer speed, reached and left at the transfer
+    acceleration, then the recipe's approach speed over the last ``transfer_clearance_m``."""
+    recipe = job.JobRecipe(force_n=10.0, approach_speed_m_per_s=0.01)
+    start = (-0.8, 0.6, 0.5)
+    p, axis = straight_path()
+    seq = job.JobSequencer(p, axis, DT, recipe, ctl.PolishcellController(), np.array(start))
+    p_act = np.array(start, dtype=float)
+    points = [p_act.copy()]
+    while seq.phase == job.PHASE_APPROACH:
+        p_act = seq.step(0.0, p_act).p_cmd_m.copy()
+        points.append(p_act.copy())
+    speed = np.linalg.norm(np.diff(points, axis=0), axis=1) / DT
+    to_go = np.linalg.norm(np.array(points[:-1]) - seq.standoff, axis=1)  # at each step's start
+    assert speed.max() == pytest.approx(recipe.transfer_speed_m_per_s)
+    # Braking follows v = sqrt(v_slow² + 2·a·d) sampled once a tick: within 10 % of a·dt.
+    assert np.abs(np.diff(speed[:-1])).max() <= job.TRANSFER_ACCEL_M_PER_S2 * DT * 1.1
+    slow = to_go < recipe.transfer_clearance_m - 1e-9
+    assert speed[slow].max() <= recipe.approach_speed_m_per_s * 1.001
+    distance = float(np.linalg.norm(np.array(start) - seq.standoff))
+    # ~13 s instead of the 2 minutes the approach speed alone takes over 1.2 m.
+    assert len(speed) * DT < distance / recipe.transfer_speed_m_per_s + 3.0
+    assert len(speed) * DT > distance / recipe.transfer_speed_m_per_s

@@ -385,17 +385,19 @@ def check_value(w: PlanWarning) -> None:
 
 
 @both_fits
-def test_table3_orientation_jump_names_points_3_and_4(fit: str) -> None:
+def test_table3_orientation_jump_names_points_4_and_5(fit: str) -> None:
+    # Counted from 1 (as the teach page and the 3D view do): the paper's P3 and P4, which it
+    # counts from P0.
     traj = paper_traj("paper-table3", fit)
     jumps = warnings_of(traj, "orientation_jump")
     assert jumps, codes(traj)
-    assert "points 3 and 4" in jumps[0].message
+    assert "points 4 and 5" in jumps[0].message
     assert jumps[0].value == pytest.approx(math.radians(172.3), abs=1e-3)
     assert all(math.pi / 2 < w.value <= math.pi for w in jumps)
     for w in jumps:
         check_value(w)
     # Only the printed P4 is off: no other pair is flagged.
-    assert all("points 3 and 4" in w.message or "points 4 and 5" in w.message for w in jumps)
+    assert all("points 4 and 5" in w.message or "points 5 and 6" in w.message for w in jumps)
 
 
 def test_no_orientation_jump_once_table3_is_corrected() -> None:
@@ -568,7 +570,7 @@ def test_nan_position_names_the_point() -> None:
 
 def test_turning_back_names_the_turn() -> None:
     err = refused(p_base_m=ABA_P, q_base_tcp=ABA_Q, v_max_m_per_s=0.01)
-    assert any("turns back" in e and "point 1" in e for e in err.errors)
+    assert any("turns back" in e and "point 2" in e for e in err.errors)  # B, counted from 1
 
 
 def test_several_problems_are_all_reported() -> None:

@@ -39,6 +39,7 @@ from core.poses import (
     quat_slerp,
     rotvec_from_matrix,
     rotvec_from_quat,
+    rpy_from_rotvec,
     tool_axis_from_quat,
     ur_pose_mm_from_pq,
 )
@@ -938,3 +939,20 @@ def test_check_quaternion_one_pass_and_careful_paths_agree() -> None:
     zero[21] = 0.0
     with pytest.raises(ValueError, match=r"non-zero norm.*index \(21,\)"):
         check_quaternion(zero)
+
+
+def test_rpy_from_rotvec_is_the_pendants_fixed_axis_roll_pitch_yaw() -> None:
+    """R = Rz(yaw)·Ry(pitch)·Rx(roll); back to the same rotation for random rotations, and at
+    pitch ±90° (a horizontal tool axis) without a warning, yaw 0."""
+    rng = np.random.default_rng(19)
+    r = Rotation.random(200, random_state=rng).as_rotvec()
+    rpy = rpy_from_rotvec(r)
+    roll, pitch, yaw = rpy.T
+    Rz = Rotation.from_rotvec(np.outer(yaw, [0, 0, 1]))
+    Ry = Rotation.from_rotvec(np.outer(pitch, [0, 1, 0]))
+    Rx = Rotation.from_rotvec(np.outer(roll, [1, 0, 0]))
+    np.testing.assert_allclose((Rz * Ry * Rx).as_matrix(), matrix_from_rotvec(r), atol=1e-9)
+    assert np.all(np.abs(pitch) <= np.pi / 2 + 1e-12)
+    side = rpy_from_rotvec([0.0, np.pi / 2, 0.0])  # tool z along base x
+    np.testing.assert_allclose(side, [0.0, np.pi / 2, 0.0], atol=1e-9)
+    assert rpy_from_rotvec(np.zeros((0, 3))).shape == (0, 3)
