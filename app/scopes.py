@@ -22,7 +22,10 @@ READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 UNSCOPED = frozenset({"auth"})
 
 #: Scopes beyond ``<resource>:read|write``, and the roles that may hold each.
-EXTRA_SCOPES: dict[str, tuple[str, ...]] = {"cell:drill": ("engineer", "admin")}
+EXTRA_SCOPES: dict[str, tuple[str, ...]] = {
+    "cell:drill": ("engineer", "admin"),
+    "audit:read": ("admin",),
+}
 
 SCOPES = tuple(f"{r}:{a}" for r in RESOURCES for a in ("read", "write")) + tuple(EXTRA_SCOPES)
 

@@ -17,8 +17,10 @@ from typing import Annotated, Any
 from fastapi import HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, Response
 
+from app import labels
 from app.api.deps import SessionDep
 from app.api.params import MAX_ID, PathId
+from app.api.path_schemas import DEFAULT_FIT_TOLERANCE_MM
 from app.api.recipe_schemas import VersionCreate
 from app.api.routing import api_router
 from app.models import JOB_STATES, RecipeVersion
@@ -27,6 +29,7 @@ from app.services import paths as path_svc
 from app.services import recipes as recipe_svc
 from app.services import workpieces as workpiece_svc
 from app.services.common import NotFoundError
+from app.services.recipe_templates import TEMPLATES
 from core.control import DEFAULT_GAINS, GAIN_NAMES
 from core.poses import MM_PER_M
 from web.pages import ALL, TEACH_ROLES, PageContext, page, render
@@ -34,7 +37,25 @@ from web.pages import ALL, TEACH_ROLES, PageContext, page, render
 router = api_router(include_in_schema=False)
 
 Anyone = Annotated[PageContext, page(*ALL)]
-Teacher = Annotated[PageContext, page(*TEACH_ROLES)]
+
+
+def _preview_instead(request: Request) -> tuple[str, str]:
+    """Who may not teach a path may still preview it (read only). The id is the address's
+    own text, not yet validated: anything but digits leads to the list."""
+    path_id = str(request.path_params.get("path_id", ""))
+    if not path_id.isdigit():
+        return ("The paths", "/paths")
+    return ("Preview this path instead (read only)", f"/paths/{path_id}/preview")
+
+
+Teacher = Annotated[
+    PageContext,
+    page(
+        *TEACH_ROLES,
+        why="teaching moves the robot and changes the path",
+        instead=_preview_instead,
+    ),
+]
 VersionNumber = Annotated[int | None, Query(ge=1, le=MAX_ID)]
 
 #: Who may change what (the API checks again; a page only hides what would be refused).
@@ -43,55 +64,71 @@ PATH_WRITERS = path_svc.WRITE_ROLES
 JOB_WRITERS = job_svc.WRITE_ROLES
 RECIPE_WRITERS = recipe_svc.WRITE_ROLES
 
-#: The fields of a recipe version as the forms show them: name, label, unit, input kind.
-#: ``kind``: ``number`` (finite float), ``integer``, ``controller`` (a select), ``gains`` (one
-#: input per gain of the chosen controller), ``text``. Every field of VersionCreate, in order.
-VERSION_FIELDS: tuple[tuple[str, str, str, str], ...] = (
-    ("force_n", "Contact force F_d", "N", "number"),
-    ("v_max_mm_per_s", "Cruise speed", "mm/s", "number"),
-    ("duration_s", "or: duration of the path", "s", "number"),
-    ("t_acc_s", "Acceleration time", "s", "number"),
-    ("t_dec_s", "Deceleration time", "s", "number"),
-    ("abrasive_grit", "Abrasive grit (P…)", "", "integer"),
-    ("air_pressure_bar", "Air pressure", "bar", "number"),
-    ("tool_speed_rpm", "Tool speed", "rpm", "number"),
-    ("controller", "Force controller", "", "controller"),
-    ("controller_gains", "Controller gains", "SI", "gains"),
-    ("ke_nominal_n_per_m", "Nominal surface stiffness K_e", "N/m", "number"),
-    ("approach_speed_mm_per_s", "Approach speed", "mm/s", "number"),
-    ("contact_threshold_n", "Contact threshold", "N", "number"),
-    ("force_ramp_s", "Force ramp", "s", "number"),
-    ("retract_mm", "Retract distance", "mm", "number"),
-    ("passes", "Passes", "", "integer"),
-    ("notes", "Notes", "", "text"),
+#: The fields of a recipe version as the forms show them, in order, with their input kind:
+#: ``number`` (finite float), ``integer``, ``controller`` (a select), ``gains`` (one input per
+#: gain of the chosen controller), ``text``. Every field of VersionCreate; their words and
+#: units are app.labels.FIELDS.
+VERSION_FIELDS: tuple[tuple[str, str], ...] = (
+    ("force_n", "number"),
+    ("v_max_mm_per_s", "number"),
+    ("duration_s", "number"),
+    ("t_acc_s", "number"),
+    ("t_dec_s", "number"),
+    ("abrasive_grit", "integer"),
+    ("air_pressure_bar", "number"),
+    ("tool_speed_rpm", "number"),
+    ("controller", "controller"),
+    ("controller_gains", "gains"),
+    ("ke_nominal_n_per_m", "number"),
+    ("approach_speed_mm_per_s", "number"),
+    ("contact_threshold_n", "number"),
+    ("force_ramp_s", "number"),
+    ("retract_mm", "number"),
+    ("passes", "integer"),
+    ("notes", "text"),
 )
 
 
 def version_fields() -> list[dict[str, str]]:
-    """The form's fields with the schema's description (units and limits) as their hint."""
+    """The form's fields with their words, unit and hint (what it does and its range)."""
     out = []
-    for name, label, unit, kind in VERSION_FIELDS:
+    for name, kind in VERSION_FIELDS:
         info = VersionCreate.model_fields[name]
+        words = labels.FIELDS[name]
         out.append(
             {
                 "name": name,
-                "label": label,
-                "unit": unit,
+                "label": words.text[:1].upper() + words.text[1:],
+                "unit": words.unit,
                 "kind": kind,
-                "hint": info.description or "",
+                "hint": labels.field_hint(name),
                 "required": "required" if info.is_required() else "",
             }
         )
     return out
 
 
-def _controllers() -> list[tuple[str, list[tuple[str, float | None]]]]:
-    """Each controller's gains in their order, with their defaults (what an empty gain field
-    means). A list of pairs: a mapping would come out of ``tojson`` with its keys sorted."""
+def _controllers() -> list[tuple[str, str, list[tuple[str, str, float | None]]]]:
+    """Each controller with its name in words and its gains in their order, each in words
+    with its default (what an empty gain field means). A list, not a mapping: ``tojson``
+    would sort a mapping's keys."""
     return [
-        (name, [(gain, DEFAULT_GAINS[name].get(gain)) for gain in gains])
+        (
+            name,
+            labels.CONTROLLERS[name].text if name in labels.CONTROLLERS else name,
+            [(gain, labels.gain_label(gain), DEFAULT_GAINS[name].get(gain)) for gain in gains],
+        )
         for name, gains in GAIN_NAMES.items()
     ]
+
+
+def _field_words() -> dict[str, dict[str, str]]:
+    """Field and gain names in words, for the messages a validation report shows."""
+    return {
+        "fields": {name: words.caption for name, words in labels.FIELDS.items()},
+        "gains": {name: words.caption for name, words in labels.GAINS.items()},
+        "controllers": {name: words.text for name, words in labels.CONTROLLERS.items()},
+    }
 
 
 def _scene(request: Request) -> bool:
@@ -185,6 +222,7 @@ def preview_page(
         may_run=_may(ctx, JOB_WRITERS),
         may_teach=_may(ctx, PATH_WRITERS),
         scene=_scene(request),
+        fit_tolerance_mm=f"{DEFAULT_FIT_TOLERANCE_MM:g}",
     )
 
 
@@ -224,6 +262,8 @@ def recipes_page(request: Request, ctx: Anyone) -> Response:
         may_write=_may(ctx, RECIPE_WRITERS),
         fields=version_fields(),
         controllers=_controllers(),
+        field_words=_field_words(),
+        templates=TEMPLATES,
     )
 
 
@@ -231,13 +271,13 @@ def _flat(version: RecipeVersion) -> dict[str, tuple[str, Any]]:
     """A version's fields as the comparison lists them, in the form's order with its labels,
     one row per controller gain: name → (label, value)."""
     out: dict[str, tuple[str, Any]] = {}
-    for name, label, unit, _kind in VERSION_FIELDS:
+    for name, _kind in VERSION_FIELDS:
         value = getattr(version, name)
         if name == "controller_gains":
             for gain, g in (value or {}).items():
-                out[f"controller_gains.{gain}"] = (f"gain {gain}", g)
+                out[f"controller_gains.{gain}"] = (f"gain: {labels.gain_label(gain)}", g)
         else:
-            out[name] = (f"{label} ({unit})" if unit else label, value)
+            out[name] = (labels.FIELDS[name].caption, value)
     return out
 
 
@@ -283,4 +323,5 @@ def recipe_page(
         may_write=_may(ctx, RECIPE_WRITERS),
         fields=version_fields(),
         controllers=_controllers(),
+        field_words=_field_words(),
     )

@@ -3,8 +3,11 @@
 Every page is server-rendered from ``web/templates`` and talks to the JSON API
 (``/api/v1``) with small scripts from ``web/static``. A page needs the session cookie (or a
 bearer token, for scripts): without one it redirects to ``/login?next=…``; with a role the
-page does not admit it answers 403 with a page that says so. The CSRF token of the session is
-rendered into the page (``<meta name="csrf-token">``) so scripts can send it on every change.
+page does not admit it answers 403 with a page in the app's layout (header, navigation) that
+says which roles the page is for, why, and where this user can go instead; an unknown page or
+object is the 404 page in the same layout. The API keeps answering problem+json. The CSRF
+token of the session is rendered into the page (``<meta name="csrf-token">``) so scripts can
+send it on every change.
 
 Pages carry a permission marker like the API routes (:func:`page`), so the app's check that
 every route declares its permission covers them too.
@@ -12,11 +15,14 @@ every route declares its permission covers them too.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import quote, unquote, urlsplit
 
 from fastapi import Depends, HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -24,6 +30,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app.api.deps import PERMISSION_ATTR, SESSION_ID, SessionDep, public
 from app.api.problems import _http_exception
 from app.api.routing import api_router
+from app.db import SessionLocal
 from app.models import ROLES, User
 from app.security import authenticate_token, authenticate_web_session
 
@@ -44,6 +51,57 @@ class LoginRequiredError(Exception):
 
     def __init__(self, next_url: str) -> None:
         self.next_url = next_url
+
+
+#: Roles as the 403 page names them.
+ROLE_WORDS = {
+    "operator": "operators",
+    "engineer": "process engineers",
+    "admin": "admins",
+    "mes": "MES accounts",
+}
+
+#: One user of each role, as the 403 page says who is looking.
+ROLE_WORD = {
+    "operator": "an operator",
+    "engineer": "a process engineer",
+    "admin": "an admin",
+    "mes": "an MES account",
+}
+
+#: Where a refused page sends its viewer instead: ``request → (link text, path)``.
+Instead = Callable[[Request], tuple[str, str]]
+
+
+def roles_in_words(roles: tuple[str, ...]) -> str:
+    """``("operator", "admin")`` → ``"operators and admins"``."""
+    words = [ROLE_WORDS[r] for r in roles]
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+
+
+class PageRefusedError(HTTPException):
+    """403 of a page: the viewer is known, so the page keeps the header and says where to go."""
+
+    def __init__(
+        self, ctx: PageContext, roles: tuple[str, ...], why: str, instead: tuple[str, str] | None
+    ) -> None:
+        detail = f"This page is for {roles_in_words(roles)}"
+        detail += f": {why}." if why else "."
+        role = ROLE_WORD.get(ctx.user.role, ctx.user.role)
+        detail += f" You are signed in as {ctx.user.username}, {role}."
+        super().__init__(403, detail)
+        # Copied now: the request's session rolls back on this error and expires the row.
+        self.user = ErrorPageUser(ctx.user.username, ctx.user.role)
+        self.csrf_token = ctx.csrf_token
+        self.instead = instead
+
+
+@dataclass(frozen=True)
+class ErrorPageUser:
+    """Who the header of an error page shows (not a database row: none is open by then)."""
+
+    username: str
+    role: str
 
 
 class PageContext:
@@ -70,8 +128,12 @@ def _identify(request: Request, session: SessionDep) -> PageContext | None:
     return PageContext(live[0], live[1].csrf_token)
 
 
-def page(*roles: str) -> Any:
-    """The dependency (and permission marker) of a page admitting ``roles``."""
+def page(*roles: str, why: str = "", instead: Instead | None = None) -> Any:
+    """The dependency (and permission marker) of a page admitting ``roles``.
+
+    Refused, the 403 page says ``why`` the page is for those roles and links to ``instead``
+    (what this viewer may open in its place), besides the pages of the navigation.
+    """
     unknown = [r for r in roles if r not in ROLES]
     if not roles or unknown:
         raise ValueError(f"page: unknown or no roles {unknown or roles}")
@@ -82,7 +144,7 @@ def page(*roles: str) -> Any:
             target = request.url.path + (f"?{request.url.query}" if request.url.query else "")
             raise LoginRequiredError(target)
         if ctx.user.role not in roles:
-            raise HTTPException(403, f"role {ctx.user.role!r} may not open this page")
+            raise PageRefusedError(ctx, roles, why, None if instead is None else instead(request))
         return ctx
 
     setattr(_page, PERMISSION_ATTR, tuple(roles))
@@ -112,23 +174,45 @@ def _is_page(request: Request) -> bool:
     return not request.url.path.startswith(("/api/", "/static/", "/scene/", "/healthz", "/readyz"))
 
 
+def _viewer(request: Request) -> tuple[ErrorPageUser | None, str]:
+    """Who asks for a page that failed before or after its own check (an unknown address or
+    object), and their CSRF token: read on a session of its own, so the error page can keep
+    the header."""
+    session = SessionLocal(bind=request.app.state.engine)
+    try:
+        ctx = _identify(request, session)
+        if ctx is None:
+            return None, ""
+        return ErrorPageUser(ctx.user.username, ctx.user.role), ctx.csrf_token
+    finally:
+        session.close()
+
+
 async def page_error(request: Request, exc: Exception) -> Response:
-    """403/404 of a page as a page; anything else (and the API) as problem details."""
+    """403/404 of a page as a page in the app's layout; anything else (and the API) as
+    problem details."""
     assert isinstance(exc, StarletteHTTPException)
-    if _is_page(request) and exc.status_code in (403, 404):
-        return TEMPLATES.TemplateResponse(
-            request,
-            "error.html",
-            {
-                "user": None,
-                "csrf_token": "",
-                "cell_name": request.app.state.cell.name,
-                "status": exc.status_code,
-                "detail": exc.detail,
-            },
-            status_code=exc.status_code,
-        )
-    return await _http_exception(request, exc)
+    if not (_is_page(request) and exc.status_code in (403, 404)):
+        return await _http_exception(request, exc)
+    user: ErrorPageUser | None
+    instead: tuple[str, str] | None = None
+    if isinstance(exc, PageRefusedError):
+        user, csrf_token, instead = exc.user, exc.csrf_token, exc.instead
+    else:
+        user, csrf_token = await run_in_threadpool(_viewer, request)
+    return TEMPLATES.TemplateResponse(
+        request,
+        "error.html",
+        {
+            "user": user,
+            "csrf_token": csrf_token,
+            "cell_name": request.app.state.cell.name,
+            "status": exc.status_code,
+            "detail": exc.detail,
+            "instead": instead,
+        },
+        status_code=exc.status_code,
+    )
 
 
 # --- pages ------------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from fastapi import HTTPException, Query, Request
 from fastapi import Path as PathParam
 from fastapi.responses import HTMLResponse, Response
 
+from app import labels
 from app.api.deps import SessionDep
 from app.api.reports import Comparison, Report
 from app.api.routing import api_router
@@ -33,6 +34,13 @@ from web.pages import Viewer, render
 router = api_router(include_in_schema=False)
 
 PAGE_SIZE = 50
+#: The plots as their ``alt`` and a failure message name them.
+PLOT_NAMES = {
+    "force": "force plot",
+    "speed": "speed plot",
+    "position": "path deviation plot",
+    "path3d": "3D path, coloured by force error",
+}
 JobId = Annotated[int, PathParam(ge=1, le=MAX_ID)]
 OptionalJob = Annotated[int | None, Query(ge=1, le=MAX_ID)]
 
@@ -75,8 +83,10 @@ def reports_page(
                 "state": job.state,
                 "reason": job.reason,
                 "recipe_id": view.recipe_id,
+                "recipe_name": view.recipe_name,
                 "recipe_version": view.recipe_version,
                 "path_id": job.path_id,
+                "path_name": view.path_name,
                 "started_at": job.started_at,
                 "finished_at": job.finished_at,
                 "force_rms": _number(metrics.get("force_rms_error_n")),
@@ -88,6 +98,7 @@ def reports_page(
         "reports.html",
         ctx,
         rows=rows,
+        words=labels.METRICS,
         total=total,
         offset=offset,
         page_size=PAGE_SIZE,
@@ -117,6 +128,7 @@ def compare_page(
         raise HTTPException(404, str(e)) from None
     comparison = Comparison.model_validate(data).model_dump(mode="json")
     for row in comparison["rows"]:
+        row["label"] = labels.caption(row["name"]).removesuffix(f" ({row['unit']})")
         for key in ("a", "b", "difference"):
             row[f"{key}_text"] = _number(row[key])
         pct = row["relative_pct"]
@@ -140,6 +152,8 @@ def report_page(request: Request, job_id: JobId, ctx: Viewer, session: SessionDe
     metrics = [
         {
             "name": name,
+            "label": labels.METRICS[name].text,
+            "hint": labels.METRICS[name].hint,
             "value": _number(report["metrics"]["values"][name]),
             "unit": report["metrics"]["units"][name],
         }
@@ -149,6 +163,7 @@ def report_page(request: Request, job_id: JobId, ctx: Viewer, session: SessionDe
         {"name": name, "seconds": _number(seconds, 3)}
         for name, seconds in report["telemetry"]["phases_s"].items()
     ]
+    controller = labels.CONTROLLERS.get(report["job"]["recipe"]["controller"])
     return render(
         request,
         "report.html",
@@ -156,7 +171,10 @@ def report_page(request: Request, job_id: JobId, ctx: Viewer, session: SessionDe
         report=report,
         metrics=metrics,
         phases=phases,
+        controller=report["job"]["recipe"]["controller"] if controller is None else controller.text,
+        words={name: {"text": w.text, "hint": w.hint} for name, w in labels.STATISTICS.items()},
         plots=("force", "speed", "position", "path3d"),
+        plot_names=PLOT_NAMES,
         can_write=ctx.user.role in svc.WRITE_ROLES,
         fmt=_number,
         when=_when,

@@ -128,8 +128,10 @@ _EXAMPLE: dict[str, Any] = {
     "phase": None,
     "reason": "created by line",
     "path_id": 3,
+    "path_name": "door panel, top",
     "path_version": 4,
     "recipe_id": 2,
+    "recipe_name": "P240 finish",
     "recipe_version_id": 7,
     "recipe_version": 3,
     "mes_reference": "WO-4711/10",
@@ -177,9 +179,13 @@ class JobPublic(BaseModel):
     #: The reason of the latest transition.
     reason: str | None
     path_id: int
+    #: The path's name, as people know it ("" if the path is gone).
+    path_name: str = ""
     #: The path's version the job was created from (and runs).
     path_version: int
     recipe_id: int
+    #: The recipe's name.
+    recipe_name: str = ""
     recipe_version_id: int
     #: The recipe version's number within its recipe.
     recipe_version: int

@@ -9,10 +9,12 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, computed_field
 from pydantic.config import JsonDict
 
 from app.api.params import BodyId, QueryId, Version
+from core.planner import PlannerOptions
+from core.poses import MM_PER_M, rpy_from_rotvec
 
 #: More waypoints than this in one path is a mistake, not a taught path.
 MAX_WAYPOINTS = 10_000
@@ -72,6 +74,14 @@ class WaypointPublic(BaseModel):
     ry: float
     rz: float
     source: str
+
+    @computed_field  # type: ignore[prop-decorator]
+    @property
+    def rpy_rad(self) -> list[float]:
+        """The orientation as roll, pitch, yaw (rad) about the base's fixed x, y, z axes:
+        ``R = Rz(yaw)·Ry(pitch)·Rx(roll)``, as the UR pendant shows it beside the rotation
+        vector (read-only; a change is sent as rx, ry, rz)."""
+        return [float(a) for a in rpy_from_rotvec([self.rx, self.ry, self.rz])]
 
 
 class PathCreate(BaseModel):
@@ -138,6 +148,7 @@ class WaypointReorder(BaseModel):
 
 
 PositiveLax = Annotated[float, Field(allow_inf_nan=False, gt=0)]
+DEFAULT_FIT_TOLERANCE_MM = PlannerOptions().fit_deviation_warn_m * MM_PER_M
 
 
 class _PlanFields(BaseModel):
@@ -155,6 +166,10 @@ class _PlanFields(BaseModel):
     degree: Annotated[int, Field(ge=1, le=30)] | None = None
     timing: Literal["accurate", "quintic"] = "accurate"
     spin: Literal["fixed", "free"] = "fixed"
+    #: Warn when the curve misses a taught point by more than this (mm).
+    fit_tolerance_mm: Annotated[float, Field(allow_inf_nan=False, gt=0, le=100)] = (
+        DEFAULT_FIT_TOLERANCE_MM
+    )
 
 
 class PlanParams(_PlanFields):

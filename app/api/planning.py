@@ -70,8 +70,12 @@ def plan(path_id: PathId, body: PlanParams, user: CurrentUser, session: SessionD
                     value=_finite_or_none(s.ke_limit_n_per_m) if unstable and s else None,
                 )
             )
+        # A path-free notice only where it applies to this path (issue 19).
+        notices = recipes.path_notices(
+            report.warnings, recipes.data_of(version), traj.length_m * MM_PER_M
+        )
         recipe_warnings.extend(
-            PlanWarningPublic(code=n.code, message=n.message, value=None) for n in report.warnings
+            PlanWarningPublic(code=n.code, message=n.message, value=None) for n in notices
         )
     return PlanSummary(
         points=traj.path.knots_s_m.shape[0],

@@ -16,6 +16,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.services.recipe_ranges import RANGES
 from app.services.recipes import INT32_MAX, MAX_CONTROLLER_CHARS, MAX_NAME_CHARS, MAX_TEXT_CHARS
+from core.control import CONTROLLERS
+
+CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Int32 = Annotated[int, Field(strict=True, ge=-INT32_MAX, le=INT32_MAX)]
@@ -78,7 +81,7 @@ class _VersionFields(BaseModel):
         "tool_speed_rpm", "tool spindle speed, rpm (≤ max_tool_speed_rpm)"
     )
     controller: Annotated[str, Field(min_length=1, max_length=MAX_CONTROLLER_CHARS)] = Field(
-        description="force controller, a name of core.control.CONTROLLERS"
+        description="force controller: " + ", ".join(CONTROLLER_NAMES) + " (docs/simulation.md)"
     )
     controller_gains: Gains = Field(
         default_factory=dict,

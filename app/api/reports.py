@@ -335,26 +335,61 @@ class RecipeOut(BaseModel):
     contact_threshold_n: float
 
 
+class WorkpieceRef(BaseModel):
+    id: int
+    name: str
+
+
 class ReportJob(BaseModel):
     id: int
     state: JobState
     phase: str | None
     reason: str | None
     path_id: int
+    #: The path's name ("" if the path is gone).
+    path_name: str = ""
     path_version: int
+    #: The workpiece the path was taught on, if any.
+    workpiece: WorkpieceRef | None = None
     cell: str
     mes_reference: str | None
     created_by: str | None
+    #: Who started the job (else who created it).
+    operator: str | None = None
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
     recipe: RecipeOut
 
 
+class VerdictCheck(BaseModel):
+    #: ``finished`` or a metric's name.
+    name: str
+    #: In words, with the unit.
+    label: str
+    value: float | None
+    limit: float | None
+    unit: str
+    #: None: could not be measured.
+    ok: bool | None
+    #: The check in a sentence, as the page and the PDF show it.
+    text: str
+
+
+class Verdict(BaseModel):
+    """Did the job meet its recipe (app.services.verdict): it ran its whole path and held
+    the force. ``met`` is null while the job runs or if it never ran."""
+
+    met: bool | None
+    summary: str
+    checks: list[VerdictCheck]
+
+
 class ReportMetrics(BaseModel):
     #: False while the job runs (computed from what is committed so far) or if it never ran.
     final: bool
-    #: Notes §8 (core.metrics.METRIC_NAMES); null: not defined for this run.
+    #: By core.metrics.METRIC_NAMES (docs/reports.md, "Metrics"); null: not defined for this
+    #: run.
     values: dict[str, float | None]
     units: dict[str, str]
     #: Why the metrics could not be computed, if they could not.
@@ -385,10 +420,13 @@ _JOB_EXAMPLE: dict[str, Any] = {
     "phase": None,
     "reason": "finished",
     "path_id": 3,
+    "path_name": "door panel, top",
     "path_version": 4,
+    "workpiece": {"id": 1, "name": "door panel"},
     "cell": "sim",
     "mes_reference": None,
     "created_by": "ada",
+    "operator": "ada",
     "created_at": _TIME,
     "started_at": _TIME,
     "finished_at": _TIME,
@@ -425,6 +463,22 @@ class Report(BaseModel):
                 {
                     "job": _JOB_EXAMPLE,
                     "has_run": True,
+                    "verdict": {
+                        "met": False,
+                        "summary": "Did not meet its recipe: force error, RMS 0.21 N above 0.2 N.",
+                        "checks": [
+                            {
+                                "name": "force_rms_error_n",
+                                "label": "force error, RMS (N)",
+                                "value": 0.21,
+                                "limit": 0.2,
+                                "unit": "N",
+                                "ok": False,
+                                "text": "force error, RMS 0.21 N above 0.2 N",
+                            }
+                        ],
+                    },
+                    "missing": [],
                     "metrics": {
                         "final": True,
                         "values": {"force_rms_error_n": 0.21, "force_overshoot_pct": 1.4},
@@ -450,6 +504,10 @@ class Report(BaseModel):
     job: ReportJob
     #: False for a draft, ready or cancelled job: no telemetry, plots or PDF.
     has_run: bool
+    verdict: Verdict
+    #: What the report cannot show for this job and why, in sentences (a failed or stopped
+    #: job's metrics of phases it never reached, telemetry that was never stored).
+    missing: list[str]
     metrics: ReportMetrics
     telemetry: TelemetrySummary
     roughness: RoughnessOut | None
@@ -572,8 +630,9 @@ def compare_jobs(
     user: CurrentUser,
     session: SessionDep,
 ) -> Comparison:
-    """Two jobs side by side: each metric (notes §8), the polish time, the removal and the
-    roughness means both have, with ``difference = b - a`` and ``relative_pct``."""
+    """Two jobs side by side: each metric (docs/reports.md, "Metrics"), the polish time, the
+    removal and the roughness means both have, with ``difference = b - a`` and
+    ``relative_pct``."""
     view = svc.compare(
         session,
         request.app.state.engine,
@@ -594,8 +653,9 @@ def get_report(
     session: SessionDep,
     holm_family: HolmFamily = "table",
 ) -> Report:
-    """The report of a job: the job and recipe, metrics (notes §8), a telemetry summary, the
-    roughness table, the removal, and the links to the plots and exports."""
+    """The report of a job: the job and recipe, whether it met the recipe, what is missing
+    and why, the metrics (docs/reports.md, "Metrics"), a telemetry summary, the roughness
+    table, the removal, and the links to the plots and exports."""
     data = svc.report_data(
         session,
         request.app.state.engine,

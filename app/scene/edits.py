@@ -33,6 +33,7 @@ rotation vector.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import re
 import threading
@@ -62,6 +63,7 @@ from app.services.common import (
 from core.bezier import CompositeBezier
 from core.planner import Trajectory
 from core.poses import MM_PER_M, matrix_from_rotvec, rotvec_from_matrix, rotvec_from_quat
+from core.spin import matrix_from_axis_and_travel
 
 log = logging.getLogger("polishcell.scene")
 
@@ -69,6 +71,7 @@ FloatArray = npt.NDArray[np.float64]
 
 __all__ = [
     "Click",
+    "EdgeClick",
     "Focus",
     "FocusData",
     "Hit",
@@ -78,15 +81,18 @@ __all__ = [
     "SceneHost",
     "SceneWorker",
     "Select",
+    "Snap",
     "TrajectoryData",
     "Viewer",
     "WaypointView",
     "WorkItem",
     "WorkpieceData",
     "cast_ray",
+    "edge_click",
     "load_focus",
     "pose_from_hit",
     "stamp_of",
+    "surface_normal_around",
     "tool_frame",
 ]
 
@@ -116,6 +122,24 @@ def _positive_id(what: str, text: str | None) -> int:
     return int(text)
 
 
+_FIT = re.compile(r"(interpolate|composite|approximate)(?:-([0-9]{1,2}))?")
+
+
+def plan_fit(text: str) -> dict[str, str | int]:
+    """The planner's ``fit`` (and ``degree``) a scene address names: ``composite``,
+    ``approximate-4``; raises ValueError for anything else."""
+    m = _FIT.fullmatch(text)
+    if m is None or (m.group(2) is not None and m.group(1) != "approximate"):
+        raise ValueError(
+            f"scene: fit must be interpolate, composite, approximate or approximate-<degree>, "
+            f"got {text!r}"
+        )
+    out: dict[str, str | int] = {"fit": m.group(1)}
+    if m.group(2) is not None:
+        out["degree"] = int(m.group(2))
+    return out
+
+
 @dataclass(frozen=True)
 class Focus:
     """The one context a browser tab shows: the cell alone, a workpiece, a path being taught,
@@ -125,35 +149,53 @@ class Focus:
     kind: FocusKind = "cell"
     id: int | None = None
     recipe_version: int | None = None
+    #: A plan's fit other than the default (the preview's choice): ``composite``,
+    #: ``approximate`` or ``approximate-<degree>``.
+    fit: str | None = None
 
     @classmethod
-    def parse(cls, kind: str | None, ident: str | None, recipe_version: str | None = None) -> Focus:
-        """From a URL's ``/scene/{kind}/{id}[/recipe-version/{n}]``; raises ValueError naming
-        what is wrong."""
-        if kind is None and ident is None and recipe_version is None:
+    def parse(
+        cls,
+        kind: str | None,
+        ident: str | None,
+        recipe_version: str | None = None,
+        fit: str | None = None,
+    ) -> Focus:
+        """From a URL's ``/scene/{kind}/{id}[/recipe-version/{n}][/fit/{fit}]``; raises
+        ValueError naming what is wrong."""
+        if kind is None and ident is None and recipe_version is None and fit is None:
             return cls()
         if kind not in _KINDS:
             raise ValueError(f"scene: {kind!r} is not one of {', '.join(_KINDS)}")
         focus_id = _positive_id(f"{kind} id", ident)
-        if recipe_version is None:
+        if recipe_version is None and fit is None:
             return cls(_KINDS[kind], focus_id)
         if kind not in ("path", "plan"):
-            raise ValueError("scene: a recipe version goes with a path's plan only")
-        return cls("plan", focus_id, _positive_id("recipe_version", recipe_version))
+            raise ValueError("scene: a recipe version or a fit goes with a path's plan only")
+        version = None if recipe_version is None else _positive_id("recipe_version", recipe_version)
+        if fit is not None:
+            plan_fit(fit)  # refuses what is not a fit
+            if fit == "interpolate":
+                fit = None  # the default: one address for one view
+        if version is None and fit is None:
+            return cls("plan", focus_id)
+        return cls("plan", focus_id, version, fit)
 
     @classmethod
     def from_query(cls, params: Mapping[str, str]) -> Focus:
-        """From a page's query (``?path=3``, ``?plan=3&recipe_version=5``); other parameters
-        are ignored. A path with a recipe version is its plan (read-only)."""
+        """From a page's query (``?path=3``, ``?plan=3&recipe_version=5&fit=composite``);
+        other parameters are ignored. A path with a recipe version or a fit is its plan
+        (read-only)."""
         given = [(key, params[key]) for key in _KINDS if key in params]
         version = params.get("recipe_version")
+        fit = params.get("fit")
         if not given:
-            if version is not None:
-                raise ValueError("scene: recipe_version needs a path or plan")
+            if version is not None or fit is not None:
+                raise ValueError("scene: recipe_version and fit need a path or plan")
             return cls()
         if len(given) > 1:
             raise ValueError(f"scene: one of {', '.join(_KINDS)} at a time")
-        return cls.parse(*given[0], version)
+        return cls.parse(*given[0], version, fit)
 
     @property
     def page_path(self) -> str:
@@ -162,16 +204,22 @@ class Focus:
         the final slash)."""
         if self.id is None:
             return "/scene/"
+        out = f"/scene/{self.kind}/{self.id}/"
         if self.recipe_version is not None:
-            return f"/scene/{self.kind}/{self.id}/recipe-version/{self.recipe_version}/"
-        return f"/scene/{self.kind}/{self.id}/"
+            out += f"recipe-version/{self.recipe_version}/"
+        if self.fit is not None:
+            out += f"fit/{self.fit}/"
+        return out
 
     def __str__(self) -> str:
         if self.id is None:
             return "the cell"
+        extra = []
         if self.recipe_version is not None:
-            return f"{self.kind} {self.id} (recipe version {self.recipe_version})"
-        return f"{self.kind} {self.id}"
+            extra.append(f"recipe version {self.recipe_version}")
+        if self.fit is not None:
+            extra.append(f"fit {self.fit}")
+        return f"{self.kind} {self.id}" + (f" ({', '.join(extra)})" if extra else "")
 
 
 @dataclass(frozen=True)
@@ -325,7 +373,9 @@ def stamp_of(session: Session, focus: Focus) -> tuple[object, ...]:
     if job is None:
         return ("missing",)
     path = session.get(TaughtPath, job.path_id)
-    return (job.id, *workpiece(None if path is None else path.workpiece_id))
+    # The state is in the caption ("job 5 (running)"): a view read while the job was ready
+    # must not say so while it runs or after it stopped.
+    return (job.id, job.state, *workpiece(None if path is None else path.workpiece_id))
 
 
 def load_focus(session: Session, actor: User, focus: Focus, meshes: MeshCache) -> FocusData:
@@ -349,12 +399,14 @@ def load_focus(session: Session, actor: User, focus: Focus, meshes: MeshCache) -
         trajectory = None
         if len(waypoints) >= 2:
             try:
+                fit = {} if focus.fit is None else plan_fit(focus.fit)
                 traj = path_svc.plan(
                     session,
                     actor,
                     path.id,
                     recipe_version_id=focus.recipe_version,
                     rate_hz=PREVIEW_RATE_HZ,
+                    **fit,
                 )
                 trajectory = _trajectory(traj)
             except InvalidInputError as exc:
@@ -365,9 +417,10 @@ def load_focus(session: Session, actor: User, focus: Focus, meshes: MeshCache) -
                 session, actor, wp_svc.get_workpiece(session, actor, path.workpiece_id)
             )
         what = "teaching" if focus.kind == "path" else "plan of"
+        fit_note = "" if focus.fit is None else f" · fit {focus.fit}"
         return FocusData(
             focus,
-            f"{what} path {path.id} · {path.name} (version {path.version})",
+            f"{what} path {path.id} · {path.name} (version {path.version}){fit_note}",
             stamp,
             workpiece=workpiece,
             path_id=path.id,
@@ -463,26 +516,94 @@ def cast_ray(
     return Hit(R @ np.asarray(locations[k], dtype=np.float64) + t, normal, face)
 
 
-#: Shorter than this (m, or for unit vectors) a projection onto the tangent plane is degenerate.
-_DEGENERATE = 1e-6
-
-
 def tool_frame(normal: npt.ArrayLike, travel: npt.ArrayLike | None) -> FloatArray:
     """The tool's rotation matrix (columns x, y, z in the base frame) at a surface point:
     z = -normal, x = ``travel`` projected onto the tangent plane (else base x, else base y),
-    y = z × x."""
-    z = -np.asarray(normal, dtype=np.float64)
-    z /= np.linalg.norm(z)
-    candidates = [] if travel is None else [np.asarray(travel, dtype=np.float64)]
-    candidates += [np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])]
-    for c in candidates:
-        x = c - float(c @ z) * z
-        length = float(np.linalg.norm(x))
-        if length > _DEGENERATE:
-            x /= length
-            break
-    y = np.cross(z, x)
-    return np.column_stack([x, y, z])
+    y = z × x: the spin rule of :mod:`core.spin`, which a reorder applies too."""
+    return matrix_from_axis_and_travel(-np.asarray(normal, dtype=np.float64), travel)
+
+
+#: A click whose face normal is farther than this from the surface around it (the previous
+#: waypoint's, or for a first click the faces just around it) is on an edge or a side face:
+#: the operator is warned and offered a snap to that surface (issue 19: a click near an edge
+#: of a plate landed on its 10 mm side and gave a tool axis 90° off the top).
+SHARP_NORMAL_DEG = 45.0
+#: Face normals within this angle of each other are one surface.
+SAME_SURFACE_DEG = 20.0
+#: How far around a first click the surface is probed (m), by rays parallel to the click's.
+PROBE_RADIUS_M = 0.010
+PROBE_RAYS = 8
+#: A snap starts this far inside the part from the clicked point (m), then meets the surface.
+SNAP_INSET_M = 0.002
+#: Where the snap's ray starts, outside the part along the surface's normal (m).
+SNAP_RISE_M = 0.5
+
+
+def _angle_deg(a: FloatArray, b: FloatArray) -> float:
+    return math.degrees(math.acos(float(np.clip(a @ b, -1.0, 1.0))))
+
+
+def surface_normal_around(
+    mesh: trimesh.Trimesh, T_base_mesh: npt.ArrayLike, hit: Hit, direction: npt.ArrayLike
+) -> FloatArray | None:
+    """The normal of the surface most of the probes around ``hit`` meet (rays parallel to the
+    click's, ``PROBE_RADIUS_M`` around it), base frame; None where fewer than 3 meet the mesh."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    u = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(d, u)
+    normals = []
+    for k in range(PROBE_RAYS):
+        a = 2.0 * math.pi * k / PROBE_RAYS
+        offset = PROBE_RADIUS_M * (math.cos(a) * u + math.sin(a) * v)
+        probe = cast_ray(mesh, T_base_mesh, hit.point + offset - d, d)
+        if probe is not None:
+            normals.append(probe.normal)
+    if len(normals) < 3:
+        return None
+    n = np.array(normals)
+    agree = (n @ n.T) >= math.cos(math.radians(SAME_SURFACE_DEG))
+    group = n[agree[int(np.argmax(agree.sum(axis=1)))]]
+    mean = group.sum(axis=0)
+    return np.asarray(mean / np.linalg.norm(mean), dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class EdgeClick:
+    """A click that landed on an edge: how far its normal is from the surface's (°), and
+    the point on that surface it snaps to (None where the surface was not found)."""
+
+    angle_deg: float
+    snapped: Hit | None
+
+
+def edge_click(
+    mesh: trimesh.Trimesh,
+    T_base_mesh: npt.ArrayLike,
+    hit: Hit,
+    direction: npt.ArrayLike,
+    previous_mm_rad: npt.ArrayLike | None,
+) -> EdgeClick | None:
+    """None for a click on the surface its neighbours are on; else how far off it is and
+    where it snaps to. The neighbours: the previous waypoint's surface (its tool axis
+    reversed), or for a first waypoint the surface around the click."""
+    if previous_mm_rad is not None:
+        R = matrix_from_rotvec(np.asarray(previous_mm_rad, dtype=np.float64)[3:6])
+        surface: FloatArray | None = -np.asarray(R[:, 2], dtype=np.float64)
+    else:
+        surface = surface_normal_around(mesh, T_base_mesh, hit, direction)
+    if surface is None:
+        return None
+    angle = _angle_deg(hit.normal, surface)
+    if angle <= SHARP_NORMAL_DEG:
+        return None
+    # Just inside the part from the clicked point, then along the surface's normal onto it.
+    start = hit.point - SNAP_INSET_M * hit.normal + SNAP_RISE_M * surface
+    snapped = cast_ray(mesh, T_base_mesh, start, -surface)
+    if snapped is not None and _angle_deg(snapped.normal, surface) > SAME_SURFACE_DEG:
+        snapped = None
+    return EdgeClick(angle, snapped)
 
 
 def pose_from_hit(hit: Hit, previous_mm_rad: npt.ArrayLike | None) -> FloatArray:
@@ -532,7 +653,18 @@ class Move:
     wxyz: tuple[float, float, float, float]
 
 
-WorkItem = Open | Click | Select | Move
+@dataclass(frozen=True)
+class Snap:
+    """The operator's answer to an edge warning: waypoint ``index``, as added at path version
+    ``path_version``, to ``pose_mm_rad`` on the main surface."""
+
+    client_id: int
+    index: int
+    path_version: int
+    pose_mm_rad: tuple[float, float, float, float, float, float]
+
+
+WorkItem = Open | Click | Select | Move | Snap
 
 
 class SceneHost(Protocol):
@@ -547,6 +679,10 @@ class SceneHost(Protocol):
     def select(self, client_id: int, index: int | None) -> None: ...
 
     def notify(self, client_id: int, title: str, body: str) -> None: ...
+
+    def offer_snap(self, client_id: int, title: str, body: str, snap: Snap | None) -> None:
+        """Warn about an edge click and offer ``snap`` (None: nothing to snap to)."""
+        ...
 
     def client_ids(self) -> list[int]: ...
 
@@ -609,6 +745,8 @@ class SceneWorker:
             self._host.select(item.client_id, item.index)
         elif isinstance(item, Click):
             self._click(item)
+        elif isinstance(item, Snap):
+            self._snap(item)
         else:
             self._move(item)
 
@@ -689,16 +827,59 @@ class SceneWorker:
                     .order_by(Waypoint.index.desc())
                     .limit(1)
                 ).first()
-                previous = None if last is None else [last.x, last.y, last.z]
+                previous = (
+                    None if last is None else [last.x, last.y, last.z, last.rx, last.ry, last.rz]
+                )
                 x, y, z, rx, ry, rz = (float(v) for v in pose_from_hit(hit, previous))
-                path_svc.append_waypoint(
+                row = path_svc.append_waypoint(
                     session,
                     actor,
                     path_id,
                     path_svc.WaypointData(x, y, z, rx, ry, rz, source="clicked"),
                 )
+                index, version = row.index, row.path.version
+                edge = edge_click(posed.mesh, posed.T_base_mesh, hit, item.direction, previous)
+                snap = None
+                if edge is not None and edge.snapped is not None:
+                    sx, sy, sz, srx, sry, srz = (
+                        float(v) for v in pose_from_hit(edge.snapped, previous)
+                    )
+                    snap = Snap(item.client_id, index, version, (sx, sy, sz, srx, sry, srz))
         except (ServiceError, wp_svc.StoredMeshError) as exc:
             self._host.notify(item.client_id, "Waypoint not added", str(exc))
+            return
+        self._refresh_path(path_id)
+        if edge is not None:
+            where = "the previous waypoint's" if previous is not None else "the one around it"
+            body = (
+                f"Waypoint {index + 1} is on a face {edge.angle_deg:.0f}° off {where} surface "
+                "(an edge or a side face?): its tool axis is that far off too."
+            )
+            if snap is None:
+                body += " No main surface was found to snap it to: check it, or delete it."
+            self._host.offer_snap(
+                item.client_id, f"Waypoint {index + 1} may be on an edge", body, snap
+            )
+
+    def _snap(self, item: Snap) -> None:
+        editing = self._editing(item.client_id)
+        if editing is None:
+            return
+        viewer, path_id = editing
+        x, y, z, rx, ry, rz = item.pose_mm_rad
+        try:
+            with session_scope(self._write_engine) as session:
+                actor = self._actor(session, viewer)
+                path_svc.update_waypoint(
+                    session,
+                    actor,
+                    path_id,
+                    item.index,
+                    path_svc.WaypointData(x, y, z, rx, ry, rz, source="clicked"),
+                    expected_version=item.path_version,
+                )
+        except ServiceError as exc:
+            self._host.notify(item.client_id, f"Waypoint {item.index + 1} not snapped", str(exc))
             return
         self._refresh_path(path_id)
 

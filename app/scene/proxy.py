@@ -236,13 +236,32 @@ def scene_plan_page(
     return _focus_page(request, user, kind, ident, version)
 
 
+@router.get("/scene/{kind}/{ident}/fit/{fit}/")
+def scene_fit_page(request: Request, kind: str, ident: str, fit: str, user: PageUser) -> Response:
+    """The plan of a path with another fit (preview)."""
+    return _focus_page(request, user, kind, ident, None, fit)
+
+
+@router.get("/scene/{kind}/{ident}/recipe-version/{version}/fit/{fit}/")
+def scene_plan_fit_page(
+    request: Request, kind: str, ident: str, version: str, fit: str, user: PageUser
+) -> Response:
+    """The plan of a path with a recipe version's speeds and another fit (preview)."""
+    return _focus_page(request, user, kind, ident, version, fit)
+
+
 def _focus_page(
-    request: Request, user: User | None, kind: str, ident: str, version: str | None
+    request: Request,
+    user: User | None,
+    kind: str,
+    ident: str,
+    version: str | None,
+    fit: str | None = None,
 ) -> Response:
     if user is None:
         return _login(request)
     try:
-        focus = Focus.parse(kind, ident, version)
+        focus = Focus.parse(kind, ident, version, fit)
     except ValueError as exc:
         raise HTTPException(404, str(exc)) from None
     if focus.page_path != request.url.path:  # /scene/path/3/recipe-version/5/ is a plan
@@ -297,14 +316,18 @@ async def _watch_session(websocket: WebSocket) -> str:
 
 
 async def _scene_socket(
-    websocket: WebSocket, kind: str | None, ident: str | None, version: str | None = None
+    websocket: WebSocket,
+    kind: str | None,
+    ident: str | None,
+    version: str | None = None,
+    fit: str | None = None,
 ) -> None:
     who = await run_in_threadpool(_session_user, websocket)
     if who is None:
         await websocket.close(code=1008, reason="not authenticated")
         return
     try:
-        focus = Focus.parse(kind, ident, version)
+        focus = Focus.parse(kind, ident, version, fit)
     except ValueError as exc:
         await websocket.close(code=1008, reason=str(exc)[:120])
         return
@@ -383,6 +406,20 @@ async def scene_focus_socket(websocket: WebSocket, kind: str, ident: str) -> Non
 async def scene_plan_socket(websocket: WebSocket, kind: str, ident: str, version: str) -> None:
     """viser's websocket for ``/scene/plan/{ident}/recipe-version/{version}/``."""
     await _scene_socket(websocket, kind, ident, version)
+
+
+@router.websocket("/scene/{kind}/{ident}/fit/{fit}")
+async def scene_fit_socket(websocket: WebSocket, kind: str, ident: str, fit: str) -> None:
+    """viser's websocket for ``/scene/plan/{ident}/fit/{fit}/``."""
+    await _scene_socket(websocket, kind, ident, None, fit)
+
+
+@router.websocket("/scene/{kind}/{ident}/recipe-version/{version}/fit/{fit}")
+async def scene_plan_fit_socket(
+    websocket: WebSocket, kind: str, ident: str, version: str, fit: str
+) -> None:
+    """viser's websocket for ``/scene/plan/{ident}/recipe-version/{version}/fit/{fit}/``."""
+    await _scene_socket(websocket, kind, ident, version, fit)
 
 
 # --- installing -------------------------------------------------------------------------------

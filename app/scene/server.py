@@ -67,11 +67,13 @@ from app.scene.edits import (
     Open,
     SceneWorker,
     Select,
+    Snap,
     Viewer,
     WaypointView,
     WorkItem,
     WorkpieceData,
 )
+from app.scene.quiet import silence_viser_banner
 from app.worker.commands import Snapshot
 from core.poses import (
     MM_PER_M,
@@ -523,6 +525,9 @@ class ClientView:
         scene.add_frame("/cell/base", axes_length=0.15, axes_radius=0.006)
         self.live = LiveView(scene, viewer.focus)
         self._info = client.gui.add_markdown(f"**{viewer.focus}**")
+        # Collapsed to its title bar: open it covered a quarter of a small view and took the
+        # clicks meant for the mesh (issue 19). The operator opens it with its + button.
+        client.gui.main_panel.minimize()
         self._mesh: viser.MeshHandle | None = None
         self._mesh_key: tuple[int, tuple[str, str]] | None = None
         self.waypoints: list[viser.FrameHandle] = []
@@ -792,6 +797,7 @@ class SceneServer:
     def start(self) -> None:
         if self._viser is not None:
             return
+        silence_viser_banner()
         server = viser.ViserServer(host=self._host, port=self._port, verbose=False)
         server.gui.configure_theme(show_share_button=False, show_logo=False)
         server.initial_camera.position = (2.0, -2.0, 1.5)
@@ -927,3 +933,26 @@ class SceneServer:
             client = self._clients.get(client_id)
         if client is not None:
             client.add_notification(title, body, color="red", auto_close_seconds=8.0)
+
+    def offer_snap(self, client_id: int, title: str, body: str, snap: Snap | None) -> None:
+        """A dialog over the view: the warning, and a choice between the snapped point and
+        the point as clicked (which is already stored: closing the dialog keeps it)."""
+        with self._lock:
+            client = self._clients.get(client_id)
+        if client is None:
+            return
+        with client.gui.add_modal(title) as modal:
+            client.gui.add_markdown(body)
+            if snap is not None:
+                snap_button = client.gui.add_button("Snap it to the main surface", color="blue")
+
+                @snap_button.on_click
+                def _(_event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+                    self.worker.submit(snap)
+                    modal.close()
+
+            keep = client.gui.add_button("Keep it as clicked" if snap is not None else "OK")
+
+            @keep.on_click
+            def _(_event: viser.GuiEvent[viser.GuiButtonHandle]) -> None:
+                modal.close()

@@ -45,7 +45,11 @@ def csv_columns(names: list[str]) -> list[tuple[str, str, float]]:
     """``(stored name, CSV name, factor)`` for each stored column."""
     out = []
     for name in names:
-        if name.endswith("_m"):
+        if name.endswith("_n_per_m"):
+            # A stiffness: N/m is a thousand times N/mm (it once went out multiplied).
+            out.append((name, name + "m", 1.0 / MM_PER_M))
+        elif name.endswith("_m"):
+            # Lengths; and torques, N·m as N·mm (``tx_n_mm``), as the files speak millimetres.
             out.append((name, name[:-2] + "_mm", MM_PER_M))
         elif name.endswith("_m_per_s"):
             out.append((name, name[: -len("_m_per_s")] + "_mm_per_s", MM_PER_M))

@@ -24,7 +24,7 @@ import hashlib
 import json
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -34,6 +34,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from app import labels
 from app.models import CellLimits, Recipe, RecipeVersion, TaughtPath, User, utcnow
 from app.services import cell_limits, paths
 from app.services.common import (
@@ -138,6 +139,14 @@ _NUMBERS = (
     "retract_mm",
 )
 _INTEGERS = ("abrasive_grit", "passes")
+
+
+def _unit(name: str) -> str:
+    """`` N`` for a field in newtons, ``""`` for a count: a limit's message says its unit."""
+    words = labels.FIELDS[name]
+    return f" {words.unit}" if words.unit else ""
+
+
 #: Recipe field → the cell limit it may not exceed.
 _LIMITED = {
     "force_n": "max_force_n",
@@ -383,7 +392,8 @@ def hard_errors(data: VersionData, limits: CellLimits) -> list[tuple[Loc, str]]:
             errors.append(
                 (
                     (name,),
-                    f"{name}: {value:g} is above the cell's {limit_name} of {limit:g}",
+                    f"{name}: {value:g}{_unit(name)} is above the cell's {limit_name} of "
+                    f"{limit:g}{_unit(name)} (its limit for the {labels.FIELDS[name].text})",
                 )
             )
     errors.extend(_gain_errors(data, bad))
@@ -635,6 +645,29 @@ _JOB_FIELD = {
 }
 
 
+MIN_PATH_LENGTH = "min_path_length"
+
+
+def min_path_length_mm(data: VersionData) -> float | None:
+    """The shortest path on which the version reaches its speed (mm): the ramps' distance.
+    None for a version given by duration (its speed follows from the path)."""
+    if data.v_max_mm_per_s is None:
+        return None
+    return data.v_max_mm_per_s * (data.t_acc_s + data.t_dec_s) / 2.0
+
+
+def path_notices(notices: Iterable[Notice], data: VersionData, length_mm: float) -> list[Notice]:
+    """The version's path-free notices for one planned path of ``length_mm``: the minimum
+    path length only where the path is shorter (it came with every plan, even of a 286 mm
+    path; the planner refuses a shorter path itself, naming the speed and the ramps)."""
+    needed = min_path_length_mm(data)
+    return [
+        n
+        for n in notices
+        if not (n.code == MIN_PATH_LENGTH and (needed is None or length_mm >= needed))
+    ]
+
+
 def _feasibility(data: VersionData, report: Report) -> None:
     """The path-free checks of a version that passed :func:`hard_errors`."""
     errors = report.errors
@@ -646,12 +679,12 @@ def _feasibility(data: VersionData, report: Report) -> None:
                 f"exceed the duration of {data.duration_s:g} s: lengthen it or shorten the ramps",
             )
         )
-    if data.v_max_mm_per_s is not None:
-        needed = data.v_max_mm_per_s * (data.t_acc_s + data.t_dec_s) / 2.0
+    needed = min_path_length_mm(data)
+    if needed is not None:
         report.warnings.append(
             Notice(
                 ("v_max_mm_per_s",),
-                "min_path_length",
+                MIN_PATH_LENGTH,
                 f"a path needs at least {needed:.4g} mm to reach {data.v_max_mm_per_s:g} mm/s "
                 f"with ramps of {data.t_acc_s:g} s and {data.t_dec_s:g} s",
             )
@@ -728,6 +761,7 @@ def _plan(
         peak_speed_mm_per_s=peak,
         warnings=notices,
     )
+    report.warnings[:] = path_notices(report.warnings, data, report.plan.length_mm)
     report.warnings.extend(notices)
     if data.duration_s is not None and peak > limits.max_speed_mm_per_s * (1 + 1e-9):
         report.errors.append(

@@ -3,8 +3,11 @@
 What the report holds (``GET /api/v1/reports/{id}``, the page ``/reports/{id}``, the PDF and the
 CSV all come from :func:`report_data`):
 
-- the job, its path and recipe version, and its metrics (notes §8,
-  :data:`core.metrics.METRIC_NAMES`, through :func:`app.services.job_results.job_metrics_view`);
+- the job (its path, workpiece, operator) and recipe version, and its metrics
+  (docs/reports.md, "Metrics": :data:`core.metrics.METRIC_NAMES`, through
+  :func:`app.services.job_results.job_metrics_view`);
+- the verdict (:func:`app.services.verdict.verdict`: did the job meet its recipe?) and what
+  the report cannot show, with why (a failed or stopped job: ``missing``);
 - a telemetry summary: ticks, duration, time in each phase (each tick lasts until the next,
   the last one as long as the step before it, as :meth:`core.metrics.Telemetry.tick_durations_s`);
 - the roughness table of the paper's Table 6 (:func:`core.roughness.roughness_table`);
@@ -53,9 +56,11 @@ from __future__ import annotations
 import csv
 import io
 import math
+import textwrap
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -63,13 +68,17 @@ import numpy.typing as npt
 from sqlalchemy import Engine, delete, insert, select
 from sqlalchemy.orm import Session
 
+from app import labels
 from app.models import (
+    AuditLog,
     Job,
     JobHeightMap,
     Recipe,
     RecipeVersion,
     RoughnessMeasurement,
+    TaughtPath,
     User,
+    Workpiece,
 )
 from app.roughness_csv import (
     HeightMap,
@@ -90,6 +99,7 @@ from app.services.common import (
     has_control_characters,
     require,
 )
+from app.services.verdict import verdict
 from app.worker.telemetry import PHASE_CODES, read_telemetry
 from core.metrics import METRIC_NAMES, PHASES, tangential
 from core.poses import MM_PER_M
@@ -761,6 +771,31 @@ def _recipe(session: Session, job: Job) -> tuple[RecipeVersion, Recipe]:
     return version, version.recipe
 
 
+def _operator(session: Session, job: Job, created_by: str | None) -> str | None:
+    """Who started the job (its ``job.start`` audit row), else who created it: the person
+    at the cell, where an MES created the job."""
+    name = session.scalar(
+        select(User.username)
+        .join(AuditLog, AuditLog.actor_id == User.id)
+        .where(
+            AuditLog.action == "job.start",
+            AuditLog.object_type == OBJECT_TYPE,
+            AuditLog.object_id == str(job.id),
+        )
+        .order_by(AuditLog.id.desc())
+        .limit(1)
+    )
+    return name if name is not None else created_by
+
+
+def _workpiece(session: Session, job: Job) -> dict[str, Any] | None:
+    path = session.get(TaughtPath, job.path_id)
+    if path is None or path.workpiece_id is None:
+        return None
+    wp = session.get(Workpiece, path.workpiece_id)
+    return None if wp is None else {"id": wp.id, "name": wp.name}
+
+
 def _job_json(session: Session, job: Job) -> dict[str, Any]:
     (view,) = job_svc.views(session, [job])
     version, recipe = _recipe(session, job)
@@ -770,10 +805,13 @@ def _job_json(session: Session, job: Job) -> dict[str, Any]:
         "phase": job.phase,
         "reason": job.reason,
         "path_id": job.path_id,
+        "path_name": view.path_name,
         "path_version": job.path_version,
+        "workpiece": _workpiece(session, job),
         "cell": job.cell,
         "mes_reference": job.mes_reference,
         "created_by": view.created_by,
+        "operator": _operator(session, job, view.created_by),
         "created_at": job.created_at,
         "started_at": job.started_at,
         "finished_at": job.finished_at,
@@ -793,6 +831,47 @@ def _job_json(session: Session, job: Job) -> dict[str, Any]:
             "contact_threshold_n": version.contact_threshold_n,
         },
     }
+
+
+def _ended(job: Job) -> str:
+    return f"the job {job.state}" + (f" ({job.reason})" if job.reason else "")
+
+
+def _missing(job: Job, telemetry: Mapping[str, Any], metrics: Mapping[str, Any]) -> list[str]:
+    """What this report cannot show, and why, in sentences for the page and the PDF: a job
+    that failed or was stopped has telemetry up to its end, and the metrics of phases it
+    never reached are not defined."""
+    if job.state in NOT_RUN_STATES:
+        return [f"The job has not run ({job.state}): there is no telemetry, plot or metric yet."]
+    out: list[str] = []
+    if job.state == "running":
+        out.append("The job is still running: the numbers are what is stored so far.")
+    if telemetry["rows"] == 0:
+        out.append(
+            f"No telemetry was stored: {_ended(job)} before its first ticks were written, so "
+            "there are no plots and no metrics."
+        )
+        return out
+    phases = telemetry["phases_s"]
+    reached = [p for p in PHASES if p in phases]
+    if "polish" not in phases:
+        last = reached[-1] if reached else "first"
+        out.append(
+            f"The tool never polished: {_ended(job)} in the {last} phase. The force, path and "
+            "speed metrics are measured over the polish phase, so they are not defined; the "
+            f"plots show the {', '.join(reached) or 'recorded'} phase"
+            f"{'s' if len(reached) != 1 else ''}."
+        )
+    elif job.state in ("stopped", "failed", "interrupted"):
+        out.append(
+            f"The path was not finished: {_ended(job)} after {_fmt(phases['polish'])} s of "
+            "polishing. The metrics cover what was polished."
+        )
+    if not any(p in phases for p in CONTACT_PHASES):
+        out.append("The tool never touched the part: the 3D path has no force colouring.")
+    if metrics.get("error"):
+        out.append(f"The metrics could not be computed: {metrics['error']}.")
+    return out
 
 
 def _links(job_id: int, has_run: bool) -> dict[str, Any]:
@@ -836,11 +915,15 @@ def _report(
             "error": None,
         }
     data = _stored_roughness(session, job.id)
+    job_json = _job_json(session, job)
+    telemetry = _telemetry_summary(job, cols)
     return {
-        "job": _job_json(session, job),
+        "job": job_json,
         "has_run": has_run,
+        "verdict": verdict(job.state, job.reason, job_json["recipe"]["force_n"], metrics["values"]),
+        "missing": _missing(job, telemetry, metrics),
         "metrics": metrics,
-        "telemetry": _telemetry_summary(job, cols),
+        "telemetry": telemetry,
         "roughness": _points_json(_roughness_of(job.id, data, holm_family)) if data else None,
         "removal": _removal_of(
             engine, job, _stored_maps(session, job.id), cols or {}, with_depth=with_depth
@@ -1245,27 +1328,38 @@ def _path3d_figure(s: _Series, title: str) -> Figure:
             ax.add_collection3d(free)
         err = s.force_error_n[:-1]
         coloured = contact & np.isfinite(err)
-        # The scale ends at the 95th percentile: the spikes of first contact and the ramp
-        # would otherwise leave the whole polish in the bottom colour.
-        top = float(np.percentile(err[coloured], 95)) if coloured.any() else 1.0
-        peak = float(np.max(err[coloured])) if coloured.any() else 0.0
-        norm = Normalize(vmin=0.0, vmax=top if top > 0 else 1.0)
-        lines = Line3DCollection(
-            seg[coloured], cmap="viridis", norm=norm, linewidths=2.5, rasterized=True
-        )
-        lines.set_array(err[coloured])
-        ax.add_collection3d(lines)
-        fig.colorbar(
-            lines,
-            ax=ax,
-            orientation="horizontal",
-            location="bottom",
-            shrink=0.5,
-            pad=0.02,
-            aspect=40,
-            extend="max" if peak > top else "neither",
-            label="|F measured - F desired| in contact (N); grey: not in contact",
-        )
+        if coloured.any():
+            # The scale ends at the 95th percentile: the spikes of first contact and the ramp
+            # would otherwise leave the whole polish in the bottom colour.
+            top = float(np.percentile(err[coloured], 95))
+            peak = float(np.max(err[coloured]))
+            norm = Normalize(vmin=0.0, vmax=top if top > 0 else 1.0)
+            lines = Line3DCollection(
+                seg[coloured], cmap="viridis", norm=norm, linewidths=2.5, rasterized=True
+            )
+            lines.set_array(err[coloured])
+            ax.add_collection3d(lines)
+            fig.colorbar(
+                lines,
+                ax=ax,
+                orientation="horizontal",
+                location="bottom",
+                shrink=0.5,
+                pad=0.02,
+                aspect=40,
+                extend="max" if peak > top else "neither",
+                label="|F measured - F desired| in contact (N); grey: not in contact",
+            )
+        else:
+            # An empty 3D collection cannot be projected (matplotlib concatenates its
+            # segments): a job that ended before contact shows its free-space path only.
+            fig.text(
+                0.5,
+                0.04,
+                "grey: the path in free space; the tool never touched the part",
+                ha="center",
+                color="0.35",
+            )
         # True scale, but no axis shorter than 30 % of the longest: a flat path stays
         # readable as a path on a plane, not a line on a degenerate box.
         lo, hi = np.min(p[ok], axis=0), np.max(p[ok], axis=0)
@@ -1343,6 +1437,16 @@ def _fmt(value: object) -> str:
     return str(value)
 
 
+def _when(value: object) -> str:
+    """A time as ``2024-05-01 08:00:00 UTC`` (an ISO text or a datetime), ``–`` for none."""
+    if value is None or value == "":
+        return "–"
+    when = value if isinstance(value, datetime) else datetime.fromisoformat(str(value))
+    if when.tzinfo is not None:
+        when = when.astimezone(UTC)
+    return when.strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
 def fmt_p(p: float | None) -> str:
     """A p-value as the paper prints it: ``<0.001`` below a thousandth."""
     if p is None or not math.isfinite(p):
@@ -1356,74 +1460,196 @@ def _mean_sd(s: dict[str, Any] | None) -> str:
     return f"{_fmt(s['mean'])} ± {_fmt(s['sd'])}"
 
 
-def _table_page(
-    title: str, header: list[str], rows: list[list[str]], note: str = "", x: float = 0.05
-) -> Figure:
-    """A page with a title and a table: one multi-line text per column (header first), in a
+def _table(
+    fig: Figure,
+    x: float,
+    top: float,
+    header: list[str],
+    rows: list[list[str]],
+    *,
+    linespacing: float = 2.5,
+) -> float:
+    """A table at ``(x, top)``: one multi-line text per column (header first), in a
     monospaced font, and rules between the rows. A text per cell, as a matplotlib ``Table``
-    draws it, or one per row padded with spaces, would be most of the PDF's time."""
+    draws it, or one per row padded with spaces, would be most of the PDF's time. Returns
+    the figure fraction where the table ends (its last rule)."""
     from matplotlib.collections import LineCollection
-    from matplotlib.figure import Figure
 
-    fig = Figure(figsize=A4_LANDSCAPE, dpi=100)
-    fig.text(0.05, 0.93, title, fontsize=15, weight="bold")
-    char = 0.6 * 9 / 72 / A4_LANDSCAPE[0]  # a 9 pt monospaced character, figure fraction
-    top = 0.875
-    step = 2.5 * 9 / 72 / A4_LANDSCAPE[1]  # the pitch of 9 pt lines at linespacing 2.5
+    # A 9 pt monospaced character, figure fraction: 0.6 em is DejaVu Sans Mono's advance;
+    # the margin keeps columns apart where another monospaced font is found first.
+    char = 0.65 * 9 / 72 / A4_LANDSCAPE[0]
+    step = linespacing * 9 / 72 / A4_LANDSCAPE[1]  # the pitch of 9 pt lines
     em = 9 / 72 / A4_LANDSCAPE[1]  # the first line's middle is about this far below top
     left = x
     for column in zip(header, *rows, strict=True):
         fig.text(
-            left, top, "\n".join(column), family="monospace", fontsize=9, va="top", linespacing=2.5
+            left,
+            top,
+            "\n".join(column),
+            family="monospace",
+            fontsize=9,
+            va="top",
+            linespacing=linespacing,
         )
         left += char * (max(len(c) for c in column) + 2)
-    rules = [
-        [(x, y), (left, y)] for y in (top - em - step * (k + 0.5) for k in range(len(rows) + 1))
-    ]
+    ys = [top - em - step * (k + 0.5) for k in range(len(rows) + 1)]
     fig.add_artist(
         LineCollection(
-            rules,
+            [[(x, y), (left, y)] for y in ys],
             linewidths=[0.8] + [0.4] * len(rows),
             colors=["0.3"] + ["0.8"] * len(rows),
             transform=fig.transFigure,
         )
     )
+    return ys[-1]
+
+
+def _table_page(
+    title: str, header: list[str], rows: list[list[str]], note: str = "", x: float = 0.05
+) -> Figure:
+    """A page with a title, a table (:func:`_table`) and a note at the foot."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=A4_LANDSCAPE, dpi=100)
+    fig.text(0.05, 0.93, title, fontsize=15, weight="bold")
+    _table(fig, x, 0.875, header, rows)
     if note:
-        fig.text(0.05, 0.03, note, fontsize=8, color="0.35")
+        _note(fig, note)
     return fig
 
 
+#: Characters of a foot note's line (8 pt, proportional): the page's width, with margins.
+NOTE_CHARS = 170
+
+
+def _note(fig: Figure, note: str) -> None:
+    lines = textwrap.wrap(note, NOTE_CHARS, max_lines=3, placeholder=" …")
+    fig.text(0.05, 0.03, "\n".join(lines), fontsize=8, color="0.35", va="bottom")
+
+
+#: The title page's text blocks, monospaced so that their width and height are known before
+#: drawing: points, line pitch (figure fraction) and characters a line.
+FACT_PT = 8.5
+FACT_PITCH = 1.5 * FACT_PT / 72 / A4_LANDSCAPE[1]
+FACT_KEY_CHARS = 11
+FACT_CHARS = 52
+VERDICT_CHARS = 100
+
+
+def _block(fig: Figure, x: float, y: float, lines: list[str], **style: Any) -> float:
+    """``lines`` from ``(x, y)`` down, monospaced at :data:`FACT_PT`; the y below them."""
+    if lines:
+        fig.text(
+            x,
+            y,
+            "\n".join(lines),
+            family="monospace",
+            fontsize=FACT_PT,
+            va="top",
+            linespacing=1.5,
+            **style,
+        )
+    return y - len(lines) * FACT_PITCH
+
+
+def _fact_lines(facts: list[tuple[str, str]], max_lines: int = 2) -> list[str]:
+    """``key  value`` lines, values wrapped under themselves (at most ``max_lines`` each)."""
+    out = []
+    for key, value in facts:
+        wrapped = textwrap.wrap(value, FACT_CHARS, max_lines=max_lines, placeholder=" …") or ["–"]
+        out.append(f"{key:<{FACT_KEY_CHARS}}{wrapped[0]}")
+        out.extend(" " * FACT_KEY_CHARS + rest for rest in wrapped[1:])
+    return out
+
+
 def _title_page(report: Mapping[str, Any]) -> Figure:
+    """The first page: the verdict; who, what, on which part, when; the metrics; what is
+    missing and why. Every block has a known size (monospaced, wrapped), so that nothing
+    runs off the page whatever the names and reasons."""
+    from matplotlib.figure import Figure
+
     job = report["job"]
     recipe = job["recipe"]
     tel = report["telemetry"]
     speed = (
         f"{_fmt(recipe['v_max_mm_per_s'])} mm/s"
         if recipe["v_max_mm_per_s"] is not None
-        else f"path in {_fmt(recipe['duration_s'])} s"
+        else f"the path in {_fmt(recipe['duration_s'])} s"
     )
-    lines = [
-        f"Job {job['id']}: {job['state']}" + (f" ({job['reason']})" if job["reason"] else ""),
-        f"Recipe {recipe['name']} version {recipe['version']}",
-        f"    {_fmt(recipe['force_n'])} N, {speed}, controller {recipe['controller']}",
-        f"    P{recipe['abrasive_grit']}, {_fmt(recipe['air_pressure_bar'])} bar, "
-        f"{_fmt(recipe['tool_speed_rpm'])} rpm",
-        f"Path {job['path_id']} version {job['path_version']} on cell {job['cell']}"
-        + (f", MES reference {job['mes_reference']}" if job["mes_reference"] else ""),
-        f"Started {_cell(job['started_at']) or '–'}, finished {_cell(job['finished_at']) or '–'}",
-        f"Telemetry: {tel['rows']} ticks over {_fmt(tel['duration_s'])} s, polishing "
-        f"{_fmt(tel['polish_time_s'])} s",
+    controller = labels.CONTROLLERS.get(recipe["controller"])
+    workpiece = job["workpiece"]
+    facts = [
+        ("Job", f"{job['id']}, {job['state']}" + (f": {job['reason']}" if job["reason"] else "")),
+        ("Operator", job["operator"] or "–"),
+        ("Workpiece", "–" if workpiece is None else f"{workpiece['name']} (#{workpiece['id']})"),
+        (
+            "Path",
+            f"{job['path_name'] or 'path'} (#{job['path_id']}), version {job['path_version']}",
+        ),
+        ("Recipe", f"{recipe['name']} (#{recipe['id']}), version {recipe['version']}"),
+        ("", f"{_fmt(recipe['force_n'])} N at {speed}"),
+        (
+            "",
+            f"P{recipe['abrasive_grit']}, {_fmt(recipe['air_pressure_bar'])} bar, "
+            f"{_fmt(recipe['tool_speed_rpm'])} rpm",
+        ),
+        ("Controller", recipe["controller"] if controller is None else controller.text),
+        ("Cell", job["cell"]),
+        *([("MES order", job["mes_reference"])] if job["mes_reference"] else []),
+        ("Started", _when(job["started_at"])),
+        ("Finished", _when(job["finished_at"])),
+        (
+            "Telemetry",
+            f"{tel['rows']} ticks over {_fmt(tel['duration_s'])} s, "
+            + (
+                "no polishing"
+                if tel["polish_time_s"] is None
+                else f"polishing {_fmt(tel['polish_time_s'])} s"
+            ),
+        ),
     ]
+    fig = Figure(figsize=A4_LANDSCAPE, dpi=100)
+    fig.text(0.05, 0.93, f"polishcell report: job {job['id']}", fontsize=15, weight="bold")
+    verdict = report["verdict"]
+    met = verdict["met"]
+    colours = {True: ("#1a7f37", "#dafbe1"), False: ("#cf222e", "#ffebe9"), None: ("0.2", "0.92")}
+    ink, paper = colours[met]
+    lines = textwrap.wrap(verdict["summary"], VERDICT_CHARS, max_lines=2, placeholder=" …")
+    # Bold sans, as the title: one font fewer to embed (each costs the PDF ~10 ms).
+    fig.text(
+        0.05,
+        0.895,
+        "\n".join(lines),
+        fontsize=10,
+        weight="bold",
+        va="top",
+        color=ink,
+        bbox={"boxstyle": "round,pad=0.4", "facecolor": paper, "edgecolor": ink},
+    )
+    top = 0.895 - (len(lines) + 1.5) * 1.2 * 10 / 72 / A4_LANDSCAPE[1]
+    y = _block(fig, 0.05, top, _fact_lines(facts))
+    missing = report["missing"]
+    if missing:
+        fig.text(0.05, y - FACT_PITCH, "What is missing, and why:", weight="bold", va="top")
+        y -= 2 * FACT_PITCH
+        notes: list[str] = []
+        for sentence in missing:
+            notes.extend(
+                textwrap.wrap(sentence, FACT_KEY_CHARS + FACT_CHARS, max_lines=5, placeholder=" …")
+            )
+        _block(fig, 0.05, y, notes, color="0.25")
     rows = [
-        [name, _fmt(report["metrics"]["values"][name]), METRIC_UNITS[name]] for name in METRIC_NAMES
+        [labels.METRICS[name].text, _fmt(report["metrics"]["values"][name]), METRIC_UNITS[name]]
+        for name in METRIC_NAMES
     ]
-    fig = _table_page(
-        f"polishcell report: job {job['id']}",
-        ["metric (notes §8)", "value", "unit"],
-        rows,
-        note="Metrics as defined in core/metrics.py; – : not defined for this run.",
+    _table(fig, 0.52, top, ["metric", "value", "unit"], rows, linespacing=2.0)
+    _note(
+        fig,
+        "Metrics over the polish phase unless named otherwise; – : not defined for this run. "
+        'Definitions: docs/reports.md, "Metrics". The verdict: the job ran its whole path and '
+        "held the force (force error, RMS ≤ max(1 % of the set force, 0.2 N), overshoot ≤ 5 %, "
+        "no time without contact).",
     )
-    fig.text(0.55, 0.875, "\n".join(lines), fontsize=9, va="top", linespacing=2.2)
     return fig
 
 
@@ -1460,10 +1686,12 @@ def _roughness_pages(rough: Mapping[str, Any]) -> list[Figure]:
                 "–" if al is None else fmt_p(al["p_adj"]),
             ]
         )
+    family = {"table": "every test in the table", "comparison": "each comparison on its own"}
+    st = labels.STATISTICS
     note = (
-        "Mean ± SD per stage; paired t-tests of after vs before (d_z, d_av, p) and after vs "
-        f"baseline, p Holm–Bonferroni-adjusted over {rough['tests']} tests "
-        f"(family: {rough['holm_family']})."
+        f"Mean ± SD per stage; paired t-tests of after vs before and after vs baseline. "
+        f"d_z: {st['d_z'].hint}. d_av: {st['d_av'].hint}. p (adj.): {st['p_adj'].hint}, "
+        f"over {rough['tests']} tests (Holm family: {family[rough['holm_family']]})."
     )
     pages = []
     for start in range(0, max(len(rows), 1), TABLE_ROWS_PER_PAGE):
@@ -1489,11 +1717,14 @@ def _ticks(values: FloatArray, n: int = 5) -> list[float]:
 
 def _removal_page(rem: Mapping[str, Any]) -> Figure:
     grid = rem["grid"]
-    rows = [[key, _fmt(rem[key]), unit] for key, unit in REMOVAL_UNITS.items()]
-    rows.append(["time_source", str(rem["time_source"] or "–"), ""])
+    rows = [[labels.REMOVAL[key].text, _fmt(rem[key]), unit] for key, unit in REMOVAL_UNITS.items()]
+    sources = {"given": "given with the maps", "polish_phase": "the polish phase"}
+    rows.append(
+        [labels.REMOVAL["time_source"].text, sources.get(rem["time_source"] or "", "–"), ""]
+    )
     rows.append(
         [
-            "grid",
+            labels.REMOVAL["grid"].text,
             f"{grid['nx']} × {grid['ny']} nodes, {_fmt(grid['dx_mm'])} × {_fmt(grid['dy_mm'])}",
             "mm",
         ]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from scipy.spatial.transform import Rotation
 from sqlalchemy import Engine, func, select
 
 from app.api.deps import route_permissions
@@ -18,6 +19,7 @@ from app.main import API_PREFIX
 from app.models import AuditLog, TaughtPath, Waypoint
 from app.pose_csv import parse_ur_poses_csv
 from app.security import user_by_name
+from core.poses import matrix_from_rotvec
 from tests.app.api_helpers import locs as _locs
 from tests.app.api_helpers import problem as _problem
 from tests.app.conftest import PASSWORD
@@ -253,7 +255,7 @@ def test_append_edit_delete_waypoints(client: TestClient, h: dict[str, dict[str,
     assert r.headers["etag"] == '"4"'
     r = client.put(f"{PATHS}/{pid}/waypoints/1", json=_wp(11.5, source="hand_guided"), headers=op)
     assert r.status_code == 200
-    assert r.json() == {**_wp(11.5, source="hand_guided"), "index": 1}
+    assert r.json() == {**_wp(11.5, source="hand_guided"), "index": 1, "rpy_rad": [0, 0, 0.1]}
     r = client.delete(f"{PATHS}/{pid}/waypoints/0", headers=op)
     assert r.status_code == 200
     assert [(w["index"], w["x"]) for w in r.json()] == [(0, 11.5), (1, 20.0)]
@@ -313,6 +315,70 @@ def test_reorder(client: TestClient, db: Engine, h: dict[str, dict[str, str]]) -
         body = _problem(client.post(f"{PATHS}/{pid}/waypoints/reorder", json=bad, headers=op), 422)
         assert all(loc[:2] == ("body", "order") for loc in _locs(body)), bad
     assert _snapshot(db) == before
+
+
+def _R(w: dict[str, Any]) -> np.ndarray:
+    return np.asarray(matrix_from_rotvec([w["rx"], w["ry"], w["rz"]]))
+
+
+def _tool_x(w: dict[str, Any]) -> np.ndarray:
+    return _R(w)[:, 0]
+
+
+def test_a_reorder_gives_clicked_points_the_spin_of_the_new_travel(
+    client: TestClient, h: dict[str, dict[str, str]]
+) -> None:
+    """Issue 19: the spin of a clicked point followed the click order, so a reorder left
+    jumps of over 150°. Now tool x is the travel in the new order; other sources keep theirs."""
+    op = h["operator"]
+    down = {"rx": math.pi, "ry": 0.0, "rz": 0.0}  # tool x = base x, tool z down
+    pts = [
+        {"x": 0.0, "y": 0.0, "z": 0.0, **down, "source": "clicked"},
+        {"x": 100.0, "y": 0.0, "z": 0.0, **down, "source": "clicked"},
+        {"x": 100.0, "y": 100.0, "z": 0.0, **down, "source": "typed"},
+        {"x": 0.0, "y": 100.0, "z": 0.0, **down, "source": "clicked"},
+    ]
+    pid = _create(client, op, waypoints=pts)["id"]
+    r = client.post(f"{PATHS}/{pid}/waypoints/reorder", json={"order": [3, 0, 1, 2]}, headers=op)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    # (0,100) first, leaving towards (0,0): −y; (0,0) arrives from (0,100): −y; (100,0)
+    # arrives from (0,0): +x; the typed point keeps its base-x spin.
+    for w, x_axis in zip(out, ([0, -1, 0], [0, -1, 0], [1, 0, 0], [1, 0, 0]), strict=True):
+        np.testing.assert_allclose(_tool_x(w), x_axis, atol=1e-9)
+        np.testing.assert_allclose(_R(w)[:, 2], [0, 0, -1], atol=1e-9)  # the axis is kept
+    # Deleting the first: the new first (0,0) leaves towards (100,0): +x.
+    r = client.delete(f"{PATHS}/{pid}/waypoints/0", headers=op)
+    assert r.status_code == 200, r.text
+    np.testing.assert_allclose(_tool_x(r.json()[0]), [1, 0, 0], atol=1e-9)
+
+
+def test_a_clicked_first_point_takes_its_spin_when_the_second_comes(
+    client: TestClient, h: dict[str, dict[str, str]]
+) -> None:
+    op = h["operator"]
+    down = {"z": 0.0, "rx": math.pi, "ry": 0.0, "rz": 0.0, "source": "clicked"}
+    pid = _create(client, op, waypoints=[{"x": 0.0, "y": 0.0, **down}])["id"]
+    r = client.post(f"{PATHS}/{pid}/waypoints", json={"x": 0.0, "y": 50.0, **down}, headers=op)
+    assert r.status_code == 201, r.text
+    first = client.get(f"{PATHS}/{pid}", headers=op).json()["waypoints"][0]
+    np.testing.assert_allclose(_tool_x(first), [0, 1, 0], atol=1e-9)
+
+
+def test_waypoints_carry_roll_pitch_yaw(client: TestClient, h: dict[str, dict[str, str]]) -> None:
+    """Beside the rotation vector, roll-pitch-yaw about the fixed base axes (as the pendant)."""
+    op = h["operator"]
+    # Tool down, turned 90° about base z: R = Rz(90°)·Ry(0)·Rx(180°).
+    rv = Rotation.from_euler("xyz", [math.pi, 0.0, math.pi / 2]).as_rotvec()
+    wp = {"x": 0.0, "y": 0.0, "z": 0.0, "rx": rv[0], "ry": rv[1], "rz": rv[2]}
+    pid = _create(client, op, waypoints=[wp, _wp(1)])["id"]
+    body = client.get(f"{PATHS}/{pid}", headers=op).json()
+    roll, pitch, yaw = body["waypoints"][0]["rpy_rad"]
+    assert abs(abs(roll) - math.pi) < 1e-9 and abs(pitch) < 1e-9
+    assert abs(yaw - math.pi / 2) < 1e-9
+    assert body["waypoints"][1]["rpy_rad"] == pytest.approx([0.0, 0.0, 0.1])
+    listed = client.get(f"{PATHS}/{pid}/waypoints", headers=op).json()
+    assert [w["rpy_rad"] for w in listed] == [w["rpy_rad"] for w in body["waypoints"]]
 
 
 # --- CSV --------------------------------------------------------------------------------------

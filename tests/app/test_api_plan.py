@@ -279,3 +279,44 @@ def test_trajectory_csv_over_the_sample_cap_is_a_422_naming_rate_and_duration(
     assert r.status_code == 200
     assert r.text.count("\n") - 1 <= 10_000
     assert _audit_rows(db) == audited
+
+
+def test_the_minimum_path_length_is_a_warning_only_for_a_shorter_path(
+    client: TestClient, db: Engine, h: Headers, table1: int
+) -> None:
+    """Issue 19: "min_path_length … 10 mm" came with every plan, even of a 286 mm path."""
+    # 60 mm/s with 0.5 s ramps needs 30 mm to reach its speed.
+    rv = _recipe_version(db, v_max_mm_per_s=60.0)
+    long = _plan(client, table1, h["operator"], recipe_version_id=rv, rate_hz=100.0)
+    assert long["length_mm"] > 1000
+    assert "min_path_length" not in [w["code"] for w in long["warnings"]]
+    # A shorter path does not plan at all: the planner's refusal names the speed and ramps.
+    short = client.post(
+        PATHS, json={"name": "short", "waypoints": [_wp(0.0), _wp(20.0)]}, headers=h["operator"]
+    ).json()["id"]
+    body = _problem(
+        client.post(f"{PATHS}/{short}/plan", json={"recipe_version_id": rv}, headers=h["operator"]),
+        422,
+    )
+    assert ("body", "v_max_mm_per_s") in _locs(body)
+
+
+def test_the_fit_tolerance_sets_when_a_missed_point_is_a_warning(
+    client: TestClient, h: Headers, table1: int
+) -> None:
+    approx = {"fit": "approximate", "degree": 4}
+    s = _plan(client, table1, h["operator"], **approx)
+    deviation = s["fit_max_deviation_mm"]
+    assert "fit_deviation" in [w["code"] for w in s["warnings"]]  # above the default 0.5 mm
+    loose = _plan(client, table1, h["operator"], **approx, fit_tolerance_mm=deviation * 1.01)
+    assert "fit_deviation" not in [w["code"] for w in loose["warnings"]]
+    tight = _plan(client, table1, h["operator"], **approx, fit_tolerance_mm=deviation * 0.99)
+    assert "fit_deviation" in [w["code"] for w in tight["warnings"]]
+    for bad in (0, -1.0, 1000.0, "1"):
+        body = _problem(
+            client.post(
+                f"{PATHS}/{table1}/plan", json={"fit_tolerance_mm": bad}, headers=h["operator"]
+            ),
+            422,
+        )
+        assert _locs(body) == {("body", "fit_tolerance_mm")}, bad

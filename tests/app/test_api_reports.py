@@ -142,6 +142,7 @@ def finished_job(
     duration_s: float = 6.0,
     state: str = "done",
     seed: int = 1,
+    reason: str = "finished",
 ) -> int:
     """A job that ran on no cell: ``done`` with synthetic telemetry and stored metrics."""
     job_id = _released_job(client, db, h)
@@ -160,7 +161,7 @@ def finished_job(
     with session_scope(db) as s:
         job = s.get(Job, job_id)
         assert job is not None
-        job_svc.transition(s, None, job, state, "finished")
+        job_svc.transition(s, None, job, state, reason)
         job.metrics = {
             **metrics_to_jsonable(metrics),
             "telemetry": {"rows": report.rows, "chunks": report.chunks, "dropped": 0},
@@ -873,3 +874,119 @@ def test_concurrent_replacements_queue(
     assert [r.status_code for r in answers] == [200] * 4, [r.text for r in answers]
     assert _count(db, RoughnessMeasurement) in (2 * 2 * 3 * 5, 3 * 2 * 3 * 5)
     assert len(_audit(db, "report.roughness")) == 4
+
+
+# --- a job that failed or was stopped: what there is, and why the rest is missing ------------
+
+
+def test_a_job_that_failed_before_contact_reports_what_there_is(
+    client: TestClient, db: Engine, h: Headers
+) -> None:
+    """0.5 s of approach, then a fault: every plot and the PDF answer (the 3D path was a 500,
+    an empty coloured collection), and the report says in words why the metrics are missing."""
+    reason = "contact during the free-space approach"
+    job_id = finished_job(client, db, h, duration_s=0.5, state="failed", reason=reason)
+    for name in svc.PLOTS:
+        r = client.get(f"{REPORTS}/{job_id}/plots/{name}.svg", headers=h["operator"])
+        assert r.status_code == 200, (name, r.text)
+    r = client.get(f"{REPORTS}/{job_id}/plots/path3d.svg", headers=h["operator"])
+    assert "the tool never touched the part" in r.text
+    r = client.get(f"{REPORTS}/{job_id}/report.pdf", headers=h["operator"])
+    assert r.status_code == 200, r.text
+    assert r.content.startswith(b"%PDF")
+    rep = client.get(f"{REPORTS}/{job_id}", headers=h["operator"]).json()
+    assert rep["metrics"]["values"]["force_rms_error_n"] is None
+    (never, untouched) = rep["missing"]
+    assert never.startswith("The tool never polished: the job failed (" + reason + ")")
+    assert "in the approach phase" in never and "not defined" in never
+    assert "never touched the part" in untouched
+    assert rep["verdict"]["met"] is False
+    assert rep["verdict"]["summary"] == f"Did not meet its recipe: ended failed: {reason}."
+
+
+def test_a_stopped_job_says_its_path_was_not_finished(
+    client: TestClient, db: Engine, h: Headers
+) -> None:
+    job_id = finished_job(client, db, h, duration_s=3.0, state="stopped", reason="stopped by ada")
+    rep = client.get(f"{REPORTS}/{job_id}", headers=h["operator"]).json()
+    (line,) = rep["missing"]
+    assert line.startswith("The path was not finished: the job stopped (stopped by ada) after ")
+    assert "s of polishing" in line
+    assert rep["metrics"]["values"]["force_rms_error_n"] is not None
+    checks = {c["name"]: c for c in rep["verdict"]["checks"]}
+    assert checks["finished"]["ok"] is False and checks["force_overshoot_pct"]["ok"] is not None
+    assert rep["verdict"]["met"] is False
+
+
+def test_the_verdict_holds_the_recipe_to_the_force_targets(
+    client: TestClient, db: Engine, h: Headers, job: int
+) -> None:
+    """The synthetic job's force error (0.3 N sine + 0.2 N noise at 20 N) is above
+    max(1 % × 20 N, 0.2 N): done, yet not met, and the summary says by how much."""
+    rep = client.get(f"{REPORTS}/{job}", headers=h["operator"]).json()
+    verdict = rep["verdict"]
+    checks = {c["name"]: c for c in verdict["checks"]}
+    assert checks["finished"]["ok"] is True
+    assert checks["force_rms_error_n"]["limit"] == pytest.approx(0.2)
+    assert checks["force_rms_error_n"]["ok"] is False
+    assert verdict["met"] is False
+    assert verdict["summary"].startswith("Did not meet its recipe: force error, RMS 0.")
+    assert "N above 0.2 N" in verdict["summary"]
+    assert rep["job"]["operator"] is not None and rep["job"]["path_name"] == "stroke"
+
+
+def test_the_pdfs_first_page_has_the_verdict_operator_workpiece_and_fits(
+    client: TestClient, db: Engine, h: Headers
+) -> None:
+    """A job started by root on a named workpiece, stopped with a long reason: the first page
+    says who, on what, whether it met the recipe, and every text stays on the page."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from app.models import TaughtPath, User
+    from app.services.common import audit
+    from tests.app.test_api_workpieces import _created
+
+    reason = "stopped by the operator: " + "the abrasive disc came loose near the edge " * 4
+    job_id = finished_job(client, db, h, duration_s=3.0, state="stopped", reason=reason)
+    wp = _created(client, h["operator"], name="door panel " + "left " * 20)
+    with session_scope(db) as s:
+        job = s.get(Job, job_id)
+        assert job is not None
+        path = s.get(TaughtPath, job.path_id)
+        assert path is not None
+        path.workpiece_id = wp["id"]
+        root = s.scalar(select(User).where(User.username == "root"))
+        audit(s, root, "job.start", "job", job_id, None, {"state": "running"})
+    rep = client.get(f"{REPORTS}/{job_id}", headers=h["operator"]).json()
+    assert rep["job"]["operator"] == "root"  # who started it, not ada who created it
+    assert rep["job"]["workpiece"]["name"].startswith("door panel left")
+    fig = svc._title_page(rep)
+    renderer = FigureCanvasAgg(fig).get_renderer()
+    width, height = fig.bbox.width, fig.bbox.height
+    texts = [t for t in fig.findobj(lambda a: hasattr(a, "get_text")) if t.get_text()]
+    page = "\n".join(t.get_text() for t in texts)
+    for t in texts:
+        box = t.get_window_extent(renderer)
+        assert box.x0 >= 0 and box.y0 >= 0, (t.get_text()[:60], box)
+        assert box.x1 <= width and box.y1 <= height, (t.get_text()[:60], box)
+    assert "Did not meet its recipe: ended stopped: stopped by the operator" in page
+    assert "Operator   root" in page
+    assert "Workpiece  door panel left" in page
+    assert "Path       stroke (#" in page
+    assert "Finished   20" in page and " UTC" in page
+    assert "What is missing, and why:" in page and "The path was not finished" in page
+    assert "force error, RMS" in page and "force_rms_error_n" not in page
+    assert "notes §8" not in page and "core/metrics.py" not in page
+    r = client.get(f"{REPORTS}/{job_id}/report.pdf", headers=h["operator"])
+    assert r.status_code == 200 and r.content.startswith(b"%PDF")
+
+
+def test_jobs_and_reports_carry_the_names_beside_the_numbers(
+    client: TestClient, h: Headers, job: int
+) -> None:
+    (item,) = [j for j in client.get(JOBS, headers=h["mes"]).json()["items"] if j["id"] == job]
+    assert item["path_name"] == "stroke"
+    assert item["recipe_name"].startswith("P240 finish ")
+    r = client.get("/reports", headers=h["operator"])
+    assert f"{item['recipe_name']}</a>" in r.text and "(#" in r.text
+    assert "recipe 1 v1" not in r.text and ">stroke <" in r.text

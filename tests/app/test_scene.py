@@ -38,7 +38,9 @@ from app.scene.edits import (
     Move,
     SceneWorker,
     Select,
+    Snap,
     cast_ray,
+    edge_click,
     load_focus,
     pose_from_hit,
     stamp_of,
@@ -187,6 +189,22 @@ def test_the_page_needs_a_login_and_is_visers_client(scene_client: TestClient) -
         assert r.status_code == 307 and r.headers["location"] == preview
     assert scene_client.get(preview).content == viser_index_html()
     assert scene_client.get("/scene/job/3/recipe-version/5/").status_code == 404
+    # The preview's fit (issue 19: the preview offers the fit; its 3D view shows that plan).
+    for url, where in (
+        ("/scene/?path=3&recipe_version=5&fit=composite", f"{preview}fit/composite/"),
+        ("/scene/?plan=3&fit=approximate-4", "/scene/plan/3/fit/approximate-4/"),
+        ("/scene/path/3/fit/composite/", "/scene/plan/3/fit/composite/"),
+        ("/scene/plan/3/fit/interpolate/", "/scene/plan/3/"),  # the default: one address
+    ):
+        r = scene_client.get(url, follow_redirects=False)
+        assert r.status_code == 307 and r.headers["location"] == where, url
+    assert scene_client.get("/scene/plan/3/fit/composite/").content == viser_index_html()
+    for bad in (
+        "/scene/plan/3/fit/spline/",
+        "/scene/plan/3/fit/composite-4/",
+        "/scene/job/3/fit/composite/",
+    ):
+        assert scene_client.get(bad).status_code == 404, bad
     r = scene_client.get("/scene/job/7/")
     assert r.status_code == 200
     etag = r.headers["etag"]
@@ -398,6 +416,7 @@ class FakeHost:
     viewers: dict[int, Viewer]
     shown_data: dict[int, FocusData] = field(default_factory=dict)
     notes: list[tuple[int, str, str]] = field(default_factory=list)
+    offers: list[tuple[int, str, str, Snap | None]] = field(default_factory=list)
 
     def viewer(self, client_id: int) -> Viewer | None:
         return self.viewers.get(client_id)
@@ -413,6 +432,9 @@ class FakeHost:
 
     def notify(self, client_id: int, title: str, body: str) -> None:
         self.notes.append((client_id, title, body))
+
+    def offer_snap(self, client_id: int, title: str, body: str, snap: Snap | None) -> None:
+        self.offers.append((client_id, title, body, snap))
 
     def client_ids(self) -> list[int]:
         return list(self.viewers)
@@ -465,6 +487,60 @@ def test_clicks_append_clicked_waypoints_as_the_operator_with_audit_rows(
     worker.perform(Click(1, (3.0, 3.0, 1.0), down))
     assert len(_waypoints(db, path_id)) == 2
     assert host.notes and "missed" in host.notes[-1][2]
+
+
+def test_a_click_on_a_side_face_is_warned_and_snaps_to_the_main_surface(
+    db: Engine, settings: Settings
+) -> None:
+    """Issue 19: a click near an edge landed on the side face, its tool axis 90° off the top,
+    without a word. Now it is stored as clicked, the operator is warned and offered a snap."""
+    _wp_id, path_id = _workpiece_and_path(db, settings)
+    host = FakeHost({1: _viewer(db, "ada", path_id)})
+    worker = SceneWorker(db, settings.data_dir, host)
+    worker.perform(Click(1, (0.45, 0.05, 1.0), (0.0, 0.0, -1.0)))  # on the top: no warning
+    assert host.offers == [] and host.notes == []
+    # Towards the box's +x side (x = 0.7 m, z 0 … 0.1 m), slightly from above.
+    worker.perform(Click(1, (1.2, 0.05, 0.09), (-1.0, 0.0, -0.05)))
+    rows = _waypoints(db, path_id)
+    assert len(rows) == 2 and rows[1].x == pytest.approx(700.0)
+    (offer,) = host.offers
+    _client, title, body, snap = offer
+    assert "Waypoint 2" in title and "90°" in body
+    assert snap is not None and snap.index == 1
+    # The snapped pose: on the top, 2 mm in from the edge, tool into the top.
+    x, y, z, *rv = snap.pose_mm_rad
+    assert (x, y, z) == pytest.approx((698.0, 50.0, TOP_M * 1000), abs=1e-6)
+    assert np.allclose(matrix_from_rotvec(rv)[:, 2], (0, 0, -1))
+    worker.perform(snap)
+    rows = _waypoints(db, path_id)
+    assert (rows[1].x, rows[1].z) == pytest.approx((698.0, 100.0))
+    assert rows[1].source == "clicked"
+    # Offered on an older version (the path changed since): refused, nothing changes.
+    worker.perform(snap)
+    assert host.notes and "not snapped" in host.notes[-1][1]
+    assert _waypoints(db, path_id)[1].x == pytest.approx(698.0)
+
+
+def test_edge_click_is_quiet_on_the_surface_and_probes_around_a_first_click() -> None:
+    plate = trimesh.creation.box(extents=(0.2, 0.15, 0.01))  # the issue's 10 mm plate
+    T = np.eye(4)
+    down = np.array([0.0, 0.0, -1.0])
+    top = cast_ray(plate, T, (0.05, 0.05, 1.0), down)
+    assert top is not None
+    assert edge_click(plate, T, top, down, None) is None  # every probe on the top
+    # A first click on its 10 mm side, seen from above at 45°: around it the probes meet
+    # the top more than the side, so the side is the odd one out.
+    d = np.array([-1.0, 0.0, -1.0]) / math.sqrt(2)
+    side = cast_ray(plate, T, np.array([0.1, 0.0, 0.0]) - 0.5 * d, d)
+    assert side is not None and np.allclose(side.normal, (1, 0, 0))
+    edge = edge_click(plate, T, side, d, None)
+    assert edge is not None and edge.angle_deg == pytest.approx(90.0)
+    assert edge.snapped is not None and np.allclose(edge.snapped.normal, (0, 0, 1))
+    assert edge.snapped.point == pytest.approx((0.098, 0.0, 0.005))
+    # A thick block's side is a surface of its own: a click in its middle is not an edge.
+    block = trimesh.creation.box(extents=(0.4, 0.4, 0.1))
+    side = cast_ray(block, T, np.array([0.2, 0.0, 0.0]) - 0.5 * d, d)
+    assert side is not None and edge_click(block, T, side, d, None) is None
 
 
 def test_an_engineers_click_is_refused_with_a_notification_and_changes_nothing(
@@ -541,6 +617,16 @@ def test_each_focus_reads_what_it_draws_through_the_services(
         before = stamp_of(s, Focus("path", path_id))
         path_svc.append_waypoint(s, ada, path_id, path_svc.WaypointData(0, 0, 0, 0, 0, 0))
         assert stamp_of(s, Focus("path", path_id)) != before  # the view reads it again
+        # A job's caption says its state: ready, then running, is read again (issue 19).
+        assert "(draft)" in run.title or "(ready)" in run.title, run.title
+        job_before = stamp_of(s, Focus("job", job_id))
+        job_svc.transition(s, ada, job, "ready")
+        job_svc.transition(s, ada, job, "running")
+        assert stamp_of(s, Focus("job", job_id)) != job_before
+        assert "(running)" in load_focus(s, ada, Focus("job", job_id), meshes).title
+        # Now off the line: another fit draws another curve (the preview's fit, issue 19).
+        chain = load_focus(s, ada, Focus("plan", path_id, None, "composite"), meshes)
+        smooth = load_focus(s, ada, Focus("plan", path_id, None, "approximate-1"), meshes)
     assert piece.workpiece is not None
     assert np.allclose(piece.workpiece.T_base_mesh[:3, 3], (0.5, 0.0, 0.05))
     assert np.allclose(piece.workpiece.mesh.extents, (0.4, 0.4, 0.1))  # mm → m
@@ -553,6 +639,17 @@ def test_each_focus_reads_what_it_draws_through_the_services(
     # The recipe's 20 mm/s, not the default 50 mm/s: the job's plan and the preview with it.
     assert slow.trajectory is not None
     assert slow.trajectory.duration_s == pytest.approx(run.trajectory.duration_s)
+    # A degree-1 fit is the chord from the first point to the last; the composite is not.
+    assert chain.trajectory is not None and smooth.trajectory is not None
+    assert "fit composite" in chain.title and "fit approximate-1" in smooth.title
+
+    def off_chord(p: np.ndarray) -> float:
+        a, b = np.array([0.4, 0.0, 0.1]), np.array([0.0, 0.0, 0.0])
+        t = np.clip((p - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+        return float(np.max(np.linalg.norm(p - (a + t[:, None] * (b - a)), axis=1)))
+
+    assert off_chord(smooth.trajectory.p_m) < 1e-6
+    assert off_chord(chain.trajectory.p_m) > 0.01
     assert slow.trajectory.duration_s > plan.trajectory.duration_s + 1.0
     assert run.workpiece is not None and run.workpiece.key == piece.workpiece.key
     # The same mesh is parsed once for all of them.

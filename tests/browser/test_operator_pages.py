@@ -349,6 +349,8 @@ def test_stop_and_abort_a_running_job(
         page.wait_for_function("Number(document.getElementById('force-chart').dataset.points) > 20")
         _shot(page, "job-running")
     page.click(button)
+    if reason == "abort":  # the halt asks first (issue 19)
+        page.click("#halt-confirm-yes")
     page.wait_for_function(
         "document.getElementById('job-state').textContent === 'stopped'", timeout=30_000
     )
@@ -360,6 +362,9 @@ def test_stop_and_abort_a_running_job(
         job = c.get(f"{API}/jobs/{job_id}").json()
     assert job["state"] == "stopped"
     assert job["reason"] == shown
+    if reason == "abort":  # halted in contact: free the tool for the jobs after this one
+        with _client(server, tokens, "ada") as c:
+            assert c.post(f"{API}/cell/back-off", json={"distance_mm": 10}).status_code == 200
 
 
 def test_the_jobs_list_newest_first_with_a_state_filter(
@@ -468,7 +473,8 @@ def test_recipes_create_validate_version_and_compare_as_engineer(
     for field, value in values.items():
         page.fill(f"#recipe-form-{field}", value)
     page.select_option("#recipe-form-controller", "polishcell")
-    # Without a force: the API names the field, next to it.
+    # Without a force (the template filled one in): the API names the field, next to it.
+    page.fill("#recipe-form-force_n", "")
     page.click("#recipe-create")
     error = page.wait_for_selector('#recipe-form [data-error-for="force_n"]:not(:empty)')
     assert "required" in error.inner_text().lower()

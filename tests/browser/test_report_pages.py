@@ -119,7 +119,7 @@ def test_the_report_shows_plots_and_metrics(page: Any, jobs: tuple[int, int]) ->
     for name in PLOTS:
         width = page.eval_on_selector(f"#plot-{name}", "i => i.naturalWidth")
         assert width > 300, (name, width)
-    # The metrics of notes §8, with numbers where the run defines them.
+    # The metrics (docs/reports.md, "Metrics"), with numbers where the run defines them.
     rms = page.inner_text('#metrics tr[data-metric="force_rms_error_n"] .value')
     assert 0.0 < float(rms) < 2.0, rms
     samples = page.inner_text('#metrics tr[data-metric="samples"] .value')
@@ -175,6 +175,9 @@ def test_roughness_entry_shows_the_statistics(
     )
     assert float(first.locator(".dz").inner_text()) > 1.5
     assert "4 paired tests" in page.inner_text("#roughness-note")
+    # The statistics' names say what they mean on hover.
+    assert "effect size" in (page.get_attribute("#roughness-stats th >> text=d_z", "title") or "")
+    assert "Holm" in (page.get_attribute("#roughness-stats th >> text=p (adj.)", "title") or "")
     shot(page, "report-roughness")
     # Stored: the API answers the same nine values per stage.
     with closing(_session(server, "root")) as admin:
@@ -257,3 +260,186 @@ def test_the_pdf_downloads(page: Any, jobs: tuple[int, int]) -> None:
     assert r.body().startswith(b"%PDF")
     csv_text = page.request.get(page.get_attribute("#export-csv", "href")).text()
     assert csv_text.startswith("section,point,metric,stage,quantity,value,unit")
+
+
+WIDTHS = ((1280, 800), (800, 900))
+
+
+def _start_and_spike(op: Any, eng: Any, path_id: int, version_id: int) -> int:
+    """A job that fails before it polishes: started, then a force spike well above the
+    recipe's cap pushes the tool while it is still in its free-space approach (60 mm or more
+    at 10 mm/s from wherever the other tests left the tool: seconds of approach to hit). The
+    path lies 15 mm or more below the others' so that the simulated surface, which follows
+    the job's path, is below wherever they left the tool."""
+    r = op.post(f"{API}/jobs", json={"path_id": path_id, "recipe_version_id": version_id})
+    assert r.status_code == 201, r.text
+    job_id = int(r.json()["id"])
+    assert op.post(f"{API}/jobs/{job_id}/release").status_code == 200
+    deadline = time.monotonic() + 180
+    while (r := op.post(f"{API}/jobs/{job_id}/start")).status_code != 200:
+        assert r.status_code in (409, 503), r.text
+        assert time.monotonic() < deadline, f"the cell stayed busy: {r.text}"
+        time.sleep(0.5)
+    deadline = time.monotonic() + 60
+    while (job := op.get(f"{API}/jobs/{job_id}").json())["phase"] in (None, "starting"):
+        assert job["state"] == "running", job
+        assert time.monotonic() < deadline, f"the job never reached its approach: {job}"
+        time.sleep(0.05)
+    assert job["phase"] in ("approach", "failed"), job  # failed: on its own, before polish
+    if job["phase"] == "approach":
+        r = eng.post(f"{API}/cell/sim/faults", json={"fault": "force_spike", "value": 120.0})
+        assert r.status_code in (200, 201), r.text
+    deadline = time.monotonic() + 60
+    while (job := op.get(f"{API}/jobs/{job_id}").json())["state"] == "running":
+        assert time.monotonic() < deadline, f"job {job_id} did not end: {job}"
+        time.sleep(0.2)
+    assert job["state"] == "failed", job
+    return job_id
+
+
+@pytest.fixture(scope="module")
+def failed_job(server: Server) -> Iterator[int]:
+    with closing(_session(server, "ada")) as op, closing(_session(server, "eng")) as eng:
+        version_id = _recipe(eng)
+        waypoints = [
+            {"x": x, "y": -160.0, "z": 270.0, "rx": 0.0, "ry": math.pi, "rz": 0.0}
+            for x in (460.0, 430.0, 400.0)
+        ]
+        r = op.post(f"{API}/paths", json={"name": "spiked stroke", "waypoints": waypoints})
+        assert r.status_code == 201, r.text
+        try:
+            yield _start_and_spike(op, eng, int(r.json()["id"]), version_id)
+        finally:
+            eng.delete(f"{API}/cell/sim/faults")
+            _reset_fault(op)
+
+
+def _reset_fault(op: Any) -> None:
+    """Leave the session's cell as the other modules expect it: no fault latched (the
+    header would say FAULT on every page)."""
+    deadline = time.monotonic() + 30
+    while op.get(f"{API}/cell").json()["live"]["mode"] != "idle":
+        assert time.monotonic() < deadline, "the cell did not come back to idle"
+        time.sleep(0.2)
+    r = op.post(f"{API}/cell/fault/reset")
+    assert r.status_code in (200, 409), r.text
+    assert op.get(f"{API}/cell").json()["fault"] is None, r.text
+
+
+def test_a_failed_jobs_report_shows_what_there_is_and_why(
+    page: Any, failed_job: int, tmp_path: Path
+) -> None:
+    """Every plot is an image (the 3D path was a broken one, a 500), the PDF downloads (it
+    answered 500 and showed raw problem JSON), and the page says why the metrics are
+    missing and that the job did not meet its recipe; at both widths."""
+    _open(page, "ada", f"/reports/{failed_job}")
+    for width, height in WIDTHS:
+        page.set_viewport_size({"width": width, "height": height})
+        assert page.inner_text("#report-state") == "failed"
+        verdict = page.locator("#report-verdict")
+        assert verdict.inner_text().startswith("Did not meet its recipe: ended failed")
+        assert "bad" in (verdict.get_attribute("class") or "")
+        missing = page.inner_text("#report-missing")
+        assert "The tool never polished: the job failed" in missing
+        assert "in the approach phase" in missing and "not defined" in missing
+        assert _images_loaded(page, ".plots img") == len(PLOTS)
+        for box in (verdict, page.locator("#report-missing"), page.locator("#export-pdf")):
+            bounds = box.bounding_box()
+            assert bounds is not None and bounds["x"] + bounds["width"] <= width, (width, bounds)
+        assert page.inner_text('#metrics tr[data-metric="force_rms_error_n"] .value') == "–"
+        shot(page, f"report-failed-{width}")
+    assert "spiked stroke (#" in page.inner_text("#report-path")
+    with page.expect_download() as download:
+        page.click("#export-pdf")
+    saved = tmp_path / "report.pdf"
+    download.value.save_as(saved)
+    assert saved.read_bytes().startswith(b"%PDF")
+    assert page.inner_text("#export-status") == ""
+
+
+def test_lists_and_the_report_speak_names_and_words(
+    page: Any, jobs: tuple[int, int], server: Server
+) -> None:
+    """Jobs and reports list the path's and the recipe's names with their numbers beside; the
+    report's metrics are words with units and a hint, the statistics have a legend; at both
+    widths."""
+    a, _b = jobs
+    with closing(_session(server, "ada")) as op:
+        job = op.get(f"{API}/jobs/{a}").json()
+    _open(page, "ada", "/jobs")
+    for width, height in WIDTHS:
+        page.set_viewport_size({"width": width, "height": height})
+        page.goto("/jobs")
+        row = page.locator(f'#job-table tr[data-id="{a}"]')
+        path = row.locator("td.path").inner_text()
+        assert path == f"report stroke (#{job['path_id']}) v{job['path_version']}", path
+        recipe = row.locator("td.recipe").inner_text()
+        assert recipe.startswith("report stroke ") and f"(#{job['recipe_id']}) v1" in recipe
+        page.goto("/reports")
+        listed = page.locator(f'#report-list tr[data-job="{a}"]')
+        assert listed.locator("td.path").inner_text() == f"report stroke (#{job['path_id']})"
+        assert f"(#{job['recipe_id']}) v1" in listed.locator("td.recipe").inner_text()
+        assert "force error, RMS (N)" in page.inner_text("#report-list thead")
+        page.goto(f"/reports/{a}")
+        label = page.locator('#metrics tr[data-metric="force_rms_error_n"] td.label')
+        assert label.inner_text() == "force error, RMS"
+        assert "polish phase" in (label.get_attribute("title") or "")
+        metrics = page.inner_text("#metrics")
+        assert "_" not in metrics, metrics  # no code name left
+        legend = page.inner_text("#roughness-legend")
+        assert "d_z" in legend and "effect size" in legend and "Holm family" in legend
+        body = page.inner_text("main")
+        assert "notes §8" not in body and "core/metrics.py" not in body
+        assert "report stroke (#" in page.inner_text("#report-path")
+        shot(page, f"report-words-{width}")
+    page.goto(f"/jobs/{a}")
+    page.wait_for_function("() => document.getElementById('job-about').textContent !== ''")
+    about = page.inner_text("#job-about")
+    assert f"report stroke (#{job['path_id']})" in about and f"(#{job['recipe_id']}) v1" in about
+
+
+def test_a_new_recipe_starts_from_a_template_or_an_existing_version(
+    page: Any, server: Server
+) -> None:
+    """The form is filled in from "Finish pass, 10 N, 50 mm/s" when it opens (13 required
+    fields, none empty), in words with units; another recipe's latest version replaces it."""
+    with closing(_session(server, "eng")) as eng:
+        r = eng.post(
+            f"{API}/recipes",
+            json={
+                "name": f"start from me {time.monotonic_ns()}",
+                "version": sim_recipe_version(force_n=12.5, controller_gains={}),
+            },
+        )
+        assert r.status_code == 201, r.text
+        recipe_id = int(r.json()["id"])
+    _open(page, "eng", "/recipes")
+    for width, height in WIDTHS:
+        page.set_viewport_size({"width": width, "height": height})
+        page.goto("/recipes")
+        page.wait_for_selector("#recipe-form-force_n")
+        assert page.input_value("#recipe-form-force_n") == "10"
+        assert page.input_value("#recipe-form-v_max_mm_per_s") == "50"
+        assert page.input_value("#recipe-form-abrasive_grit") == "240"
+        empty = page.eval_on_selector_all(
+            "#recipe-form input[data-kind]", "xs => xs.filter(x => !x.value).map(x => x.name)"
+        )
+        assert empty == ["duration_s"], empty  # the other of speed and duration
+        form = page.inner_text("#recipe-form")
+        assert "Contact force (N)" in form and "Surface stiffness K_e, nominal (N/m)" in form
+        assert "core.control" not in form and "max_force_n" not in form
+        assert "bandwidth (rad/s)" in page.inner_text(
+            '#recipe-form [data-field="controller_gains"]'
+        )
+        chosen = page.eval_on_selector("#recipe-form-controller", "s => s.selectedOptions[0].text")
+        assert chosen == "polishcell (default)"
+        page.wait_for_selector(
+            f'#recipe-start option[value="recipe:{recipe_id}"]', state="attached"
+        )
+        page.select_option("#recipe-start", f"recipe:{recipe_id}")
+        page.wait_for_function(
+            "() => document.getElementById('recipe-form-force_n').value === '12.5'"
+        )
+        assert page.input_value("#recipe-form-v_max_mm_per_s") == "30"
+        assert "a copy of start from me" in page.inner_text("#recipe-start-note")
+        shot(page, f"recipe-start-{width}")

@@ -189,6 +189,17 @@ def _canvas_centre(page: Any) -> tuple[float, float]:
     return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
 
 
+PANEL = '[data-testid="floating-panel"]'
+
+
+def _open_panel(page: Any) -> None:
+    """Open viser's panel, which the view starts with collapsed to its title bar."""
+    page.locator(f'{PANEL} [data-dock-tab="viser-control-panel"]').first.click()
+    page.wait_for_function(
+        "sel => document.querySelector(sel).getBoundingClientRect().height > 80", arg=PANEL
+    )
+
+
 # --- the tests --------------------------------------------------------------------------------
 
 
@@ -204,7 +215,13 @@ def test_the_teach_view_frames_the_box_and_a_click_adds_a_clicked_waypoint_on_it
 ) -> None:
     before = _waypoints(server, tokens, path_id)
     _open_scene(page, "ada", f"/scene/path/{path_id}/")
-    assert "Click the workpiece to add a waypoint" in page.inner_text("body")
+    # The panel starts collapsed to its title bar, out of the view's way (issue 19: open, it
+    # covered a quarter of the view and swallowed clicks on the mesh).
+    canvas = page.locator("canvas").last.bounding_box()
+    panel = page.locator(PANEL).first.bounding_box()
+    assert canvas is not None and panel is not None
+    assert panel["height"] < 60, panel
+    assert panel["width"] * panel["height"] < 0.05 * canvas["width"] * canvas["height"]
     shot(page, "scene-teach")
 
     page.mouse.click(*_canvas_centre(page))
@@ -222,6 +239,9 @@ def test_the_teach_view_frames_the_box_and_a_click_adds_a_clicked_waypoint_on_it
     # The tool's z axis into the surface (the top face's normal is +z).
     R = matrix_from_rotvec([added["rx"], added["ry"], added["rz"]])
     assert float(R[:, 2] @ np.array([0.0, 0.0, 1.0])) < -0.9
+    # Its + opens it: what a click does.
+    _open_panel(page)
+    assert "Click the workpiece to add a waypoint" in page.inner_text("body")
 
 
 def _recipe_version(server: Server, tokens: Tokens) -> int:
@@ -264,6 +284,7 @@ def test_the_plan_view_with_a_recipe_version_draws_its_plan(
         return _not_blank(image) and int(spline.sum()) > 150
 
     _wait_canvas(page, path_drawn, "the planned path")
+    _open_panel(page)
     panel = page.get_by_text("planned:").first
     text = panel.inner_text()
     assert f"{with_recipe['length_mm']:.0f} mm, {with_recipe['duration_s']:.1f} s" in text
@@ -278,7 +299,6 @@ def test_an_engineers_click_is_refused_and_a_logout_ends_the_scene_quietly(
     page.on("websocket", sockets.append)
     before = _waypoints(server, tokens, path_id)
     _open_scene(page, "eng", f"/scene/path/{path_id}/")
-    assert "View only" in page.inner_text("body")
     page.mouse.click(*_canvas_centre(page))
     # viser's own notification (Mantine's), from the service's refusal: it names the role.
     note = page.locator(".mantine-Notification-root", has_text="Waypoint not added").first
@@ -287,6 +307,8 @@ def test_an_engineers_click_is_refused_and_a_logout_ends_the_scene_quietly(
     page.wait_for_timeout(400)  # Mantine slides it in
     shot(page, "scene-refused")
     assert _waypoints(server, tokens, path_id) == before
+    _open_panel(page)
+    assert "View only" in page.inner_text("body")
 
     # Logged out elsewhere (another tab): the relay closes within its re-check (10 s) with
     # "session ended"; viser's client would then retry every second while it has the focus,
@@ -326,3 +348,52 @@ def test_without_a_login_the_scene_sends_the_browser_to_the_login(
     page.fill("#password", PASSWORD)
     page.click("#login-submit")
     page.wait_for_url(lambda u: urlsplit(u).path == url)  # back to the scene, logged in
+
+
+def test_a_click_on_the_side_face_is_warned_and_snapped_to_the_top(
+    page: Any, server: Server, tokens: Tokens, workpiece: int
+) -> None:
+    """Issue 19: a click near an edge landed on the side face, its tool axis 90° off the top,
+    with no warning. With a waypoint on the top (the neighbour), clicks walk down the view
+    across the top's near-left edge (each one on the top taken back, so that no frame is in
+    the way of the next); the first one on the side brings the dialog, whose snap puts it on
+    the top."""
+    top = {"x": 360.0, "y": -60.0, "z": TOP_MM, "rx": math.pi, "ry": 0.0, "rz": 0.0}
+    path = _new_path(server, tokens, workpiece, [{**top, "source": "clicked"}])
+    _open_scene(page, "ada", f"/scene/path/{path}/")
+    box = page.locator("canvas").last.bounding_box()
+    assert box is not None
+    # Left of the centre, where the top's near-left edge and the side below it are in view
+    # (docs/scene.md, The camera: from +x turned 30° towards −y, 45° above).
+    x = box["x"] + 0.40 * box["width"]
+    y = box["y"] + 0.55 * box["height"]
+    dialog = page.get_by_text("may be on an edge")
+    with _client(server, tokens, "ada") as c:
+        while True:
+            assert y < box["y"] + box["height"] - 10, "no click reached the side face"
+            page.mouse.click(x, y)
+            deadline = time.monotonic() + 15
+            while len(rows := _waypoints(server, tokens, path)) == 1:
+                assert time.monotonic() < deadline, f"the click at {y:.0f} px added no waypoint"
+                time.sleep(0.2)
+            if abs(rows[-1]["z"] - TOP_MM) > 1.0:
+                break  # on the side
+            assert dialog.count() == 0, "a click on the top was warned"
+            assert c.delete(f"{API}/paths/{path}/waypoints/1").status_code == 200
+            page.wait_for_timeout(1500)  # the view draws the path again (polled each second)
+            y += 6
+    side = rows[-1]
+    R = matrix_from_rotvec([side["rx"], side["ry"], side["rz"]])
+    assert abs(float(R[:, 2] @ np.array([0.0, 0.0, 1.0]))) < 0.2  # 90° off the top's
+    dialog.first.wait_for()
+    assert "90°" in page.inner_text("body")
+    shot(page, "scene-edge-warning")
+    page.get_by_role("button", name="Snap it to the main surface").click()
+    deadline = time.monotonic() + 15
+    while abs((snapped := _waypoints(server, tokens, path)[-1])["z"] - TOP_MM) > 1e-6:
+        assert time.monotonic() < deadline, "the snap did not reach the waypoint"
+        time.sleep(0.2)
+    assert len(_waypoints(server, tokens, path)) == 2  # moved, not added
+    R = matrix_from_rotvec([snapped["rx"], snapped["ry"], snapped["rz"]])
+    assert float(R[:, 2] @ np.array([0.0, 0.0, 1.0])) < -0.99  # into the top
+    assert math.dist((snapped["x"], snapped["y"]), (side["x"], side["y"])) < 5.0

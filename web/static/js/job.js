@@ -28,13 +28,39 @@
   });
 
   let job = null;
+  let lastProgress = null; // the share polished, from this job's live snapshots and its end
   let t0 = null; // the worker's clock at the first snapshot of this job seen here
 
   function setProgress(fraction) {
     const pct = Math.max(0, Math.min(100, fraction * 100));
     $("job-progress").firstElementChild.style.width = `${pct}%`;
     $("job-progress").setAttribute("aria-valuenow", pct.toFixed(0));
-    $("job-progress-text").textContent = `${pct.toFixed(0)} %`;
+    const text = $("job-progress-text"); // gone once an ended job's line says what happened
+    if (text) text.textContent = `${pct.toFixed(0)} %`;
+  }
+
+  // What an ended job's phase and progress say: what happened, not the last phase's name
+  // ("done" after a stop's retract) or its 100 %.
+  function endedPhase(j) {
+    if (j.state === "done") return "done: the whole path polished";
+    if (j.state === "stopped" && j.reason === "aborted") return "halted where it was (no ramp-down, no retract)";
+    if (j.state === "stopped") return "stopped: the force ramped down and the tool retracted";
+    if (j.state === "failed") return `failed${j.phase && j.phase !== "failed" ? ` in ${j.phase}` : ""}`;
+    return j.state;
+  }
+
+  function endedProgress(j, fraction) {
+    const line = $("job-progress-line");
+    if (j.state === "done") fraction = 1;
+    if (typeof fraction !== "number") {
+      line.replaceChildren(`How far the polish got is not known (${j.state} before it was recorded).`);
+      return;
+    }
+    setProgress(fraction);
+    const pct = `${(Math.max(0, Math.min(1, fraction)) * 100).toFixed(0)} %`;
+    line.replaceChildren(
+      j.state === "done" ? `${pct} of the path polished` : `${j.state} at ${pct} of the path: the rest was not polished`,
+    );
   }
 
   function showButtons(state) {
@@ -56,20 +82,21 @@
     const state = $("job-state");
     state.textContent = j.state;
     state.className = `state ${j.state}`;
-    $("job-phase").textContent = j.phase || (j.state === "running" ? "starting" : "–");
+    const ended = ENDED.has(j.state);
+    $("job-phase").textContent = ended ? endedPhase(j) : j.phase || (j.state === "running" ? "starting" : "–");
     $("job-about").replaceChildren(
-      el("a", { href: `/paths/${j.path_id}/preview` }, `path ${j.path_id}`), ` (version ${j.path_version}) with `,
-      el("a", { href: `/recipes/${j.recipe_id}` }, `recipe ${j.recipe_id} v${j.recipe_version}`),
+      el("a", { href: `/paths/${j.path_id}/preview` }, `${j.path_name || "path"} (#${j.path_id})`), ` (version ${j.path_version}) with `,
+      el("a", { href: `/recipes/${j.recipe_id}` }, `${j.recipe_name || "recipe"} (#${j.recipe_id}) v${j.recipe_version}`),
       ` on cell ${j.cell}, created by ${j.created_by || "–"} at ${when(j.created_at)}`,
     );
     showButtons(j.state);
-    const ended = ENDED.has(j.state);
     $("job-result").hidden = !ended;
     if (ended) {
       $("job-result-state").textContent = j.state;
       $("job-result-reason").textContent = j.reason || "no reason given";
       $("job-report").hidden = !j.started_at; // a job that never ran has nothing to report
-      if (j.state === "done") setProgress(1);
+      const stored = j.metrics?.telemetry?.polished_fraction;
+      if (j.started_at) endedProgress(j, typeof stored === "number" ? stored : lastProgress);
     }
     const p = j.plan_summary;
     $("job-plan").replaceChildren(...(p ? [
@@ -103,9 +130,13 @@
       if (m.force_desired_n !== null) $("force-desired").textContent = fmt(m.force_desired_n, 2);
       if (t0 === null) t0 = m.t_s;
       chart.push(m.t_s - t0, [m.force_measured_n, m.force_desired_n]);
-      if (m.progress !== null) setProgress(m.progress);
-      if (m.phase) $("job-phase").textContent = m.phase;
+      if (m.progress !== null && !(job && ENDED.has(job.state))) {
+        lastProgress = m.progress;
+        setProgress(m.progress);
+      }
+      if (m.phase && !(job && ENDED.has(job.state))) $("job-phase").textContent = m.phase;
     } else if (m.type === "phase" || m.type === "job_finished" || m.type === "fault") {
+      if (m.type === "job_finished" && typeof m.progress === "number") lastProgress = m.progress;
       if (m.type === "phase") $("job-phase").textContent = m.phase;
       load();
     }
@@ -116,10 +147,11 @@
     if (!document.hidden && job && !ENDED.has(job.state)) load();
   }, 2000);
 
-  function action(id, verb, okMessage) {
+  function action(id, verb, okMessage, confirm) {
     const b = $(id);
     if (!b) return;
     b.addEventListener("click", async () => {
+      if (confirm && !(await polishcell.confirmHalt(confirm))) return;
       b.disabled = true;
       try {
         const answer = await polishcell.api("POST", `${JOB}/${verb}`);
@@ -138,7 +170,9 @@
   action("job-release", "release", "Released: ready to start");
   action("job-start", "start", "Started");
   action("job-stop", "stop", "Stopping: the force ramps down, the tool retracts");
-  action("job-abort", "abort", "Aborted: the robot stops now");
+  action("job-abort", "abort", "Halted: the robot stops where it is", `Halt job ${jobId} now? The robot `
+    + "stops where it is: no ramp-down and no retract, so the tool may stay pressing on the part. "
+    + "To end the job gently, use Stop.");
   action("job-cancel", "cancel", "Cancelled");
 
   const report = (err) => polishcell.toast(polishcell.explain(err), "error");

@@ -21,8 +21,11 @@
       el("td", {}, el("a", { href: `/jobs/${j.id}` }, j.id)),
       el("td", {}, el("span", { class: `state ${j.state}` }, j.state)),
       el("td", {}, j.phase || "–"),
-      el("td", {}, el("a", { href: `/paths/${j.path_id}/preview` }, `path ${j.path_id}`), ` v${j.path_version}`),
-      el("td", {}, el("a", { href: `/recipes/${j.recipe_id}` }, `recipe ${j.recipe_id}`), ` v${j.recipe_version}`),
+      // Names as people know them, the numbers beside.
+      el("td", { class: "path" }, el("a", { href: `/paths/${j.path_id}/preview` }, j.path_name || "path"),
+        el("span", { class: "muted" }, ` (#${j.path_id}) v${j.path_version}`)),
+      el("td", { class: "recipe" }, el("a", { href: `/recipes/${j.recipe_id}` }, j.recipe_name || "recipe"),
+        el("span", { class: "muted" }, ` (#${j.recipe_id}) v${j.recipe_version}`)),
       el("td", {}, j.created_by || "–"),
       el("td", {}, when(j.created_at)),
       el("td", {}, when(j.finished_at)),

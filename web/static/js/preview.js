@@ -1,6 +1,8 @@
 // Preview a path with a recipe version: POST /paths/{id}/plan (length, duration, samples, fit
 // deviation, warnings, stability), the speed profile from GET /paths/{id}/trajectory.csv on
-// the chart, the 3D view of the plan, and "Create job" (POST /jobs, then release).
+// the chart, the 3D view of the plan, and "Create job" (POST /jobs, then release). The fit
+// (and its degree) chosen here is the one the job is created with; the fit tolerance only
+// sets when the plan warns that the curve misses a taught point.
 "use strict";
 (() => {
   const $ = (id) => document.getElementById(id);
@@ -64,12 +66,33 @@
     updateCreate();
   }
 
-  let planned = null; // the version id the shown plan is for ("" for none)
+  let planned = null; // what the shown plan is for: version id ("" for none) and fit
+  const fitSelect = $("fit-select");
+  const degreeInput = $("fit-degree");
+  const toleranceInput = $("fit-tolerance");
+
+  // The fit as the API takes it: {fit, degree?}; a degree only for "approximate".
+  function fitOptions() {
+    const out = { fit: fitSelect.value };
+    const typed = degreeInput.value.trim();
+    if (fitSelect.value === "approximate" && typed !== "") {
+      // Not a whole number: sent as typed, and the API's refusal names the field.
+      out.degree = Number.isInteger(Number(typed)) ? Number(typed) : typed;
+    }
+    return out;
+  }
+  const planKey = () => JSON.stringify([recipeSelect.value ? versionSelect.value : "", fitOptions()]);
+
   function updateCreate() {
     if (!createJob) return;
     const vid = recipeSelect.value ? versionSelect.value : "";
-    createJob.disabled = !vid || planned !== vid;
+    createJob.disabled = !vid || planned !== planKey();
   }
+  fitSelect.addEventListener("change", () => {
+    $("degree-label").hidden = fitSelect.value !== "approximate";
+    updateCreate();
+  });
+  degreeInput.addEventListener("input", updateCreate);
   recipeSelect.addEventListener("change", () => loadVersions().catch(report));
   versionSelect.addEventListener("change", updateCreate);
 
@@ -87,7 +110,7 @@
     ]);
     const list = $("plan-warnings");
     list.replaceChildren(...(summary.warnings.length
-      ? summary.warnings.map((w) => el("li", { "data-code": w.code }, el("code", {}, w.code), " ", w.message))
+      ? summary.warnings.map((w) => el("li", { "data-code": w.code }, w.message))
       : [el("li", { class: "none" }, "none")]));
     const s = summary.stability;
     facts($("plan-stability"), s ? [
@@ -115,32 +138,60 @@
     return out;
   }
 
+  // A refused plan in words: the field's label (the API names the field) and the reason,
+  // the field marked.
+  const FIELD_LABELS = { fit: fitSelect, degree: degreeInput, fit_tolerance_mm: toleranceInput };
+  const clearFieldErrors = () => {
+    for (const input of Object.values(FIELD_LABELS)) input.classList.remove("invalid");
+  };
+  function planError(err) {
+    clearFieldErrors();
+    const errors = err?.problem?.errors || [];
+    const parts = errors.map((e) => {
+      const input = FIELD_LABELS[e.loc?.[e.loc.length - 1]];
+      if (!input) return e.msg;
+      input.classList.add("invalid");
+      const label = input.closest("label").firstChild.textContent.trim();
+      return `${label}: ${e.msg}`;
+    });
+    return parts.length ? parts.join("; ") : polishcell.explain(err);
+  }
+
   $("plan-form").addEventListener("submit", async (event) => {
     event.preventDefault();
     const box = $("plan-error");
     box.hidden = true;
     const vid = recipeSelect.value ? versionSelect.value : "";
-    const body = vid ? { recipe_version_id: Number(vid) } : {};
+    const tolerance = Number(toleranceInput.value);
+    const body = { ...(vid ? { recipe_version_id: Number(vid) } : {}), ...fitOptions() };
+    // Typed as shown; anything but a number goes as typed and the API says why.
+    body.fit_tolerance_mm = toleranceInput.value.trim() !== "" && Number.isFinite(tolerance)
+      ? tolerance : toleranceInput.value;
+    const key = planKey();
     $("plan-button").disabled = true;
     try {
       const summary = await polishcell.api("POST", `${API}/paths/${pathId}/plan`, body);
+      clearFieldErrors();
       showPlan(summary);
       const rate = Math.min(500, Math.max(1, CHART_SAMPLES / Math.max(summary.duration_s, 1e-3)));
-      const query = new URLSearchParams({ rate_hz: rate.toFixed(3) });
+      const query = new URLSearchParams({ rate_hz: rate.toFixed(3), ...fitOptions() });
       if (vid) query.set("recipe_version_id", vid);
       profile = parseProfile(await polishcell.api("GET", `${API}/paths/${pathId}/trajectory.csv?${query}`));
       drawProfile();
-      planned = vid;
+      planned = key;
       const scene = $("scene");
       if (scene) {
         // With a recipe version the plan at its speed; without, the plan at the default speed
-        // (never the bare path: that is the teach view, which edits).
-        const src = vid ? `/scene/?path=${pathId}&recipe_version=${vid}` : `/scene/?plan=${pathId}`;
+        // (never the bare path: that is the teach view, which edits); with the fit planned.
+        const fit = fitOptions();
+        const sceneFit = fit.fit === "interpolate" ? ""
+          : `&fit=${fit.fit}${fit.degree !== undefined ? `-${fit.degree}` : ""}`;
+        const src = (vid ? `/scene/?path=${pathId}&recipe_version=${vid}` : `/scene/?plan=${pathId}`) + sceneFit;
         if (scene.getAttribute("src") !== src) scene.setAttribute("src", src);
       }
       history.replaceState(null, "", vid ? `?recipe_version=${vid}` : location.pathname);
     } catch (err) {
-      box.textContent = polishcell.explain(err);
+      box.textContent = planError(err);
       box.hidden = false;
       planned = null;
     } finally {
@@ -154,7 +205,9 @@
     const box = $("plan-error");
     box.hidden = true;
     try {
-      const job = await polishcell.api("POST", `${API}/jobs`, { path_id: pathId, recipe_version_id: Number(versionSelect.value) });
+      const job = await polishcell.api("POST", `${API}/jobs`, {
+        path_id: pathId, recipe_version_id: Number(versionSelect.value), plan: fitOptions(),
+      });
       try {
         await polishcell.api("POST", `${API}/jobs/${job.id}/release`);
       } catch (err) {

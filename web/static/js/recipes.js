@@ -17,8 +17,10 @@
   function versionForm(form) {
     const holder = form.querySelector(".version-fields");
     const fields = JSON.parse(holder.dataset.fields);
-    // [[name, [[gain, default], …]], …] in the controllers' own order.
-    const controllers = Object.fromEntries(JSON.parse(holder.dataset.controllers));
+    // [[name, words, [[gain, words, default], …]], …] in the controllers' own order.
+    const list = JSON.parse(holder.dataset.controllers);
+    const controllers = Object.fromEntries(list.map(([name, , gains]) => [name, gains]));
+    const controllerWords = Object.fromEntries(list.map(([name, words]) => [name, words]));
     const grid = el("div", { class: "form-grid" });
     let gainsBox = null;
     let controllerSelect = null;
@@ -29,7 +31,7 @@
       const hint = el("small", { class: "hint" }, f.hint);
       if (f.kind === "controller") {
         controllerSelect = el("select", { name: f.name, id });
-        for (const name of Object.keys(controllers)) controllerSelect.append(el("option", { value: name }, name));
+        for (const name of Object.keys(controllers)) controllerSelect.append(el("option", { value: name }, controllerWords[name]));
         controllerSelect.value = "polishcell" in controllers ? "polishcell" : Object.keys(controllers)[0];
         grid.append(el("label", { class: "field", for: id }, caption, controllerSelect, hint, error));
       } else if (f.kind === "gains") {
@@ -50,13 +52,13 @@
 
     function showGains(values = {}) {
       const name = controllerSelect.value;
-      gainsBox.replaceChildren(...(controllers[name] || []).map(([gain, def]) => {
+      gainsBox.replaceChildren(...(controllers[name] || []).map(([gain, words, def]) => {
         const input = el("input", {
           name: `controller_gains.${gain}`, "data-gain": gain, inputmode: "decimal", autocomplete: "off",
           placeholder: def === null ? "" : String(def),
         });
         if (values[gain] !== undefined) input.value = String(values[gain]);
-        return el("label", { class: "field" }, el("span", {}, gain), input,
+        return el("label", { class: "field", title: gain }, el("span", {}, words), input,
           el("span", { class: "field-error", "data-error-for": `controller_gains.${gain}` }));
       }));
     }
@@ -110,10 +112,18 @@
     if (box) box.hidden = true;
   }
 
+  // A message beside its field needs no field name: "force_ramp_s: must be …" shows as
+  // "must be …" under "Force ramp (s)".
+  function plain(name, message) {
+    const prefix = `${name}: `;
+    return message.startsWith(prefix) ? message.slice(prefix.length) : message;
+  }
+
   function markField(form, name, message) {
     let slot = form.querySelector(`[data-error-for="${name}"]`);
     if (!slot && name.startsWith("controller_gains")) slot = form.querySelector('[data-error-for="controller_gains"]');
     if (!slot) return false;
+    message = plain(name, message);
     slot.textContent = slot.textContent ? `${slot.textContent}; ${message}` : message;
     form.querySelector(`[name="${name}"]`)?.classList.add("invalid");
     return true;
@@ -136,6 +146,18 @@
 
   // --- the validation report ----------------------------------------------------------------
 
+  // Field names in words (app/labels.py, carried by the page): "controller_gains.mass_kg"
+  // reads "Controller gains: virtual mass (kg)".
+  const FIELD_WORDS = JSON.parse($("field-words")?.textContent || "{}");
+  function wordsOf(field) {
+    if (!field) return "–";
+    const [head, gain] = field.split(".");
+    const words = FIELD_WORDS.fields?.[head] || head;
+    return gain ? `${words}: ${FIELD_WORDS.gains?.[gain] || gain}` : words;
+  }
+  const warning = (w) => el("li", { class: "warn", title: w.code, "data-code": w.code },
+    ...(w.field ? [el("b", {}, wordsOf(w.field)), " "] : []), plain(w.field || "", w.message));
+
   function showReport(box, r, title) {
     box.hidden = false;
     const list = (items, render) => el("ul", { class: "findings" },
@@ -146,9 +168,9 @@
       el("h3", {}, title),
       el("p", { class: `verdict ${r.ok ? "ok" : "bad"}` }, r.ok ? "Runnable: no errors" : `Not runnable: ${r.errors.length} error${r.errors.length === 1 ? "" : "s"}`),
       el("h3", {}, "Errors"),
-      list(r.errors, (e) => el("li", { class: "error" }, el("code", {}, e.field || "–"), " ", e.message)),
+      list(r.errors, (e) => el("li", { class: "error", "data-field": e.field }, el("b", {}, wordsOf(e.field)), " ", plain(e.field, e.message))),
       el("h3", {}, "Warnings"),
-      list(r.warnings, (w) => el("li", { class: "warn" }, el("code", {}, w.code), " ", w.message)),
+      list(r.warnings, warning),
       el("h3", {}, "Stability"),
       s ? facts([
         ["Force loop", el("span", { class: s.stable ? "ok" : "bad" }, s.stable ? "stable" : "unstable")],
@@ -168,7 +190,7 @@
           ["Duration", `${fmt(r.plan.duration_s, 2)} s`], ["Samples", r.plan.samples],
           ["Peak speed", `${fmt(r.plan.peak_speed_mm_per_s, 1)} mm/s`],
         ]),
-        list(r.plan.warnings, (w) => el("li", { class: "warn" }, el("code", {}, w.code), " ", w.message)),
+        list(r.plan.warnings, warning),
       ] : []),
     );
   }
@@ -224,6 +246,30 @@
     const version = versionForm(form);
     const reportBox = form.querySelector(".report");
     fillPaths().catch(report);
+
+    // Start from a template (the first is filled in with the form, before anyone types) or
+    // from a recipe's latest version.
+    const templates = JSON.parse($("recipe-templates").textContent);
+    const start = $("recipe-start");
+    let recipes = { items: [] };
+    async function startFrom(choice) {
+      const [kind, key] = choice.split(":");
+      if (kind === "template") {
+        const t = templates[Number(key)];
+        version.fill(t.version);
+        $("recipe-start-note").textContent = `${t.description}: every field is filled in, change what should differ`;
+        return;
+      }
+      const r = recipes.items.find((x) => String(x.id) === key);
+      const v = await polishcell.api("GET", `${API}/recipes/${key}/versions/${r.latest_version}`);
+      version.fill(v);
+      $("recipe-start-note").textContent = `a copy of ${r.name} v${r.latest_version}: change what should differ`;
+    }
+    start.addEventListener("change", () => startFrom(start.value).catch(report));
+    startFrom(start.value).catch(report);
+    recipes = await polishcell.api("GET", `${API}/recipes?limit=200`);
+    $("recipe-start-recipes").append(...recipes.items.map((r) =>
+      el("option", { value: `recipe:${r.id}` }, `${r.name} (#${r.id}) v${r.latest_version}`)));
     $("recipe-validate").addEventListener("click", async () => {
       clearErrors(form);
       try {
@@ -274,8 +320,8 @@
         ["Abrasive", `P${v.abrasive_grit}`],
         ["Air pressure", `${fmt(v.air_pressure_bar, 2)} bar`],
         ["Tool speed", `${fmt(v.tool_speed_rpm, 0)} rpm`],
-        ["Controller", v.controller],
-        ...Object.entries(v.controller_gains).map(([k, g]) => [`  ${k}`, String(g)]),
+        ["Controller", FIELD_WORDS.controllers?.[v.controller] || v.controller],
+        ...Object.entries(v.controller_gains).map(([k, g]) => [`  ${FIELD_WORDS.gains?.[k] || k}`, String(g)]),
         ["Nominal K_e", `${fmt(v.ke_nominal_n_per_m, 0)} N/m`],
         ["Approach speed", `${fmt(v.approach_speed_mm_per_s, 1)} mm/s`],
         ["Contact threshold", `${fmt(v.contact_threshold_n, 2)} N`],
@@ -320,7 +366,7 @@
           el("td", {}, radio("b", String(v.version) === b)),
           el("td", {}, `v${v.version}`),
           el("td", {}, v.locked ? "locked" : "–"),
-          el("td", {}, v.controller),
+          el("td", { title: v.controller }, FIELD_WORDS.controllers?.[v.controller] || v.controller),
           el("td", {}, fmt(v.force_n, 2)),
           el("td", {}, v.v_max_mm_per_s !== null ? `${fmt(v.v_max_mm_per_s, 1)} mm/s` : `${fmt(v.duration_s, 2)} s`),
           el("td", {}, when(v.created_at)),

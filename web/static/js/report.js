@@ -7,6 +7,8 @@
 (() => {
   const $ = (id) => document.getElementById(id);
   const data = JSON.parse($("report-data").textContent);
+  // The statistics' names and what they mean (app/labels.py): headers say them on hover.
+  const words = JSON.parse($("report-words").textContent);
   const base = `/api/v1/reports/${data.job.id}`;
   const METRICS = ["Ra", "Rz"];
   const STAGES = ["before", "baseline", "after"];
@@ -43,9 +45,10 @@
           "tr",
           {},
           ...[
-            "point", "metric", "before [µm]", "after baseline [µm]", "after [µm]", "N",
-            "d_z", "d_av", "p", "p (adj.)", "vs baseline d_z", "vs baseline p (adj.)",
-          ].map((h) => el("th", { text: h })),
+            ["point"], ["metric"], ["before (µm)", "mean_sd"], ["after baseline (µm)", "mean_sd"],
+            ["after (µm)", "mean_sd"], ["N", "n"], ["d_z", "d_z"], ["d_av", "d_av"], ["p", "p"],
+            ["p (adj.)", "p_adj"], ["vs baseline d_z", "d_z"], ["vs baseline p (adj.)", "p_adj"],
+          ].map(([h, word]) => el("th", { text: h, title: word ? words[word].hint : null })),
         ),
       ),
     );
@@ -102,6 +105,50 @@
 
   renderStats(data.roughness);
   renderRemoval(data.removal);
+
+  // --- plots and the PDF: a failure is said in words, never a broken image or raw JSON -----
+
+  async function why(url) {
+    try {
+      await polishcell.api("GET", url);
+      return "";
+    } catch (err) {
+      return polishcell.explain(err);
+    }
+  }
+
+  for (const img of document.querySelectorAll(".plots img")) {
+    const broken = async () => {
+      const reason = await why(img.src);
+      img.replaceWith(el("p", { class: "plot-missing", id: img.id, role: "note" },
+        `The ${img.alt} could not be drawn${reason ? `: ${reason}` : "."}`));
+    };
+    if (img.complete && img.naturalWidth === 0) broken();
+    else img.addEventListener("error", broken, { once: true });
+  }
+
+  const pdf = $("export-pdf");
+  if (pdf) {
+    pdf.addEventListener("click", async (event) => {
+      event.preventDefault();
+      const status = $("export-status");
+      status.className = "muted";
+      status.textContent = "Making the PDF…";
+      try {
+        const response = await polishcell.api("GET", pdf.href, undefined, { raw: true });
+        const url = URL.createObjectURL(await response.blob());
+        const link = el("a", { href: url, download: `job-${data.job.id}-report.pdf`, hidden: true });
+        document.body.append(link);
+        link.click();
+        link.remove();
+        setTimeout(() => URL.revokeObjectURL(url), 60_000);
+        status.textContent = "";
+      } catch (err) {
+        status.className = "error";
+        status.textContent = `The PDF could not be made: ${polishcell.explain(err)}`;
+      }
+    });
+  }
 
   $("holm-family").addEventListener("change", async (event) => {
     try {
