@@ -21,7 +21,7 @@ from sqlalchemy import Connection, Engine, create_engine, event, exc
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.config import get_settings
+from app.config.settings import get_settings
 
 BUSY_TIMEOUT_MS = 5000
 SQLITE_PRAGMAS = (

@@ -16,7 +16,7 @@ from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.middleware.sessions import SessionMiddleware
 
-from app import db_command
+from app import schema
 from app.api import (
     audit,
     auth,
@@ -40,7 +40,7 @@ from app.api.concurrency import MAX_IN_FLIGHT, ArrivalMiddleware, ConcurrencyLim
 from app.api.credential_cache import CredentialCache
 from app.api.deps import unmarked_routes
 from app.api.stop_gate import StopGateMiddleware
-from app.config import Settings, get_settings
+from app.config.settings import Settings, get_settings
 from app.db import make_engine
 from app.services.cell import CellRuntime
 from app.worker.process import WorkerSpec
@@ -58,7 +58,7 @@ def build_cell_runtime(
     ``supervisor_factory`` replaces the worker process (tests pass an in-process fake); with
     it the cell counts as having a worker whatever ``settings.worker`` says.
     """
-    from app.cell_config import load_cell_config, resolve_cell_config
+    from app.config.cell import load_cell_config, resolve_cell_config
 
     path = resolve_cell_config(settings.cell_config or None)
     spec = load_cell_config(path)
@@ -99,10 +99,10 @@ def create_app(
     app.state.bodies = BodyCache()
     app.state.credentials = CredentialCache()
     # The 3D scene (viser on loopback), served through the app behind the session.
-    from app.scene import install_scene
+    from web.scene import install_scene
 
     install_scene(app, settings)
-    app.state.migration_head = db_command.migration_head()
+    app.state.migration_head = schema.migration_head()
     problems.install(app)
     service_errors.install(app)
 

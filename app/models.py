@@ -440,7 +440,7 @@ class RoughnessMeasurement(Base):
 
 
 class JobHeightMap(Base):
-    """A height map of a job's part, before or after polishing (:mod:`app.roughness_csv`).
+    """A height map of a job's part, before or after polishing (:mod:`app.formats.roughness_csv`).
 
     ``z`` is the ``ny × nx`` matrix of heights in mm as little-endian float64, row-major
     (``z[j, i]`` at ``(x0 + i·dx, y0 + j·dy)``). ``time_s`` is the polishing time the MRR is

@@ -202,7 +202,7 @@ def running_server() -> Iterator[Server]:
                 [
                     sys.executable,
                     "-m",
-                    "app.cli",
+                    "app.cli.main",
                     "serve",
                     "--host",
                     host,
@@ -807,7 +807,7 @@ def _frame_name(frame: str) -> str:
 #: The repository's own packages (py-spy names a file relative to its sys.path entry), less
 #: the frames under which the event loop itself runs.
 OUR_PACKAGES = ("app/", "core/", "drivers/")
-LOOP_FRAMES = ("<module> (app/cli.py)", "main (app/cli.py)", "run (app/serve_command.py)")
+LOOP_FRAMES = ("<module> (app/cli/main.py)", "main (app/cli/main.py)", "run (app/cli/serve.py)")
 #: Library frames that tell where a request's time goes (waits included).
 KEY_LIBRARY_FRAMES = (
     "QueuePool._do_get (",  # waiting for a pooled database connection

@@ -66,11 +66,11 @@ def policy_table() -> None:
 def served_run() -> None:
     from fastapi.testclient import TestClient
 
-    from app.config import Settings
+    from app.cli.serve import prepare
+    from app.config.settings import Settings
     from app.db import session_scope
     from app.main import API_PREFIX, create_app
     from app.security import create_user
-    from app.serve_command import prepare
 
     login = f"{API_PREFIX}/auth/login"
     with tempfile.TemporaryDirectory() as tmp:

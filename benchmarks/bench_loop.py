@@ -321,7 +321,7 @@ def running_server(keep: Path | None, worker_pid: list[int]) -> Iterator[Server]
         log_path = data_dir / "serve.log"
         with log_path.open("wb") as log:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "app.cli", "serve"],
+                [sys.executable, "-m", "app.cli.main", "serve"],
                 cwd=ROOT,
                 env=env,
                 stdin=subprocess.DEVNULL,

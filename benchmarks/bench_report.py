@@ -27,11 +27,11 @@ sys.path.insert(0, str(ROOT))
 
 from fastapi.testclient import TestClient  # noqa: E402
 
-from app.config import Settings  # noqa: E402
+from app.cli.serve import prepare  # noqa: E402
+from app.config.settings import Settings  # noqa: E402
 from app.db import make_engine, session_scope  # noqa: E402
 from app.main import create_app  # noqa: E402
 from app.security import create_token, create_user, user_by_name  # noqa: E402
-from app.serve_command import prepare  # noqa: E402
 from app.services import reports as svc  # noqa: E402
 from tests.app import test_api_reports as helpers  # noqa: E402
 from tests.fakes.worker import FakeSupervisor  # noqa: E402

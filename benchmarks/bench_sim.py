@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.cell_config import SimSpec, load_cell_config
+from app.config.cell import SimSpec, load_cell_config
 from app.sim.runner import OfflineJob, rest_above_start, run_offline
 from app.worker.commands import JobPlan, StartJob
 from core import control as ctl

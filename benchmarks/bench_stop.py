@@ -191,7 +191,7 @@ def running_server(keep: Path | None) -> Iterator[Server]:
         log_path = data_dir / "serve.log"
         log = stack.enter_context(log_path.open("wb"))
         proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve"],
+            [sys.executable, "-m", "app.cli.main", "serve"],
             cwd=ROOT,
             env=env,
             stdin=subprocess.DEVNULL,

@@ -35,7 +35,7 @@ from sqlalchemy import text
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app import db_command
+from app import schema
 from app.db import make_engine
 from app.worker.commands import (
     Command,
@@ -76,7 +76,7 @@ class Script(queue.Queue[Command]):
 def database(directory: Path) -> str:
     url = f"sqlite:///{directory / 'polishcell.sqlite3'}"
     engine = make_engine(url)
-    db_command.upgrade(engine)
+    schema.upgrade(engine)
     with engine.begin() as conn:
         conn.execute(
             text(

@@ -31,9 +31,9 @@ def free_port() -> int:
 
 
 def polishcell(args: list[str], env: dict[str, str], stdin: str | None = None) -> str:
-    """Run ``python -m app.cli ARGS`` (the ``polishcell`` console script) and return stdout."""
+    """Run ``python -m app.cli.main ARGS`` (the ``polishcell`` console script) and return stdout."""
     done = subprocess.run(
-        [sys.executable, "-m", "app.cli", *args],
+        [sys.executable, "-m", "app.cli.main", *args],
         cwd=ROOT,
         env=env,
         input=stdin,

@@ -21,7 +21,7 @@ Conventions (pytransform3d style, as :mod:`core.poses`):
 - ``R_base_sensor`` maps sensor coordinates to base coordinates (its columns are the sensor
   axes in the base frame); ``pose_sensor_tool`` is the tool frame (the TCP) in the sensor
   frame.
-- Everything is SI. The cell file's millimetres are converted in :mod:`app.cell_config`.
+- Everything is SI. The cell file's millimetres are converted in :mod:`app.config.cell`.
 
 No I/O here, only numpy.
 """

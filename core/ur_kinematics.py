@@ -392,7 +392,7 @@ def T_base_flange_from_pose_base_tcp(
         ``[x, y, z, rx, ry, rz]``, m and rad: the TCP in the base frame
         (:attr:`drivers.base.RobotState.pose_base_tcp`).
     pose_flange_tcp : array-like, shape (..., 6)
-        The TCP offset, m and rad (:attr:`app.cell_config.CellSpec.tcp`).
+        The TCP offset, m and rad (:attr:`app.config.cell.CellSpec.tcp`).
 
     Returns
     -------

@@ -27,7 +27,7 @@ RUN useradd --system --uid 10001 --user-group --home-dir /var/lib/polishcell --c
 # - POLISHCELL_SECRET_KEY_FILE / POLISHCELL_DATABASE_URL_FILE: read the setting from that file
 #   (a compose secret under /run/secrets), as the postgres image does with *_FILE.
 # - POLISHCELL_HOST unset: bind the container's own address. Production refuses 0.0.0.0
-#   (app/config.py), and in a container that address is all the outside can reach anyway:
+#   (app/config/settings.py), and in a container that address is all the outside can reach anyway:
 #   which host interfaces get port 8000 is decided by the port mapping (compose `ports:`).
 # The script's lines are single-quoted on purpose: they are written, not expanded, here.
 # hadolint ignore=SC2016

@@ -1,4 +1,4 @@
-"""Alembic environment, configured in code by :func:`app.db_command.alembic_config`.
+"""Alembic environment, configured in code by :func:`app.schema.alembic_config`.
 
 The caller passes either an open connection (``config.attributes["connection"]``) or a URL
 (``config.attributes["database_url"]``); with neither, ``Settings.database_url`` is used. There
@@ -10,7 +10,7 @@ from __future__ import annotations
 from alembic import context
 from sqlalchemy.engine import Connection
 
-from app.config import get_settings
+from app.config.settings import get_settings
 from app.db import make_engine
 from app.models import Base
 

@@ -1,10 +1,10 @@
 """``/cell``: the served cell's file, read only, in words and units.
 
 An operator sees which robot, control rate, tool (TCP), payload, sensor and safety limits are
-in force: the :class:`~app.cell_config.CellSpec` the service loaded at start-up (SI inside,
+in force: the :class:`~app.config.cell.CellSpec` the service loaded at start-up (SI inside,
 shown in the file's mm and rad), and the payload calibration results that
 ``polishcell calibrate-payload`` wrote above the ``[payload]`` table, if the file holds them
-(:func:`app.calibrate_command.read_calibration`). Every role may look; nothing here changes.
+(:func:`app.cli.calibrate.read_calibration`). Every role may look; nothing here changes.
 """
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ from fastapi.responses import HTMLResponse, Response
 
 from app.api.deps import SessionDep
 from app.api.routing import api_router
-from app.calibrate_command import PayloadCalibration, read_calibration
-from app.cell_config import CellSpec, Pose6
+from app.cli.calibrate import PayloadCalibration, read_calibration
+from app.config.cell import CellSpec, Pose6
 from app.services import cell_limits as limits_svc
 from app.worker.limits import SafetyLimits
 from core.poses import MM_PER_M

@@ -26,9 +26,9 @@ from app.api.path_schemas import (
     StabilitySummary,
 )
 from app.api.routing import api_router
-from app.config import Settings
+from app.config.settings import Settings
+from app.formats.pose_csv import iter_trajectory_csv
 from app.models import RecipeVersion
-from app.pose_csv import iter_trajectory_csv
 from app.services import paths as svc
 from app.services import recipes
 from core.poses import MM_PER_M

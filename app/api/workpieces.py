@@ -29,7 +29,7 @@ from app.api.workpiece_schemas import (
     WorkpiecePublic,
     WorkpieceUpdate,
 )
-from app.config import Settings
+from app.config.settings import Settings
 from app.malloc_tuning import release_after_large_upload
 from app.models import User, Workpiece
 from app.services import workpieces as svc

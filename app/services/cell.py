@@ -54,7 +54,7 @@ from sqlalchemy import Engine, select, update
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
-from app.cell_config import CellSpec
+from app.config.cell import CellSpec
 from app.db import WRITE_OPTION, session_scope
 from app.live import LiveHub
 from app.models import Job, RecipeVersion, User, Waypoint

@@ -25,7 +25,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.exc import StaleDataError
 
-from app.cell_config import LIMIT_KEYS, CellSpec
+from app.config.cell import LIMIT_KEYS, CellSpec
 from app.db import WRITE_OPTION, session_scope
 from app.models import CellLimits, User, utcnow
 from app.services.common import (

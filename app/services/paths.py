@@ -26,6 +26,7 @@ from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
 from sqlalchemy.orm.exc import StaleDataError
 
+from app.formats.pose_csv import POSE_COLUMNS, CsvFormatError, parse_ur_poses_csv
 from app.models import (
     WAYPOINT_SOURCES,
     Job,
@@ -36,7 +37,6 @@ from app.models import (
     Workpiece,
     utcnow,
 )
-from app.pose_csv import POSE_COLUMNS, CsvFormatError, parse_ur_poses_csv
 from app.services.common import (
     ConflictError,
     InvalidInputError,

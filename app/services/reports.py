@@ -11,12 +11,12 @@ CSV all come from :func:`report_data`):
 - a telemetry summary: ticks, duration, time in each phase (each tick lasts until the next,
   the last one as long as the step before it, as :meth:`core.metrics.Telemetry.tick_durations_s`);
 - the roughness table of the paper's Table 6 (:func:`core.roughness.roughness_table`);
-- the material removal of the paper's Table 7 (:func:`app.roughness_csv.removal_from_maps`).
+- the material removal of the paper's Table 7 (:func:`app.formats.roughness_csv.removal_from_maps`).
 
 Roughness
     A job's roughness data is replaced as a whole (:func:`replace_roughness`, from JSON, or
     :func:`replace_roughness_csv` from the ``point,metric,stage,value`` CSV of
-    :mod:`app.roughness_csv`), in the caller's transaction with one audit row
+    :mod:`app.formats.roughness_csv`), in the caller's transaction with one audit row
     (``report.roughness``). One row per sub-measurement (:class:`app.models.RoughnessMeasurement`).
     The statistics are computed when read, never stored. **Holm family:** by default
     (``holm_family="table"``) one family of every paired test the table shows (each point ×
@@ -27,8 +27,9 @@ Roughness
     difference is the same, NaN when all are zero) is ``None`` in JSON.
 
 Height maps and removal
-    The before and after maps (CSV, :func:`app.roughness_csv.parse_height_map_csv`) must share
-    one grid; both are replaced together with one audit row (``report.height_maps``).
+    The before and after maps (CSV,
+    :func:`app.formats.roughness_csv.parse_height_map_csv`) must share one grid; both are
+    replaced together with one audit row (``report.height_maps``).
     **Polishing time:** the MRR divides the removed volume by a time given with the maps, or
     else by the job's *polish-phase duration* from its telemetry: the time the tool spent
     polishing at the recipe's force. The approach, contact, ramp and retract are left out
@@ -45,7 +46,7 @@ ready or cancelled); a running job's plots show what is committed so far.
 The CSV export is one long ("tidy") table, ``section,point,metric,stage,quantity,value,unit``,
 so one CSV reader (or a pivot) takes all of it; :func:`report_csv` lists the rows.
 
-Plots are matplotlib (Agg, no pyplot: :mod:`app.plots`, whose phase shading and decimation
+Plots are matplotlib (Agg, no pyplot: :mod:`app.sim.plots`, whose phase shading and decimation
 they reuse), each series decimated to at most :data:`PLOT_POINTS` points; matplotlib is
 imported on first use and rendering is serialised by a lock (its caches are not made for
 concurrent threads).
@@ -69,6 +70,14 @@ from sqlalchemy import Engine, delete, insert, select
 from sqlalchemy.orm import Session
 
 from app import labels
+from app.formats.roughness_csv import (
+    HeightMap,
+    RoughnessCsvError,
+    check_same_grid,
+    parse_height_map_csv,
+    parse_roughness_csv,
+    removal_from_maps,
+)
 from app.models import (
     AuditLog,
     Job,
@@ -79,14 +88,6 @@ from app.models import (
     TaughtPath,
     User,
     Workpiece,
-)
-from app.roughness_csv import (
-    HeightMap,
-    RoughnessCsvError,
-    check_same_grid,
-    parse_height_map_csv,
-    parse_roughness_csv,
-    removal_from_maps,
 )
 from app.services import job_results
 from app.services import jobs as job_svc
@@ -449,7 +450,7 @@ def replace_roughness_csv(
     session: Session, actor: User, job_id: int, text: str, holm_family: str = "table"
 ) -> dict[str, Any]:
     """:func:`replace_roughness` from CSV text (``point,metric,stage,value``,
-    :func:`app.roughness_csv.parse_roughness_csv`); a bad file is a 422 naming its row."""
+    :func:`app.formats.roughness_csv.parse_roughness_csv`); a bad file is a 422 naming its row."""
     job = _writable_job(session, actor, job_id)
     try:
         parsed = parse_roughness_csv(text)
@@ -1176,7 +1177,7 @@ def _xyz(cols: Mapping[str, FloatArray], prefix: str) -> FloatArray:
 
 
 def _series(cols: Mapping[str, FloatArray], max_points: int = PLOT_POINTS) -> _Series:
-    from app.plots import decimate
+    from app.sim.plots import decimate
     from app.worker.telemetry import phase_names
 
     t_all = cols.get("t_s", np.empty(0))
@@ -1221,7 +1222,7 @@ def _series(cols: Mapping[str, FloatArray], max_points: int = PLOT_POINTS) -> _S
 
 
 def _figure(rows: int) -> tuple[Figure, list[Axes]]:
-    """:func:`app.plots._figure` without its layout engine: fixed margins cost nothing, the
+    """:func:`app.sim.plots._figure` without its layout engine: fixed margins cost nothing, the
     constrained layout measures every tick label first and takes half the drawing time."""
     from matplotlib.figure import Figure
 
@@ -1256,7 +1257,7 @@ def _finish_axes(axes: list[Axes], title: str) -> None:
 
 
 def _force_figure(s: _Series, title: str) -> Figure:
-    from app.plots import _phase_spans
+    from app.sim.plots import _phase_spans
 
     fig, (ax,) = _figure(1)
     if s.n > 1:
@@ -1271,7 +1272,7 @@ def _force_figure(s: _Series, title: str) -> Figure:
 
 
 def _position_figure(s: _Series, title: str) -> Figure:
-    from app.plots import _phase_spans
+    from app.sim.plots import _phase_spans
 
     fig, (top, bottom) = _figure(2)
     if s.n > 1:
@@ -1290,7 +1291,7 @@ def _position_figure(s: _Series, title: str) -> Figure:
 
 
 def _speed_figure(s: _Series, title: str) -> Figure:
-    from app.plots import _phase_spans
+    from app.sim.plots import _phase_spans
 
     fig, (ax,) = _figure(1)
     if s.n > 1:

@@ -1,7 +1,7 @@
 """One job through the worker's own loop on the simulated cell, in virtual time.
 
 :func:`run_offline` is what ``polishcell simulate``, ``compare`` and the scenarios run. It
-builds the cell file's devices (:func:`app.cell_config.build_devices`: the same
+builds the cell file's devices (:func:`app.config.cell.build_devices`: the same
 :class:`~drivers.sim.devices.SimCell` a served job runs on) and the worker on them
 (:func:`app.worker.process.worker_for_cell`: the same limits, rate, contact-force hook and
 sensor rate as ``polishcell serve``'s worker), sends it the job's
@@ -56,7 +56,7 @@ from drivers.base import FloatArray
 from drivers.sim.devices import SimCell
 
 if TYPE_CHECKING:
-    from app.cell_config import CellSpec
+    from app.config.cell import CellSpec
 
 __all__ = [
     "COLUMNS",
@@ -104,7 +104,7 @@ class OfflineJob:
         the job was sent (a disturbance; :attr:`drivers.sim.devices.SimCell.surface_shift_m`).
     wrap_controller : callable or None
         Given the controller the worker built for the job, returns the one it runs instead (a
-        desired-force disturbance around it, :class:`app.scenario.DisturbedController`).
+        desired-force disturbance around it, :class:`app.sim.scenario.DisturbedController`).
     max_duration_s : float or None
         Abort (outcome ``timeout``) after this much virtual time; default: the plan plus
         :data:`RUN_MARGIN_S`.
@@ -229,7 +229,7 @@ def rest_above_start(cell: CellSpec, command: StartJob, lift_m: float) -> CellSp
     ``robot.start = "approach"``: the recipe's standoff plus ``approach_mm``)."""
     from dataclasses import replace
 
-    from app.cell_config import SimSpec
+    from app.config.cell import SimSpec
 
     plan = command.plan
     p0 = np.asarray(plan.p_base_m[0]) - lift_m * np.asarray(plan.tool_axis_base[0])
@@ -247,7 +247,7 @@ def run_offline(job: OfflineJob) -> OfflineRun:
         The cell is not simulated (``robot.kind`` and ``sensor.kind`` must be ``sim``), or its
         devices refuse their configuration.
     """
-    from app.cell_config import build_devices
+    from app.config.cell import build_devices
     from app.worker.process import worker_for_cell
 
     cell = job.cell

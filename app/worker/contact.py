@@ -49,7 +49,7 @@ from core.gravity import GRAVITY_BASE_M_PER_S2, Payload, wrench_tool_from_wrench
 from drivers.base import ForceSample, RobotState
 
 if TYPE_CHECKING:
-    from app.cell_config import CellSpec
+    from app.config.cell import CellSpec
 
 __all__ = ["BaseFrameContactForce", "ContactForce", "WristContactForce", "contact_force_for"]
 
@@ -145,7 +145,7 @@ class BaseFrameContactForce:
 
 
 def contact_force_for(spec: CellSpec) -> WristContactForce | BaseFrameContactForce:
-    """The worker's ``contact_force`` hook for a cell (:class:`app.cell_config.CellSpec`).
+    """The worker's ``contact_force`` hook for a cell (:class:`app.config.cell.CellSpec`).
 
     ``ur-tcp``: :class:`BaseFrameContactForce`. ``netft`` and ``sim``:
     :class:`WristContactForce` with the cell's ``payload`` and ``sensor_to_tool``.

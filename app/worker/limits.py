@@ -1,6 +1,6 @@
 """The safety limits the worker's monitor enforces every tick (SI units).
 
-They come from the cell configuration's ``[limits]`` table (:mod:`app.cell_config`); a recipe
+They come from the cell configuration's ``[limits]`` table (:mod:`app.config.cell`); a recipe
 can only lower the force cap, never raise it.
 """
 

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 from app.worker.commands import Event, ModeChanged, Shutdown, WorkerExited
 
 if TYPE_CHECKING:
-    from app.cell_config import CellSpec
+    from app.config.cell import CellSpec
     from app.worker.runner import Worker
     from app.worker.stop_word import StopWordReader
     from app.worker.telemetry import TelemetrySink
@@ -56,7 +56,7 @@ class WorkerSpec:
     Attributes
     ----------
     cell_config : str
-        A built-in cell's name or a TOML file (:func:`app.cell_config.resolve_cell_config`).
+        A built-in cell's name or a TOML file (:func:`app.config.cell.resolve_cell_config`).
     database_url : str
         Where the telemetry goes (the service's own database).
     realtime_priority : int or None
@@ -111,7 +111,7 @@ def worker_for_cell(
     clock); ``loop_options`` go to :class:`~app.worker.runner.Worker` as they are (its clock,
     sleep, spin and preparation for virtual time).
     """
-    from app.cell_config import build_devices
+    from app.config.cell import build_devices
     from app.worker.contact import contact_force_for
     from app.worker.runner import Worker
 
@@ -151,7 +151,7 @@ def worker_main(spec: WorkerSpec, commands: Any, events: Any, stop_word: Any = N
     _watch_parent(commands)
     engine = None
     try:
-        from app.cell_config import load_cell_config, resolve_cell_config
+        from app.config.cell import load_cell_config, resolve_cell_config
         from app.db import make_engine
         from app.worker.stop_word import StopWordReader
         from app.worker.telemetry import db_telemetry_sink

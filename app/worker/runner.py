@@ -132,7 +132,7 @@ class Worker(ModeControl):
     freeze_gc : bool
         ``gc.freeze()`` while open (see :meth:`open`); ``gc.unfreeze()`` on close.
     sensor_rate_hz : float or None
-        The rate the cell's sensor delivers samples at (:attr:`app.cell_config.CellSpec.
+        The rate the cell's sensor delivers samples at (:attr:`app.config.cell.CellSpec.
         sensor_rate_hz`), for the monitor's rate rule; None: one sample per loop period.
     stop_word : StopWordReader or None
         Stops and aborts from shared memory (:mod:`app.worker.stop_word`), read at the start

@@ -20,8 +20,8 @@ from sqlalchemy import Engine, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.pool import NullPool
 
-from app import db_command, security
-from app.config import Settings, sqlite_url
+from app import schema, security
+from app.config.settings import Settings, sqlite_url
 from app.db import make_engine, session_scope
 from app.main import create_app
 from app.security import create_user
@@ -68,7 +68,7 @@ def fast_password_hashing() -> Iterator[None]:
 
 def _seed(engine: Engine) -> None:
     """What ``db`` promises: the migrated schema, ada (operator) and root (admin)."""
-    db_command.upgrade(engine)
+    schema.upgrade(engine)
     with session_scope(engine) as s:
         create_user(s, "ada", "operator", PASSWORD)
         create_user(s, "root", "admin", PASSWORD)

@@ -11,7 +11,7 @@ from fastapi.testclient import TestClient
 
 from app.api import users
 from app.api.deps import api_routes, public, require_roles, route_permissions, unmarked_routes
-from app.config import Settings
+from app.config.settings import Settings
 from app.main import API_PREFIX, create_app
 from tests.app.api_helpers import problem as _problem
 

@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Engine, select
 
 from app.api.concurrency import MAX_IN_FLIGHT
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import POOL_OVERFLOW, POOL_SIZE, session_scope
 from app.main import API_PREFIX, create_app
 from app.models import ApiToken

@@ -15,8 +15,9 @@ from sqlalchemy import Engine, func, select
 
 from app.api.deps import route_permissions
 from app.api.job_schemas import JobState
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import session_scope
+from app.formats.pose_csv import parse_ur_poses_csv
 from app.main import API_PREFIX, create_app
 from app.models import (
     JOB_STATES,
@@ -27,7 +28,6 @@ from app.models import (
     Recipe,
     RecipeVersion,
 )
-from app.pose_csv import parse_ur_poses_csv
 from app.security import user_by_name
 from app.services import jobs as svc
 from app.services.common import ConflictError
@@ -862,7 +862,7 @@ def test_a_started_job_carries_its_cells_own_servo_lag_and_only_a_simulated_part
     """A UR's lag from its cell file's ``[robot] servo_lag_s``, never the simulator's 10 ms;
     a simulated cell's from ``[sim] lag_s``, with the part along the plan (depth 0 on a path
     with no workpiece). A real cell gets no simulated part."""
-    from app.cell_config import CELLS_DIR
+    from app.config.cell import CELLS_DIR
     from app.worker.commands import StartJob
     from tests.fakes.worker import FakeSupervisor
 

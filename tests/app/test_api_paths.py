@@ -15,9 +15,9 @@ from sqlalchemy import Engine, func, select
 
 from app.api.deps import route_permissions
 from app.db import session_scope
+from app.formats.pose_csv import parse_ur_poses_csv
 from app.main import API_PREFIX
 from app.models import AuditLog, TaughtPath, Waypoint
-from app.pose_csv import parse_ur_poses_csv
 from app.security import user_by_name
 from core.poses import matrix_from_rotvec
 from tests.app.api_helpers import locs as _locs

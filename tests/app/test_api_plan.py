@@ -11,8 +11,8 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Engine, func, select
 
 from app.db import session_scope
+from app.formats.pose_csv import TRAJECTORY_COLUMNS
 from app.models import AuditLog, Recipe, RecipeVersion
-from app.pose_csv import TRAJECTORY_COLUMNS
 from tests.app.api_helpers import locs as _locs
 from tests.app.api_helpers import problem as _problem
 from tests.app.test_api_paths import CSV, PATHS, TABLE1, _wp
@@ -242,7 +242,7 @@ def test_trajectory_csv_streams_the_bytes_polishcell_plan_writes(
 ) -> None:
     """Sampled a window at a time (8,192 samples) and sent as it goes: 2,000 Hz on Table 1 is
     ~69,000 samples, nine windows, and the body is still the text of the whole trajectory."""
-    from app.pose_csv import CSV_WINDOW_SAMPLES, read_ur_poses_csv, trajectory_csv_text
+    from app.formats.pose_csv import CSV_WINDOW_SAMPLES, read_ur_poses_csv, trajectory_csv_text
     from app.services.paths import plan_poses
     from tests.app.test_api_paths import TABLE1
 

@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from schemathesis import checks as st_checks
 from sqlalchemy import Engine
 
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import session_scope
 from app.main import create_app
 from app.security import create_token, user_by_name

@@ -12,7 +12,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, select
 
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import session_scope
 from app.main import API_PREFIX, create_app
 from app.models import AuditLog

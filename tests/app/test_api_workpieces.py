@@ -15,7 +15,7 @@ from httpx2 import Response
 from sqlalchemy import Engine, func, select
 
 from app.api.deps import route_permissions
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import session_scope
 from app.main import API_PREFIX, create_app
 from app.models import AuditLog, Workpiece

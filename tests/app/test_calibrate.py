@@ -13,9 +13,9 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.spatial.transform import Rotation
 
-from app import calibrate_command
-from app.cell_config import load_cell_config
-from app.plan_command import UsageError
+from app.cli import calibrate as calibrate_command
+from app.cli.errors import UsageError
+from app.config.cell import load_cell_config
 from core.gravity import Payload, wrench_sensor_from_payload
 
 HEADER = "rx,ry,rz,fx,fy,fz,tx,ty,tz"

@@ -1,4 +1,4 @@
-"""Tests for app.cell_config: the cell file, its checks, and the devices it builds."""
+"""Tests for app.config.cell: the cell file, its checks, and the devices it builds."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from app.cell_config import (
+from app.config.cell import (
     CELL_CONFIG_ENV,
     CELLS_DIR,
     LIMIT_KEYS,

@@ -13,9 +13,9 @@ from typing import Any
 
 import pytest
 
-from app import check_cell_command
-from app.cell_config import CELL_CONFIG_ENV, CELLS_DIR, build_devices, load_cell_config
-from app.plan_command import UsageError
+from app.cli import check_cell as check_cell_command
+from app.cli.errors import UsageError
+from app.config.cell import CELL_CONFIG_ENV, CELLS_DIR, build_devices, load_cell_config
 from drivers.netft import NetFtConfig, NetFtSensor
 from drivers.sim.devices import SimCell
 from drivers.ur import UrRobot

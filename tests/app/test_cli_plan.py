@@ -1,7 +1,7 @@
 """Tests for ``polishcell plan``: taught poses (CSV, mm/rad) → sampled trajectory (CSV).
 
 Most runs call :func:`app.cli.main` in-process; two go through the installed console script
-and ``python -m app.cli`` to prove the entry point and its exit status.
+and ``python -m app.cli.main`` to prove the entry point and its exit status.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy.typing as npt
 import pytest
 from scipy.spatial.transform import Rotation
 
-from app.cli import main
+from app.cli.main import main
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 TABLES = {name: FIXTURES / f"paper-{name}.csv" for name in ("table1", "table2", "table3")}
@@ -654,7 +654,7 @@ def test_entry_point_exits_2_on_bad_input(tmp_path: Path, how: str) -> None:
     points = tmp_path / "points.csv"
     points.write_text(_replace_cell(3, 0, "nan")(), encoding="utf-8")
     out = tmp_path / "out.csv"
-    cmd = [_console_script()] if how == "console_script" else [sys.executable, "-m", "app.cli"]
+    cmd = [_console_script()] if how == "console_script" else [sys.executable, "-m", "app.cli.main"]
     proc = subprocess.run(
         [*cmd, "plan", str(points), "-o", str(out)],
         capture_output=True,

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from sqlalchemy import select
 
-from app import cli, serve_command
-from app.config import Settings
+from app.cli import main as cli
+from app.cli import serve as serve_command
+from app.config.settings import Settings
 from app.db import make_engine, session_scope
 from app.models import ApiToken, AuditLog, User
 from app.security import check_password, hash_token, verify_password
@@ -291,7 +292,7 @@ def test_serve_really_serves_on_a_free_local_port(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "app.cli",
+            "app.cli.main",
             "serve",
             "--port",
             str(port),
@@ -397,7 +398,7 @@ def test_a_signal_mid_polish_ramps_down_retracts_and_stores_the_job_stopped(
 
     def cli_run(*argv: str, stdin: str | None = None) -> str:
         done = subprocess.run(
-            [sys.executable, "-m", "app.cli", *argv],
+            [sys.executable, "-m", "app.cli.main", *argv],
             env=env,
             input=stdin,
             capture_output=True,
@@ -415,7 +416,7 @@ def test_a_signal_mid_polish_ramps_down_retracts_and_stores_the_job_stopped(
     log_path = tmp_path / "serve.log"
     with log_path.open("w") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+            [sys.executable, "-m", "app.cli.main", "serve", "--port", str(port)],
             env=env,
             stdout=log,
             stderr=subprocess.STDOUT,

@@ -15,8 +15,8 @@ import pytest
 import uvicorn
 from sqlalchemy import Engine
 
-from app import cli
-from app.config import Settings
+from app.cli import main as cli
+from app.config.settings import Settings
 from app.main import create_app
 from drivers.sim.devices import SimCell
 from tests.app.api_helpers import bearer

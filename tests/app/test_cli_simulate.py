@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app import scenario as sc
-from app.cli import main
-from app.simulate_command import OUTPUT_FILES
-from app.telemetry_io import TELEMETRY_COLUMNS
+from app.cli.main import main
+from app.cli.simulate import OUTPUT_FILES
+from app.sim import scenario as sc
+from app.sim.files import TELEMETRY_COLUMNS
 from core.metrics import METRIC_NAMES
 
 REPO = Path(__file__).resolve().parents[2]
@@ -426,7 +426,7 @@ def test_compare_refuses_bad_input_before_running(args: list[str], names: str) -
 
 def _script() -> Sequence[str]:
     exe = shutil.which("polishcell", path=str(Path(sys.executable).parent))
-    return [exe] if exe else [sys.executable, "-m", "app.cli"]
+    return [exe] if exe else [sys.executable, "-m", "app.cli.main"]
 
 
 def test_the_console_script_lists_and_refuses_with_exit_2(tmp_path: Path) -> None:

@@ -9,8 +9,8 @@ import time
 
 import pytest
 
+from app.cli.worker import parse_command
 from app.worker.commands import Freedrive, Jog, RecordPose, Shutdown
-from app.worker_command import parse_command
 
 
 def test_commands_parse_with_units_and_bad_ones_name_the_field() -> None:
@@ -39,7 +39,7 @@ def test_the_worker_runs_alone_and_answers_on_stdout() -> None:
         {"command": "jog", "linear_mm_per_s": [0, 0, 20]},
     ]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "worker", "--snapshot-hz", "5"],
+        [sys.executable, "-m", "app.cli.main", "worker", "--snapshot-hz", "5"],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from pydantic import SecretStr, ValidationError
 
-from app.config import DEV_SECRET_KEY, MIN_SECRET_KEY_CHARS, Settings, get_settings
+from app.config.settings import DEV_SECRET_KEY, MIN_SECRET_KEY_CHARS, Settings, get_settings
 
 #: As docs/docker README make one: secrets.token_urlsafe(48).
 STRONG_KEY = "VSkcEw6fINC_DtnE67WEVq6oI4xoD0wO4zgK5tWLtvQoFiVn_0wHhPVZVY_q6-YT"

@@ -11,13 +11,13 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine, func, select
 
-from app.cli import main
-from app.csv_rows import field_limit_chars
+from app.cli.main import main
 from app.db import session_scope
+from app.formats.csv_rows import field_limit_chars
+from app.formats.pose_csv import CsvFormatError, parse_ur_poses_csv
+from app.formats.roughness_csv import RoughnessCsvError, parse_height_map_csv, parse_roughness_csv
 from app.main import API_PREFIX
 from app.models import RoughnessMeasurement, Waypoint
-from app.pose_csv import CsvFormatError, parse_ur_poses_csv
-from app.roughness_csv import RoughnessCsvError, parse_height_map_csv, parse_roughness_csv
 from tests.app.api_helpers import problem
 from tests.app.test_api_reports import finished_job
 

@@ -17,7 +17,8 @@ from sqlalchemy import Engine, inspect, select, text
 from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session
 
-from app import cli, db_command
+from app import schema
+from app.cli import main as cli
 from app.db import WRITE_OPTION, make_engine, session_scope, writer_turn
 from app.models import (
     AuditLog,
@@ -48,7 +49,7 @@ def engine(tmp_path: Path) -> Iterator[Engine]:
 
 @pytest.fixture
 def migrated(engine: Engine) -> Engine:
-    assert db_command.upgrade(engine) == HEAD
+    assert schema.upgrade(engine) == HEAD
     return engine
 
 
@@ -79,18 +80,18 @@ def test_schema_diff_sees_a_difference(migrated: Engine) -> None:
 
 def test_every_migration_downgrades(migrated: Engine) -> None:
     assert _tables(migrated) >= {t.name for t in Base.metadata.sorted_tables}
-    assert db_command.downgrade(migrated, "base") is None
+    assert schema.downgrade(migrated, "base") is None
     assert _tables(migrated) == {"alembic_version"}
     with migrated.connect() as conn:
         triggers = conn.execute(text("SELECT name FROM sqlite_master WHERE type='trigger'"))
         assert triggers.all() == []
-    assert db_command.upgrade(migrated) == HEAD
+    assert schema.upgrade(migrated) == HEAD
     assert _schema_diff(migrated) == []
 
 
 def test_upgrading_0001_data_keeps_every_reference(engine: Engine) -> None:
     """SQLite copies a table to alter it; the copy must not cascade into referencing rows."""
-    assert db_command.upgrade(engine, "0001") == "0001"
+    assert schema.upgrade(engine, "0001") == "0001"
     with engine.begin() as conn:
         conn.execute(
             text(
@@ -129,7 +130,7 @@ def test_upgrading_0001_data_keeps_every_reference(engine: Engine) -> None:
                 " VALUES (1, NULL, 'draft', '2026')"
             )
         )
-    assert db_command.upgrade(engine) == HEAD
+    assert schema.upgrade(engine) == HEAD
     with engine.connect() as conn:
         assert conn.execute(text("SELECT workpiece_id FROM paths")).scalar_one() == 1
         assert conn.execute(text("SELECT count(*) FROM job_transitions")).scalar_one() == 1
@@ -407,7 +408,7 @@ def test_postgresql_migrations_and_audit_log() -> None:
     empty_postgres(url)
     eng = make_engine(url)
     try:
-        assert db_command.upgrade(eng) == HEAD
+        assert schema.upgrade(eng) == HEAD
         assert _schema_diff(eng) == []
         row_id = _audit(eng)
         for statement in ("UPDATE audit_log SET action = 'x'", "DELETE FROM audit_log"):
@@ -415,10 +416,10 @@ def test_postgresql_migrations_and_audit_log() -> None:
                 conn.execute(text(statement))
         with session_scope(eng) as s:
             assert s.get(AuditLog, row_id) is not None
-        assert db_command.downgrade(eng, "base") is None
+        assert schema.downgrade(eng, "base") is None
         assert _tables(eng) == {"alembic_version"}
-        assert db_command.upgrade(eng) == HEAD
-        assert db_command.downgrade(eng, "base") is None
+        assert schema.upgrade(eng) == HEAD
+        assert schema.downgrade(eng, "base") is None
     finally:
         eng.dispose()
 

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 from sqlalchemy import text
 
-from app.config import Settings
+from app.cli.serve import prepare
+from app.config.settings import Settings
 from app.db import make_engine
-from app.serve_command import prepare
 
 
 def _mode(path: Path) -> int:

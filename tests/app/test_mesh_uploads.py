@@ -12,7 +12,7 @@ import trimesh
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine
 
-from app.config import Settings
+from app.config.settings import Settings
 from app.services import workpieces as svc
 from app.services.mesh_facts import declared_faces
 from app.services.workpieces import check_mesh

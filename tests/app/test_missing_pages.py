@@ -14,9 +14,9 @@ from fastapi.testclient import TestClient
 from scipy.spatial.transform import Rotation
 from sqlalchemy import Engine
 
-from app.calibrate_command import read_calibration
-from app.cell_config import CELLS_DIR, LIMIT_KEYS
-from app.config import Settings
+from app.cli.calibrate import read_calibration
+from app.config.cell import CELLS_DIR, LIMIT_KEYS
+from app.config.settings import Settings
 from app.main import API_PREFIX, create_app
 from app.services.cell_limits import LimitsData
 from app.worker.limits import SafetyLimits

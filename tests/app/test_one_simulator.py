@@ -4,7 +4,7 @@ same figures, from the same code.
 The served side is the whole service with its worker process on ``sim-ci.toml`` (the real
 500 Hz loop in real time, as in ``test_cell_jobs``). The offline side is the scenario that
 names that cell file and teaches the same points with the same recipe, started at rest as a
-served job is (``robot.start = "rest"``), through :func:`app.scenario.simulate`: the worker's
+served job is (``robot.start = "rest"``), through :func:`app.sim.scenario.simulate`: the worker's
 loop on the same :class:`~drivers.sim.devices.SimCell` in virtual time. Same seed (the cell's
 0), so every tick after the first reads the same noise. The first tick's reading is the
 sample the cell took before the job began, after however long the served cell idled; it only
@@ -23,12 +23,12 @@ import numpy as np
 from fastapi.testclient import TestClient
 from sqlalchemy import Engine
 
-from app import scenario as sc
 from app.db import session_scope
 from app.models import Job, RecipeVersion
 from app.services.paths import plan_poses
 from app.services.recipes import controller_kwargs, data_of, job_recipe
-from app.telemetry_io import telemetry_text
+from app.sim import scenario as sc
+from app.sim.files import telemetry_text
 from tests.app.test_cell_jobs import (  # noqa: F401  (the fixtures)
     CELL_FILE,
     JOBS,

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from app.api.problems import PROBLEM_JSON
-from app.config import Settings
+from app.config.settings import Settings
 from app.main import create_app
 
 

@@ -1,4 +1,4 @@
-"""Tests for app.pose_csv: reading taught UR poses and writing trajectories atomically."""
+"""Tests for app.formats.pose_csv: reading taught UR poses and writing trajectories atomically."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-import app.pose_csv as pose_csv
-from app.pose_csv import (
+import app.formats.pose_csv as pose_csv
+from app.formats.pose_csv import (
     CSV_CHUNK_ROWS,
     TRAJECTORY_COLUMNS,
     CsvFormatError,

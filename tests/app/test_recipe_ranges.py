@@ -18,9 +18,9 @@ from sqlalchemy import Engine, select
 from app.db import session_scope
 from app.main import API_PREFIX
 from app.models import Recipe, RecipeVersion
-from app.scenario import load_scenario
 from app.services import recipes as svc
 from app.services.recipe_ranges import RANGES, range_error
+from app.sim.scenario import load_scenario
 from core import job
 from tests.app.api_helpers import locs, problem
 from tests.app.test_api_recipes import VERSION, _snapshot, _table1_path

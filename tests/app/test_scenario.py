@@ -16,8 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app import scenario as sc
-from app.telemetry_io import telemetry_text
+from app.sim import scenario as sc
+from app.sim.files import telemetry_text
 from core import contact
 from core.control import AxisInput, ConstantImpedance
 from core.metrics import METRIC_NAMES

@@ -1,5 +1,5 @@
 """The 3D scene: its page and websocket behind the login, the click → pose rule, edits through
-the services, the live updater and the drawn arm (app/scene, docs/scene.md)."""
+the services, the live updater and the drawn arm (web/scene, docs/scene.md)."""
 
 from __future__ import annotations
 
@@ -26,12 +26,24 @@ from starlette.websockets import WebSocketDisconnect
 from viser import _messages
 from websockets.typing import Subprotocol
 
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import session_scope
 from app.main import create_app
 from app.models import AuditLog, TaughtPath, Waypoint
-from app.scene import Focus, SceneServer, Viewer, install_scene
-from app.scene.edits import (
+from app.security import create_user, user_by_name
+from app.services import jobs as job_svc
+from app.services import paths as path_svc
+from app.services import workpieces as wp_svc
+from app.services.common import NotFoundError
+from app.worker.commands import Snapshot
+from app.worker.loop import LoopStats
+from core.gravity import transform_from_ur_pose
+from core.poses import matrix_from_rotvec, rotvec_from_matrix
+from core.ur_kinematics import UR10
+from tests.app.conftest import PASSWORD
+from tests.fakes.worker import POSE, FakeSupervisor
+from web.scene import Focus, SceneServer, Viewer, install_scene
+from web.scene.edits import (
     Click,
     FocusData,
     MeshCache,
@@ -46,8 +58,8 @@ from app.scene.edits import (
     stamp_of,
     tool_frame,
 )
-from app.scene.proxy import SESSION_ENDED, SESSION_GUARD, _relayed, viser_index_html
-from app.scene.server import (
+from web.scene.proxy import SESSION_ENDED, SESSION_GUARD, _relayed, viser_index_html
+from web.scene.server import (
     FORCE_ARROW_M_PER_N,
     FRAME_MARGIN,
     MAX_HZ,
@@ -63,18 +75,6 @@ from app.scene.server import (
     live_frame,
     shows_force,
 )
-from app.security import create_user, user_by_name
-from app.services import jobs as job_svc
-from app.services import paths as path_svc
-from app.services import workpieces as wp_svc
-from app.services.common import NotFoundError
-from app.worker.commands import Snapshot
-from app.worker.loop import LoopStats
-from core.gravity import transform_from_ur_pose
-from core.poses import matrix_from_rotvec, rotvec_from_matrix
-from core.ur_kinematics import UR10
-from tests.app.conftest import PASSWORD
-from tests.fakes.worker import POSE, FakeSupervisor
 
 LOGIN = "/api/v1/auth/login"
 PROTOCOL = f"viser-v{viser.__version__}"
@@ -765,7 +765,7 @@ def test_the_arms_chain_ends_at_the_tcp() -> None:
 def test_a_logout_ends_the_scene_connection(
     scene_client: TestClient, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from app.scene import proxy
+    from web.scene import proxy
 
     monkeypatch.setattr(proxy, "REAUTH_S", 0.1)
     scene: SceneServer = scene_client.app.state.scene  # type: ignore[attr-defined]
@@ -963,8 +963,8 @@ def test_the_page_is_visers_with_the_session_guard_before_its_script() -> None:
 
 def test_the_plan_view_carries_the_bezier_control_polygon() -> None:
     """The preview shows the curve's control polygon: the control points, ends on the path."""
-    from app.scene.edits import _trajectory
     from app.services.paths import plan_poses
+    from web.scene.edits import _trajectory
 
     poses = [
         [400.0 + 40.0 * i, -100.0 + 10.0 * (i % 2), 290.0, 0.0, 3.14159, 0.0] for i in range(5)
@@ -976,3 +976,35 @@ def test_the_plan_view_carries_the_bezier_control_polygon() -> None:
         # A Bézier curve starts and ends at its first and last control points.
         assert control[0] == pytest.approx(traj.p_base_m[0], abs=1e-9)
         assert control[-1] == pytest.approx(traj.p_base_m[-1], abs=1e-6)
+
+
+def test_what_the_scene_uses_of_visers_internals_is_in_the_installed_viser(
+    scene_client: TestClient,
+) -> None:
+    """Each internal web/scene/viser_internals.py reaches for, against the viser installed: an
+    upgrade that moves one fails here by name."""
+    import rich
+
+    from web.scene.viser_internals import (
+        SUBPROTOCOL_PREFIX,
+        client_index_html,
+        live_connection,
+        silence_viser_banner,
+    )
+
+    scene: SceneServer = scene_client.app.state.scene  # type: ignore[attr-defined]
+    server = scene._viser
+    assert server is not None
+    assert isinstance(server._websock_server._live_connections, dict)
+    assert live_connection(server, -1) is None and live_connection(None, 0) is None
+    page = client_index_html()
+    assert page.lstrip().lower().startswith(b"<!doctype html") and b"<script" in page
+    assert f"{SUBPROTOCOL_PREFIX}{viser.__version__}" == PROTOCOL
+    console = rich.get_console()
+    was = console.quiet
+    try:
+        console.quiet = False
+        silence_viser_banner()
+        assert console.quiet
+    finally:
+        console.quiet = was

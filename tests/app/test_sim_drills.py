@@ -30,7 +30,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Engine
 from sqlalchemy.engine import make_url
 
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import make_engine, session_scope
 from app.main import API_PREFIX, create_app
 from app.security import create_token, create_user, user_by_name

@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 
-from app.cell_config import CellSpec, SimSensorSpec, SimSpec, load_cell_config
+from app.config.cell import CellSpec, SimSensorSpec, SimSpec, load_cell_config
 from app.sim.runner import OfflineJob, SimResult, rest_above_start, run_offline, sim_result
 from app.worker.commands import JobPlan, StartJob
 from core.job import JobRecipe

@@ -22,7 +22,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Engine, event, select
 
 from app.api.concurrency import MAX_IN_FLIGHT
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import BUSY_TIMEOUT_MS, session_scope
 from app.main import API_PREFIX, create_app
 from app.models import AuditLog, Job

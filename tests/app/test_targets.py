@@ -6,7 +6,7 @@ import fnmatch
 
 import pytest
 
-from app import scenario as sc
+from app.sim import scenario as sc
 
 REALISTIC = sorted(n for n in sc.BUILTINS if fnmatch.fnmatch(n, "realistic-*"))
 

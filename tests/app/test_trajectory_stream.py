@@ -1,4 +1,5 @@
-"""app.pose_csv.iter_trajectory_csv: the trajectory CSV a window at a time, in bounded memory."""
+"""app.formats.pose_csv.iter_trajectory_csv: the trajectory CSV a window at a time, in bounded
+memory."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import tracemalloc
 
 import pytest
 
-from app.pose_csv import CSV_WINDOW_SAMPLES, iter_trajectory_csv, trajectory_csv_text
+from app.formats.pose_csv import CSV_WINDOW_SAMPLES, iter_trajectory_csv, trajectory_csv_text
 from core.planner import PlannerInput, PlannerOptions, plan_motion, plan_trajectory
 from core.poses import pq_from_ur_pose_mm
 from tests.conftest import load_table

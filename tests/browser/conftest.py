@@ -97,10 +97,10 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
         POLISHCELL_CELL_CONFIG=str(CELL_FILE),
         POLISHCELL_REALTIME_PRIORITY="50",
     )
-    from app.config import Settings
+    from app.cli.serve import prepare
+    from app.config.settings import Settings
     from app.db import session_scope
     from app.security import create_user
-    from app.serve_command import prepare
 
     engine = prepare(Settings(data_dir=data, worker=False))
     with session_scope(engine) as s:
@@ -110,7 +110,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
     port = _free_port()
     log = (data / "serve.log").open("wb")
     process = subprocess.Popen(
-        [sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+        [sys.executable, "-m", "app.cli.main", "serve", "--port", str(port)],
         cwd=ROOT,
         env=env,
         stdout=log,

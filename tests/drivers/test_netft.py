@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from app import check_sensor_command
-from app.plan_command import UsageError
+from app.cli import check_sensor as check_sensor_command
+from app.cli.errors import UsageError
 from drivers.base import DriverError, ForceSensor
 from drivers.netft import (
     CMD_BIAS,

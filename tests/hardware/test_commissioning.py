@@ -36,8 +36,8 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from app.cell_config import builtin_cells, load_cell_config
-from app.config import Settings
+from app.config.cell import builtin_cells, load_cell_config
+from app.config.settings import Settings
 from app.db import make_engine, session_scope
 from app.main import API_PREFIX, create_app
 from app.security import create_token, create_user
@@ -84,10 +84,10 @@ def cell_file(tmp_path: Path) -> Path:
 @pytest.fixture
 def service(tmp_path: Path, cell_file: Path) -> Iterator[tuple[TestClient, dict[str, str]]]:
     settings = Settings(data_dir=tmp_path / "data", cell_config=str(cell_file), worker=True)
-    from app import db_command
+    from app import schema
 
     engine = make_engine(settings.database_url)
-    db_command.upgrade(engine)
+    schema.upgrade(engine)
     with session_scope(engine) as s:
         user = create_user(s, "commissioning", "admin", "commissioning-password")
         _row, token = create_token(s, user, "commissioning")

@@ -1,4 +1,4 @@
-"""Tests for app.roughness_csv: roughness sub-measurements and XYZ height maps from CSV.
+"""Tests for app.formats.roughness_csv: roughness sub-measurements and XYZ height maps from CSV.
 
 Round trips write seeded random data in the documented formats (rows shuffled where the
 format allows it) and read it back; every bad input must give one line naming the row or
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from app.roughness_csv import (
+from app.formats.roughness_csv import (
     GRID_TOLERANCE,
     HeightMap,
     RoughnessCsvError,

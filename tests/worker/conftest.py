@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from sqlalchemy import Engine, text
 
-from app import db_command
+from app import schema
 from app.db import make_engine
 from app.worker.commands import Command, Event, JobPlan, Snapshot, StartJob
 from app.worker.limits import SafetyLimits
@@ -252,7 +252,7 @@ def sqlite_url(tmp_path: Path) -> str:
 def db(tmp_path: Path) -> Iterator[Engine]:
     """A migrated SQLite file with jobs 1–3."""
     engine = make_engine(sqlite_url(tmp_path))
-    db_command.upgrade(engine)
+    schema.upgrade(engine)
     insert_jobs(engine)
     yield engine
     engine.dispose()

@@ -10,7 +10,7 @@ import queue
 import numpy as np
 import pytest
 
-from app.cell_config import CELLS_DIR, CellSpec, build_devices, load_cell_config
+from app.config.cell import CELLS_DIR, CellSpec, build_devices, load_cell_config
 from app.worker.commands import Command, Event, JobFinished, ZeroSensor
 from app.worker.contact import BaseFrameContactForce, WristContactForce, contact_force_for
 from app.worker.loop import VirtualClock

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from sqlalchemy import Engine, event, func, select, text
 
-from app import db_command
+from app import schema
 from app.db import make_engine
 from app.models import TelemetryChunk
 from app.worker.telemetry import (
@@ -160,7 +160,7 @@ CHILD = textwrap.dedent(
 def test_after_kill_9_the_committed_chunks_are_intact(tmp_path: Path) -> None:
     url = sqlite_url(tmp_path)
     engine = make_engine(url)
-    db_command.upgrade(engine)
+    schema.upgrade(engine)
     insert_jobs(engine, (1,))
     engine.dispose()
     child = subprocess.run(
@@ -206,7 +206,7 @@ def test_the_writer_and_reader_on_postgresql() -> None:
     empty_postgres(url)
     engine = make_engine(url)
     try:
-        db_command.upgrade(engine)
+        schema.upgrade(engine)
         insert_jobs(engine, (1,))
         writer = TelemetryWriter(engine, 1)
         data = rows(450)
@@ -216,7 +216,7 @@ def test_the_writer_and_reader_on_postgresql() -> None:
         assert (report.rows, report.chunks, report.errors) == (450, 5, ())
         cols = read_telemetry(engine, 1)
         np.testing.assert_array_equal(np.column_stack(list(cols.values())), np.array(data))
-        db_command.downgrade(engine, "0002")
-        db_command.upgrade(engine)
+        schema.downgrade(engine, "0002")
+        schema.upgrade(engine)
     finally:
         engine.dispose()

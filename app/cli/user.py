@@ -15,12 +15,12 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import Engine
 from sqlalchemy.exc import DBAPIError
 
+from app.cli.errors import UsageError
+from app.cli.serve import open_engine, settings_from
 from app.db import session_scope
-from app.db_command import migration_head
 from app.models import ROLES
-from app.plan_command import UsageError
+from app.schema import migration_head
 from app.security import SecurityError, create_token, create_user, user_by_name
-from app.serve_command import open_engine, settings_from
 
 
 def add_parsers(sub: Any) -> None:

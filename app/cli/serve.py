@@ -19,11 +19,11 @@ from pydantic import ValidationError
 from sqlalchemy import Engine
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 
-from app import db_command
-from app.config import Settings
+from app import schema
+from app.cli.errors import UsageError
+from app.config.settings import Settings
 from app.db import make_engine, private_dir, session_scope
 from app.malloc_tuning import tune_malloc
-from app.plan_command import UsageError
 from app.security import SecurityError, check_password, count_users, create_user
 
 ADMIN_USERNAME = "admin"
@@ -98,7 +98,7 @@ def prepare(settings: Settings) -> Engine:
         raise UsageError(f"--data-dir: {exc.strerror or exc}") from None
     engine = open_engine(settings)
     try:
-        db_command.upgrade(engine)
+        schema.upgrade(engine)
         password = bootstrap_admin(engine)
     except DBAPIError as exc:
         engine.dispose()

@@ -1,31 +1,21 @@
-"""``polishcell db upgrade|downgrade``: bring the database schema to a migration revision.
+"""The database schema's migrations: Alembic, with the revisions shipped in ``migrations/``.
 
-The URL is ``--database-url``, else ``POLISHCELL_DATABASE_URL``, else the SQLite file under
-``POLISHCELL_DATA_DIR``. The resulting revision goes to stderr.
+The service migrates at start-up (:func:`upgrade`) and refuses a database newer than its code
+(:func:`migration_head`); ``polishcell db`` (:mod:`app.cli.db`) runs the same functions.
 """
 
 from __future__ import annotations
 
-import argparse
-import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from alembic.util.exc import CommandError
-from pydantic import ValidationError
 from sqlalchemy import Engine
-from sqlalchemy.engine import make_url
-from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
 
 import migrations
-from app.config import Settings
-from app.db import make_engine
-from app.plan_command import UsageError
 
 MIGRATIONS_DIR = Path(migrations.__file__).resolve().parent
 
@@ -89,61 +79,3 @@ def upgrade(engine: Engine, revision: str = "head") -> str | None:
 def downgrade(engine: Engine, revision: str) -> str | None:
     """Migrate ``engine``'s database down to ``revision`` (``base``: no tables)."""
     return _migrate(engine, lambda cfg: command.downgrade(cfg, revision))
-
-
-def add_parser(sub: Any) -> None:
-    p = sub.add_parser(
-        "db",
-        help="migrate the database schema",
-        description="Migrate the service's database schema (Alembic revisions).",
-    )
-    actions = p.add_subparsers(dest="action", required=True, parser_class=type(p))
-    up = actions.add_parser("upgrade", help="upgrade to the newest revision")
-    down = actions.add_parser("downgrade", help="downgrade to REV ('base': empty schema)")
-    down.add_argument("revision", metavar="REV")
-    for q in (up, down):
-        q.add_argument(
-            "--database-url",
-            metavar="URL",
-            help="SQLAlchemy URL (default: POLISHCELL_DATABASE_URL or the SQLite file under "
-            "POLISHCELL_DATA_DIR)",
-        )
-    up.set_defaults(func=run, revision="head")
-    down.set_defaults(func=run)
-
-
-def _database_url(args: argparse.Namespace) -> str:
-    if args.database_url is not None:
-        return str(args.database_url)
-    try:
-        return Settings().database_url
-    except ValidationError as exc:
-        first = exc.errors()[0]
-        message = str(first["msg"]).removeprefix("Value error, ")
-        field = ".".join(str(x) for x in first["loc"])
-        raise UsageError(f"{field}: {message}" if field else message) from None
-
-
-def run(args: argparse.Namespace) -> int:
-    url = _database_url(args)
-    option = "--database-url" if args.database_url is not None else "database_url"
-    try:
-        shown = make_url(url).render_as_string(hide_password=True)
-        engine = make_engine(url)
-    except (ArgumentError, NoSuchModuleError, ValueError) as exc:
-        raise UsageError(f"{option}: cannot use {url!r}: {exc}") from None
-    except OSError as exc:
-        raise UsageError(f"{option}: {exc.strerror or exc}") from None
-    try:
-        if args.action == "upgrade":
-            revision = upgrade(engine, args.revision)
-        else:
-            revision = downgrade(engine, args.revision)
-    except DBAPIError as exc:
-        raise UsageError(f"{option}: {shown}: {exc.orig}") from None
-    except CommandError as exc:
-        raise UsageError(f"{args.action}: {exc}") from None
-    finally:
-        engine.dispose()
-    print(f"database {shown} at revision {revision or 'base'}", file=sys.stderr)
-    return 0

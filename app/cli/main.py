@@ -11,19 +11,20 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from app import (
-    calibrate_command,
-    check_cell_command,
-    check_sensor_command,
-    compare_command,
-    db_command,
-    plan_command,
-    serve_command,
-    sim_fault_command,
-    simulate_command,
-    user_command,
-    worker_command,
+from app.cli import (
+    calibrate,
+    check_cell,
+    check_sensor,
+    compare,
+    db,
+    plan,
+    serve,
+    sim_fault,
+    simulate,
+    user,
+    worker,
 )
+from app.cli.errors import UsageError
 
 EXIT_USAGE = 2
 
@@ -41,17 +42,17 @@ def build_parser() -> argparse.ArgumentParser:
         description="Teach-and-polish application for a force-controlled robot cell.",
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    plan_command.add_parser(sub)
-    simulate_command.add_parser(sub)
-    compare_command.add_parser(sub)
-    db_command.add_parser(sub)
-    serve_command.add_parser(sub)
-    user_command.add_parsers(sub)
-    check_sensor_command.add_parser(sub)
-    check_cell_command.add_parser(sub)
-    calibrate_command.add_parser(sub)
-    worker_command.add_parser(sub)
-    sim_fault_command.add_parser(sub)
+    plan.add_parser(sub)
+    simulate.add_parser(sub)
+    compare.add_parser(sub)
+    db.add_parser(sub)
+    serve.add_parser(sub)
+    user.add_parsers(sub)
+    check_sensor.add_parser(sub)
+    check_cell.add_parser(sub)
+    calibrate.add_parser(sub)
+    worker.add_parser(sub)
+    sim_fault.add_parser(sub)
     return parser
 
 
@@ -60,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except plan_command.UsageError as exc:
+    except UsageError as exc:
         # One line, whatever the message carries (a TOML or mesh reader's text may not be).
         message = " ".join(str(exc).split())
         print(f"polishcell {args.command}: error: {message}", file=sys.stderr)

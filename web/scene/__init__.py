@@ -5,8 +5,8 @@ it as ``<iframe src="/scene/path/3/">`` (or ``/scene/?path=3``, which redirects 
 What is drawn, how the proxy authenticates and what edits do: docs/scene.md.
 """
 
-from app.scene.edits import Focus, Viewer
-from app.scene.proxy import install_scene, router
-from app.scene.server import SceneServer
+from web.scene.edits import Focus, Viewer
+from web.scene.proxy import install_scene, router
+from web.scene.server import SceneServer
 
 __all__ = ["Focus", "SceneServer", "Viewer", "install_scene", "router"]

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from app.csv_rows import column_rows, number_cell
+from app.formats.csv_rows import column_rows, number_cell
 from core.removal import Removal, removal
 from core.roughness import METRICS, MIN_SAMPLES, STAGES, check_roughness_input
 

@@ -16,9 +16,9 @@ import argparse
 import sys
 from typing import Any
 
-from app import scenario as sc
-from app.plan_command import UsageError
-from app.telemetry_io import format_number
+from app.cli.errors import UsageError
+from app.sim import scenario as sc
+from app.sim.files import format_number
 from core.control import CONTROLLERS
 
 #: Metric columns of the table, in order.

@@ -42,14 +42,14 @@ from typing import Any
 
 import numpy as np
 
-from app.cell_config import (
+from app.cli.errors import UsageError
+from app.config.cell import (
     CellConfigError,
     CellSpec,
     build_devices,
     load_cell_config,
     resolve_cell_config,
 )
-from app.plan_command import UsageError
 from core.gravity import compensate
 from core.poses import MM_PER_M
 from drivers.base import DriverError, FloatArray, ForceSensor, Robot, RobotState, SensorHealth

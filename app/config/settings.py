@@ -52,7 +52,7 @@ class Settings(BaseSettings):
     # Triangles an uploaded mesh may have; counted from the file's header where it says.
     max_mesh_faces: int = Field(default=2_000_000, gt=0, le=5_000_000)
     # The cell this service runs: a built-in cell's name or a TOML file; empty: the default
-    # (app.cell_config.default_cell_config_path, the simulated cell).
+    # (app.config.cell.default_cell_config_path, the simulated cell).
     cell_config: str = ""
     # Start the cell's worker process (False: the API only; GET /cell says "off").
     worker: bool = True

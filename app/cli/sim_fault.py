@@ -20,7 +20,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
-from app.plan_command import UsageError
+from app.cli.errors import UsageError
 from drivers.sim.faults import FAULT_NAMES, FAULTS, MAX_AFTER_S, after_error, value_error
 
 __all__ = ["add_parser", "run"]

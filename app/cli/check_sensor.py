@@ -31,7 +31,7 @@ import urllib.request
 from dataclasses import replace
 from typing import Any
 
-from app.plan_command import UsageError
+from app.cli.errors import UsageError
 from drivers.base import DriverError, FloatArray, SensorHealth
 from drivers.netft import (
     RDT_PORT,

@@ -17,7 +17,7 @@ it through these routes:
   that is this host when there is one) and is closed with 1008 otherwise; no bearer tokens
   (a token's scopes could not be honoured by edits made in the scene). It then opens the
   upstream connection with a one-time ticket naming the user and the focus
-  (:meth:`app.scene.server.SceneServer.admit`), relays frames both ways, re-checks the
+  (:meth:`web.scene.server.SceneServer.admit`), relays frames both ways, re-checks the
   session every 10 s, and drops the client's share-URL requests (a public tunnel would
   bypass the login).
 
@@ -38,12 +38,10 @@ import json
 import logging
 from collections.abc import AsyncIterator
 from functools import cache
-from pathlib import Path
 from typing import Annotated, Any
 from urllib.parse import quote
 
 import msgspec
-import viser
 import websockets
 from fastapi import Depends, FastAPI, HTTPException, Request, WebSocket
 from fastapi.responses import RedirectResponse, Response
@@ -54,13 +52,14 @@ from websockets.typing import Subprotocol
 
 from app.api.deps import PERMISSION_ATTR, SESSION_ID, SessionDep, websocket_session_user
 from app.api.routing import api_router
-from app.config import Settings
+from app.config.settings import Settings
 from app.db import session_scope
 from app.models import User
-from app.scene.edits import Focus, Viewer
-from app.scene.server import SceneServer
 from app.security import authenticate_token, authenticate_web_session, token_scopes
 from app.services.jobs import READ_ROLES
+from web.scene.edits import Focus, Viewer
+from web.scene.server import SceneServer
+from web.scene.viser_internals import SUBPROTOCOL_PREFIX, client_index_html
 
 log = logging.getLogger("polishcell.scene")
 
@@ -129,7 +128,7 @@ SESSION_GUARD = _GUARD_JS.replace('"@ENDED@"', json.dumps(SESSION_ENDED)).encode
 def viser_index_html() -> bytes:
     """viser's built client, a single self-contained page, with :data:`SESSION_GUARD` before
     its first script."""
-    page = (Path(viser.__file__).resolve().parent / "client" / "build" / "index.html").read_bytes()
+    page = client_index_html()
     at = page.find(b"<script")
     if at < 0:
         raise RuntimeError("viser's page has no script: cannot put the session guard before it")
@@ -336,7 +335,9 @@ async def _scene_socket(
         await websocket.close(code=1011, reason="the scene is not running")
         return
     ticket = scene.admit(Viewer(*who, focus))
-    offered = [p for p in websocket.scope.get("subprotocols", []) if p.startswith("viser-v")]
+    offered = [
+        p for p in websocket.scope.get("subprotocols", []) if p.startswith(SUBPROTOCOL_PREFIX)
+    ]
     try:
         upstream = await connect(
             scene.upstream_url(ticket),

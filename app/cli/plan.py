@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from app.pose_csv import CsvFormatError, read_ur_poses_csv, write_trajectory_csv
+from app.cli.errors import UsageError
+from app.formats.pose_csv import CsvFormatError, read_ur_poses_csv, write_trajectory_csv
 from core.planner import PlannerInput, PlannerOptions, PlanningError, plan_trajectory
 from core.poses import MM_PER_M, pq_from_ur_pose_mm
 
@@ -30,10 +31,6 @@ _OPTION_OF_FIELD = {
     "p_base_m": "points",
     "length_m": "points",
 }
-
-
-class UsageError(Exception):
-    """Bad input: the message is the one line the user sees."""
 
 
 def add_parser(sub: Any) -> None:

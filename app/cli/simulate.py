@@ -1,13 +1,13 @@
 """``polishcell simulate``: run a scenario in the simulated cell and write what happened.
 
 ``polishcell simulate NAME|FILE.toml [--controller NAME] [--set KEY=VALUE ...] -o DIR`` writes
-``DIR/telemetry.csv`` (columns in :mod:`app.telemetry_io`), ``DIR/metrics.json`` and
-``force.png``, ``position.png``, ``speed.png`` (:mod:`app.plots`), then one summary line (and
+``DIR/telemetry.csv`` (columns in :mod:`app.sim.files`), ``DIR/metrics.json`` and
+``force.png``, ``position.png``, ``speed.png`` (:mod:`app.sim.plots`), then one summary line (and
 the planner's warnings, one ``warning:`` line each, as ``polishcell plan`` prints them) on
 stderr. ``--list`` prints the built-in scenarios, one a line with its description.
 
 The job runs on the worker's own loop against the scenario's cell, in virtual time
-(:func:`app.scenario.simulate`), with the cell's safety limits: a job they stop ends
+(:func:`app.sim.scenario.simulate`), with the cell's safety limits: a job they stop ends
 ``failed`` with the worker's reason, as a served one would.
 
 ``metrics.json`` holds every key of :data:`core.metrics.METRIC_NAMES` as a served job stores
@@ -32,9 +32,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from app import scenario as sc
-from app.plan_command import UsageError
-from app.telemetry_io import metrics_document, write_metrics_json, write_telemetry_csv
+from app.cli.errors import UsageError
+from app.sim import scenario as sc
+from app.sim.files import metrics_document, write_metrics_json, write_telemetry_csv
 from core.control import CONTROLLERS
 
 OUTPUT_FILES = ("telemetry.csv", "metrics.json", "force.png", "position.png", "speed.png")
@@ -140,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     )
 
     def write(tmp: Path) -> None:
-        from app.plots import write_plots  # matplotlib only when plotting
+        from app.sim.plots import write_plots  # matplotlib only when plotting
 
         write_telemetry_csv(tmp / "telemetry.csv", r)
         write_metrics_json(tmp / "metrics.json", doc)

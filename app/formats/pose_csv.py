@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from app.csv_rows import column_rows, number_cell
+from app.formats.csv_rows import column_rows, number_cell
 from core.planner import PlannedMotion, Trajectory, sample_window
 from core.poses import MM_PER_M
 

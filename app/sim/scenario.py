@@ -140,7 +140,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from app.cell_config import (
+from app.config.cell import (
     CellConfigError,
     CellSpec,
     SimSensorSpec,
@@ -150,7 +150,7 @@ from app.cell_config import (
     load_cell_config,
     resolve_cell_config,
 )
-from app.pose_csv import parse_ur_poses_csv
+from app.formats.pose_csv import parse_ur_poses_csv
 from app.sim.runner import (
     RUN_MARGIN_S,
     OfflineJob,

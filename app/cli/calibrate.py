@@ -33,8 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from app.cell_config import CellConfigError, load_cell_config, resolve_cell_config
-from app.plan_command import UsageError
+from app.cli.errors import UsageError
+from app.config.cell import CellConfigError, load_cell_config, resolve_cell_config
 from core.gravity import Payload, fit_payload, orientation_spread
 from core.poses import MM_PER_M, matrix_from_rotvec
 

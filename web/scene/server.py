@@ -2,7 +2,7 @@
 
 :class:`SceneServer` runs a :class:`viser.ViserServer` bound to ``127.0.0.1`` on a free port.
 Browsers never reach it directly: the app serves viser's page and relays its websocket behind
-the user's session (:mod:`app.scene.proxy`). Everything is drawn per client
+the user's session (:mod:`web.scene.proxy`). Everything is drawn per client
 (``client.scene``), in the robot base frame (m), +z up:
 
 - the arm: a simple UR10 (UR10e for an e-Series cell) from its DH parameters — links as thick
@@ -12,7 +12,7 @@ the user's session (:mod:`app.scene.proxy`). Everything is drawn per client
 - the live TCP frame and, during a job, a force arrow along the tool axis ending at the TCP
   (length ∝ the measured force, colour from green to red with ``|F − F_desired|``), in the
   cell's view and in that job's view only (:func:`shows_force`);
-- the focus of that client (:class:`app.scene.edits.Focus`): the workpiece mesh at its pose,
+- the focus of that client (:class:`web.scene.edits.Focus`): the workpiece mesh at its pose,
   the waypoints as labelled frames, the planned path as a spline with orientation frames every
   N-th sample; for an operator or admin teaching a path, a click on the mesh adds a waypoint
   and a transform gizmo on the selected waypoint moves it.
@@ -26,7 +26,7 @@ the cell PC may render in software.
 The live part is updated by :class:`LiveUpdater`, a thread that reads the cell's latest
 snapshot (``CellRuntime.snapshot``: the service's copy of what the worker reported, never the
 control loop itself) at most 30 times a second and moves the same handles in place. The focus
-part is drawn by the scene worker thread (:mod:`app.scene.edits`), which also updates its
+part is drawn by the scene worker thread (:mod:`web.scene.edits`), which also updates its
 handles in place where it can. Callbacks only enqueue work.
 
 Which user is behind a viser client: the proxy authenticates the browser, registers a one-time
@@ -35,10 +35,10 @@ to ``ws://127.0.0.1:<port>/polishcell-ticket/<ticket>``. A low-level connect cal
 viser's websocket server (it runs when the connection opens, before any message) reads the
 ticket from the connection's request path and binds the viewer to that ``client_id``; a
 connection without a valid ticket (someone else on this machine) is closed at once. viser has
-no public way to see the upgrade request of a client, so this reads two of its internals
-(``ViserServer._websock_server`` and ``WebsockServer._live_connections``);
-tests/app/test_scene.py pins them. Unlike serialising connects behind a lock, a ticket cannot
-be taken by the wrong connection, and tabs connect concurrently.
+no public way to see the upgrade request of a client, so this reads one of its internals
+through :func:`web.scene.viser_internals.live_connection`, where every use of viser's
+internals is kept and tests/app/test_scene.py pins them. Unlike serialising connects behind
+a lock, a ticket cannot be taken by the wrong connection, and tabs connect concurrently.
 """
 
 from __future__ import annotations
@@ -59,21 +59,6 @@ import viser
 from sqlalchemy import Engine
 from viser import infra
 
-from app.scene.edits import (
-    Click,
-    Focus,
-    FocusData,
-    Move,
-    Open,
-    SceneWorker,
-    Select,
-    Snap,
-    Viewer,
-    WaypointView,
-    WorkItem,
-    WorkpieceData,
-)
-from app.scene.quiet import silence_viser_banner
 from app.worker.commands import Snapshot
 from core.poses import (
     MM_PER_M,
@@ -91,9 +76,24 @@ from core.ur_kinematics import (
     joints_from_T_base_flange,
     nearest_solution,
 )
+from web.scene.edits import (
+    Click,
+    Focus,
+    FocusData,
+    Move,
+    Open,
+    SceneWorker,
+    Select,
+    Snap,
+    Viewer,
+    WaypointView,
+    WorkItem,
+    WorkpieceData,
+)
+from web.scene.viser_internals import live_connection, silence_viser_banner
 
 if TYPE_CHECKING:
-    from app.cell_config import CellSpec
+    from app.config.cell import CellSpec
     from app.services.cell import CellRuntime
 
 log = logging.getLogger("polishcell.scene")
@@ -842,10 +842,7 @@ class SceneServer:
         return f"ws://{self._host}:{self.port}{TICKET_PREFIX}{ticket}"
 
     async def _claim(self, conn: infra.WebsockClientConnection) -> None:
-        server = self._viser
-        raw = (
-            None if server is None else server._websock_server._live_connections.get(conn.client_id)
-        )
+        raw = live_connection(self._viser, conn.client_id)
         if raw is None:
             return
         path = raw.request.path if raw.request is not None else ""

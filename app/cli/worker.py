@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from app.plan_command import UsageError
+from app.cli.errors import UsageError
 from app.worker.commands import (
     Abort,
     Command,
@@ -134,8 +134,8 @@ def _jsonable(value: Any) -> Any:
 
 
 def _start_command(data_dir: str | None, job_id: int) -> Command:
-    from app.cell_config import load_cell_config, resolve_cell_config
-    from app.config import Settings
+    from app.config.cell import load_cell_config, resolve_cell_config
+    from app.config.settings import Settings
     from app.db import make_engine, session_scope
     from app.models import Job, RecipeVersion, User
     from app.services.cell import CellRuntime
@@ -167,8 +167,8 @@ def _start_command(data_dir: str | None, job_id: int) -> Command:
 
 
 def run(args: argparse.Namespace) -> int:
-    from app.cell_config import CellConfigError, load_cell_config, resolve_cell_config
-    from app.config import Settings
+    from app.config.cell import CellConfigError, load_cell_config, resolve_cell_config
+    from app.config.settings import Settings
 
     if not 0 < args.snapshot_hz <= 30:
         raise UsageError("--snapshot-hz: must be in (0, 30]")

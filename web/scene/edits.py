@@ -668,7 +668,7 @@ WorkItem = Open | Click | Select | Move | Snap
 
 
 class SceneHost(Protocol):
-    """What the worker needs of the scene server (:class:`app.scene.server.SceneServer`)."""
+    """What the worker needs of the scene server (:class:`web.scene.server.SceneServer`)."""
 
     def viewer(self, client_id: int) -> Viewer | None: ...
 
