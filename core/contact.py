@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.profile import positive_number_error
+from core.validation import Issue
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -87,16 +88,16 @@ _MIN_AXIS_NORMAL_COSINE = 1e-9
 def _finite_error(name: str, value: object) -> str | None:
     """Why ``value`` is not a finite number (``"name: reason"``), or None if it is."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        return f"{name}: must be a number (got {value!r})"
+        return Issue(name, f"must be a number (got {value!r})")
     if not math.isfinite(value):
-        return f"{name}: must be finite (got {value})"
+        return Issue(name, f"must be finite (got {value})")
     return None
 
 
 def _pair_error(name: str, value: object, what: str = "(x, y) in m") -> str | None:
     """Why ``value`` is not a pair of finite numbers, or None if it is."""
     if not isinstance(value, tuple | list) or len(value) != 2:
-        return f"{name}: must be a pair {what} (got {value!r})"
+        return Issue(name, f"must be a pair {what} (got {value!r})")
     for item in value:
         message = _finite_error(name, item)
         if message is not None:
@@ -114,7 +115,7 @@ def _fraction_error(name: str, value: object, upper: float) -> str | None:
         return message
     assert isinstance(value, int | float | np.floating | np.integer)
     if not 0.0 <= value <= upper:
-        return f"{name}: must be in [0, {upper:g}] (got {value:g})"
+        return Issue(name, f"must be in [0, {upper:g}] (got {value:g})")
     return None
 
 
@@ -525,11 +526,13 @@ def make_surface(name: str, **params: Any) -> HeightField:
     """
     factory = SURFACES.get(name)
     if factory is None:
-        raise ValueError(f"name: unknown surface {name!r}, expected one of {', '.join(SURFACES)}")
+        raise ValueError(
+            Issue("name", f"unknown surface {name!r}, expected one of {', '.join(SURFACES)}")
+        )
     try:
         surface = factory(**params)
     except TypeError as exc:
-        raise ValueError(f"params: {exc}") from exc
+        raise ValueError(Issue("params", f"{exc}")) from exc
     messages = surface.validate()
     if messages:
         raise ValueError("; ".join(messages))
@@ -593,7 +596,9 @@ class TeachError:
         if not any(m.startswith("tilt_rad") for m in messages) and abs(self.tilt_rad) >= (
             math.pi / 2
         ):
-            messages.append(f"tilt_rad: must be less than π/2 in magnitude (got {self.tilt_rad:g})")
+            messages.append(
+                Issue("tilt_rad", f"must be less than π/2 in magnitude (got {self.tilt_rad:g})")
+            )
         return messages
 
     def _coordinates(self, x_m: npt.ArrayLike, y_m: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -704,7 +709,9 @@ def penetration_along_axis(
         p, a = np.broadcast_arrays(p, a)
     except ValueError:
         raise ValueError(
-            f"axis_base: {a.shape[0]} axes for {p.shape[0]} positions (give one or as many)"
+            Issue(
+                "axis_base", f"{a.shape[0]} axes for {p.shape[0]} positions (give one or as many)"
+            )
         ) from None
     t = np.zeros(p.shape[0])
     for _ in range(max_iterations):
@@ -1050,7 +1057,7 @@ def _path_arrays(
     p = check_positions(p_base_m, "p_base_m")
     a = check_axes(axis_base, "axis_base")
     if p.shape[0] != t.shape[0]:
-        raise ValueError(f"p_base_m: {p.shape[0]} positions for {t.shape[0]} times")
+        raise ValueError(Issue("p_base_m", f"{p.shape[0]} positions for {t.shape[0]} times"))
     if a.shape[0] != t.shape[0]:
-        raise ValueError(f"axis_base: {a.shape[0]} axes for {t.shape[0]} times")
+        raise ValueError(Issue("axis_base", f"{a.shape[0]} axes for {t.shape[0]} times"))
     return t, p, a

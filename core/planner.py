@@ -51,7 +51,7 @@ from core.poses import (
 )
 from core.profile import HexicProfile, ProfileInput, ProfileSample, positive_number_error
 from core.timing import QuinticTiming, TimingLaw, TimingMethod, build_timing
-from core.validation import is_one_of, spoken_choices
+from core.validation import Issue, is_one_of, spoken_choices
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -137,15 +137,18 @@ class PlannerOptions:
         ):
             value = getattr(self, name)
             if not is_one_of(value, choices):
-                errors.append(f"{name}: must be {spoken_choices(choices)}, got {value!r}")
+                errors.append(Issue(name, f"must be {spoken_choices(choices)}, got {value!r}"))
         if self.degree is not None:
             if self.fit != "approximate":
-                errors.append("degree: only applies to fit 'approximate'")
+                errors.append(Issue("degree", "only applies to fit 'approximate'"))
             elif self.degree < 1:
-                errors.append(f"degree: must be at least 1, got {self.degree}")
+                errors.append(Issue("degree", f"must be at least 1, got {self.degree}"))
             elif n_points is not None and self.degree > n_points - 1:
                 errors.append(
-                    f"degree: {self.degree} needs at least {self.degree + 1} points, got {n_points}"
+                    Issue(
+                        "degree",
+                        f"{self.degree} needs at least {self.degree + 1} points, got {n_points}",
+                    )
                 )
         for name in (
             "arc_length_rel_tol",
@@ -202,31 +205,33 @@ class PlannerInput:
         p = np.asarray(self.p_base_m, dtype=np.float64)
         q = np.asarray(self.q_base_tcp, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 3:
-            errors.append(f"p_base_m: must have shape (n, 3), got {p.shape}")
+            errors.append(Issue("p_base_m", f"must have shape (n, 3), got {p.shape}"))
         if q.ndim != 2 or q.shape[1] != 4:
-            errors.append(f"q_base_tcp: must have shape (n, 4), got {q.shape}")
+            errors.append(Issue("q_base_tcp", f"must have shape (n, 4), got {q.shape}"))
         if errors:
             return errors
         if p.shape[0] != q.shape[0]:
-            errors.append(f"q_base_tcp: {q.shape[0]} orientations for {p.shape[0]} positions")
+            errors.append(
+                Issue("q_base_tcp", f"{q.shape[0]} orientations for {p.shape[0]} positions")
+            )
         n = p.shape[0]
         if n < 2:
-            errors.append(f"p_base_m: a path needs at least 2 taught points, got {n}")
+            errors.append(Issue("p_base_m", f"a path needs at least 2 taught points, got {n}"))
         for name, arr in (("p_base_m", p), ("q_base_tcp", q)):
             bad = ~np.isfinite(arr).all(axis=1)
             if bad.any():
-                errors.append(f"{name}: point {int(np.argmax(bad))} is not finite")
+                errors.append(Issue(name, f"point {int(np.argmax(bad))} is not finite"))
         if not errors:
             norms = np.linalg.norm(q, axis=1)
             if np.any(norms < 1e-9):
-                errors.append(f"q_base_tcp: point {int(np.argmax(norms < 1e-9))} is zero")
+                errors.append(Issue("q_base_tcp", f"point {int(np.argmax(norms < 1e-9))} is zero"))
             try:
                 chord_length_parameters(p)
             except ValueError as exc:
-                errors.append(f"p_base_m: {exc}")
+                errors.append(Issue("p_base_m", f"{exc}"))
         errors += self.options.validate(n)
         if (self.v_max_m_per_s is None) == (self.duration_s is None):
-            errors.append("v_max_m_per_s, duration_s: give exactly one of them")
+            errors.append(Issue(("v_max_m_per_s", "duration_s"), "give exactly one of them"))
         numbers_ok = True
         for name in ("v_max_m_per_s", "duration_s", "t_acc_s", "t_dec_s", "rate_hz"):
             message = positive_number_error(name, getattr(self, name))
@@ -235,7 +240,9 @@ class PlannerInput:
                 numbers_ok = False
         cap = self.max_samples
         if isinstance(cap, bool) or not isinstance(cap, int) or not 1 <= cap <= MAX_SAMPLES:
-            errors.append(f"max_samples: must be a whole number from 1 to {MAX_SAMPLES}, got {cap}")
+            errors.append(
+                Issue("max_samples", f"must be a whole number from 1 to {MAX_SAMPLES}, got {cap}")
+            )
         elif numbers_ok and self.duration_s is not None:
             # Known from the request alone: refused before any geometry is built.
             message = samples_error(self.duration_s, self.rate_hz, cap, given="duration_s")
@@ -382,7 +389,7 @@ def plan_path(
     try:
         fit = _fit_curve(p, opts)
     except ValueError as exc:
-        raise PlanningError([f"p_base_m: {exc}"]) from exc
+        raise PlanningError([Issue("p_base_m", str(exc))]) from exc
     q = check_quaternion(q_base_tcp)
     try:
         table = adaptive_arc_length(fit.curve, fit.u_data, rel_tol=opts.arc_length_rel_tol)
@@ -390,9 +397,18 @@ def plan_path(
         near = int(np.argmin(np.abs(fit.u_data - exc.u)))
         raise PlanningError(
             [
-                f"p_base_m: the path comes to a stop and turns back at taught point {near + 1}: it "
-                "cannot be run at constant speed; split it into one stroke per direction"
+                Issue(
+                    "p_base_m",
+                    f"the path comes to a stop and turns back at taught point {near + 1}: it "
+                    "cannot be run at constant speed; split it into one stroke per direction",
+                )
             ]
+        ) from exc
+    except ValueError as exc:
+        # The integration's own limit (a curve too wild to measure to the tolerance): an
+        # input the planner refuses, not a crash of the caller.
+        raise PlanningError(
+            [Issue("p_base_m", f"the path's length cannot be measured: {exc}")]
         ) from exc
     knots_s = table.s_from_u(fit.u_data)
     knots_s[0], knots_s[-1] = 0.0, table.length_m
@@ -598,9 +614,10 @@ def samples_error(duration_s: float, rate_hz: float, max_samples: int, *, given:
     n = sample_count(duration_s, rate_hz)
     if n <= max_samples:
         return None
-    return (
-        f"rate_hz, {given}: {duration_s:.1f} s at {rate_hz:g} Hz is {n:,} samples, more than "
-        f"the limit of {max_samples:,}; lower the rate or shorten the move"
+    return Issue(
+        ("rate_hz", given),
+        f"{duration_s:.1f} s at {rate_hz:g} Hz is {n:,} samples, more than the limit of "
+        f"{max_samples:,}; lower the rate or shorten the move",
     )
 
 
@@ -706,7 +723,7 @@ def _motion(
 def _check_finite(named: Iterable[tuple[str, FloatArray]]) -> None:
     for name, values in named:
         if not np.isfinite(values).all():
-            raise PlanningError([f"{name}: the planner produced a non-finite sample"])
+            raise PlanningError([Issue(name, "the planner produced a non-finite sample")])
 
 
 def _motion_warnings(path: PlannedPath, t_s: FloatArray, omega: FloatArray) -> list[PlanWarning]:

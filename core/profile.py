@@ -31,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from core.validation import Issue
+
 FloatArray = npt.NDArray[np.float64]
 
 __all__ = ["FloatArray", "HexicProfile", "ProfileInput", "ProfileSample"]
@@ -105,11 +107,11 @@ def positive_number_error(name: str, value: object) -> str | None:
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        return f"{name}: must be a number (got {value!r})"
+        return Issue(name, f"must be a number (got {value!r})")
     if not math.isfinite(value):
-        return f"{name}: must be finite (got {value})"
+        return Issue(name, f"must be finite (got {value})")
     if value <= 0.0:
-        return f"{name}: must be positive (got {value:g})"
+        return Issue(name, f"must be positive (got {value:g})")
     return None
 
 
@@ -172,20 +174,22 @@ class ProfileInput:
                 messages.append(msg)
 
         if self.v_max_m_per_s is not None and self.duration_s is not None:
-            messages.append("v_max_m_per_s, duration_s: give either one, not both")
+            messages.append(Issue(("v_max_m_per_s", "duration_s"), "give either one, not both"))
         elif self.v_max_m_per_s is None and self.duration_s is None:
             messages.append(
-                "v_max_m_per_s, duration_s: give one of them (speed-based or time-based)"
+                Issue(
+                    ("v_max_m_per_s", "duration_s"), "give one of them (speed-based or time-based)"
+                )
             )
         for name in ("t_acc_s", "t_dec_s"):
             ramp = getattr(self, name)
             if isinstance(ramp, float | int) and 0 < ramp < MIN_RAMP_S:
                 # The hexic's coefficient is 30 v / t1⁵: a ramp of 1e-300 s overflows it.
-                messages.append(f"{name}: must be at least {MIN_RAMP_S:g} s (got {ramp:g})")
+                messages.append(Issue(name, f"must be at least {MIN_RAMP_S:g} s (got {ramp:g})"))
         if self.t_acc_s is None:
-            messages.append("t_acc_s: required (duration of the acceleration ramp in s)")
+            messages.append(Issue("t_acc_s", "required (duration of the acceleration ramp in s)"))
         if self.t_dec_s is None:
-            messages.append("t_dec_s: required (duration of the deceleration ramp in s)")
+            messages.append(Issue("t_dec_s", "required (duration of the deceleration ramp in s)"))
         v_max, duration = self.v_max_m_per_s, self.duration_s
         if messages or self.t_acc_s is None or self.t_dec_s is None:
             # The feasibility checks below need every number to be present and sane.
@@ -199,10 +203,13 @@ class ProfileInput:
             needed = v_max * (t_acc + t_dec) / 2.0
             if needed > S * (1.0 + _REL_TOL):
                 messages.append(
-                    f"v_max_m_per_s, t_acc_s, t_dec_s: path of {S:.3f} m is too short to reach "
-                    f"{v_max:g} m/s with ramps of {t_acc:g} s and {t_dec:g} s (needs at least "
-                    f"{needed:.3f} m = v_max*(t_acc+t_dec)/2): lower the speed or shorten the "
-                    "ramps"
+                    Issue(
+                        ("v_max_m_per_s", "t_acc_s", "t_dec_s"),
+                        f"path of {S:.3f} m is too short to reach "
+                        f"{v_max:g} m/s with ramps of {t_acc:g} s and {t_dec:g} s (needs at least "
+                        f"{needed:.3f} m = v_max*(t_acc+t_dec)/2): lower the speed or shorten the "
+                        "ramps",
+                    )
                 )
                 return messages
             speed_clause = f"v_max_m_per_s {v_max:g} m/s"
@@ -211,9 +218,12 @@ class ProfileInput:
             duration = float(duration)
             if t_acc + t_dec > duration * (1.0 + _REL_TOL):
                 messages.append(
-                    f"t_acc_s, t_dec_s, duration_s: ramps of {t_acc:g} s + {t_dec:g} s = "
-                    f"{t_acc + t_dec:g} s exceed the duration of {duration:g} s: the phases "
-                    "overlap"
+                    Issue(
+                        ("t_acc_s", "t_dec_s", "duration_s"),
+                        f"ramps of {t_acc:g} s + {t_dec:g} s = "
+                        f"{t_acc + t_dec:g} s exceed the duration of {duration:g} s: the phases "
+                        "overlap",
+                    )
                 )
                 return messages
             v_max = 2.0 * S / (2.0 * duration - t_acc - t_dec)
@@ -222,22 +232,30 @@ class ProfileInput:
         if self.v_limit_m_per_s is not None and v_max > self.v_limit_m_per_s:
             if self.duration_s is None:
                 messages.append(
-                    f"v_max_m_per_s: {speed_clause} is above v_limit_m_per_s "
-                    f"{self.v_limit_m_per_s:g}"
+                    Issue(
+                        "v_max_m_per_s",
+                        f"{speed_clause} is above v_limit_m_per_s {self.v_limit_m_per_s:g}",
+                    )
                 )
             else:
                 messages.append(
-                    f"duration_s: {speed_clause}, above v_limit_m_per_s "
-                    f"{self.v_limit_m_per_s:g}; lengthen duration_s"
+                    Issue(
+                        "duration_s",
+                        f"{speed_clause}, above v_limit_m_per_s "
+                        f"{self.v_limit_m_per_s:g}; lengthen duration_s",
+                    )
                 )
         if self.a_limit_m_per_s2 is not None:
             peak = PEAK_ACCELERATION_FACTOR * v_max / min(t_acc, t_dec)
             if peak > self.a_limit_m_per_s2:
                 messages.append(
-                    f"t_acc_s, t_dec_s: peak acceleration 1.875*v_max/min(t_acc_s, t_dec_s) = "
-                    f"{peak:.4g} m/s^2 "
-                    f"(v_max {v_max:.4g} m/s) is above a_limit_m_per_s2 "
-                    f"{self.a_limit_m_per_s2:g}; lengthen t_acc_s/t_dec_s or lower the speed"
+                    Issue(
+                        ("t_acc_s", "t_dec_s"),
+                        f"peak acceleration 1.875*v_max/min(t_acc_s, t_dec_s) = "
+                        f"{peak:.4g} m/s^2 "
+                        f"(v_max {v_max:.4g} m/s) is above a_limit_m_per_s2 "
+                        f"{self.a_limit_m_per_s2:g}; lengthen t_acc_s/t_dec_s or lower the speed",
+                    )
                 )
         return messages
 

@@ -39,13 +39,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
 
-from core.validation import is_one_of, spoken_choices
+from core.control import PolishcellGains
+from core.validation import Issue, is_one_of, spoken_choices
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -126,24 +128,30 @@ class StabilityInput:
                 errors.append(message)
         s = self.sensor_delay_samples
         if isinstance(s, bool) or not isinstance(s, int | np.integer):
-            errors.append(f"sensor_delay_samples: must be an integer (got {s!r})")
+            errors.append(Issue("sensor_delay_samples", f"must be an integer (got {s!r})"))
         elif s < 0:
-            errors.append(f"sensor_delay_samples: must be non-negative (got {s})")
+            errors.append(Issue("sensor_delay_samples", f"must be non-negative (got {s})"))
         if not is_one_of(self.damping, get_args(DampingMode)):
             choices = spoken_choices(get_args(DampingMode))
-            errors.append(f"damping: must be {choices} (got {self.damping!r})")
+            errors.append(Issue("damping", f"must be {choices} (got {self.damping!r})"))
         if errors:
             return errors
         if self.ke_min_n_per_m > self.ke_max_n_per_m:
             errors.append(
-                f"ke_min_n_per_m: must not exceed ke_max_n_per_m "
-                f"(got {self.ke_min_n_per_m:g} > {self.ke_max_n_per_m:g})"
+                Issue(
+                    "ke_min_n_per_m",
+                    f"must not exceed ke_max_n_per_m "
+                    f"(got {self.ke_min_n_per_m:g} > {self.ke_max_n_per_m:g})",
+                )
             )
         d = _delay_samples(self)
         if d + int(s) > MAX_DELAY_SAMPLES:
             errors.append(
-                f"delay_s: {d} servo + {int(s)} sensor delay samples at Ts = "
-                f"{self.sample_time_s:g} s exceed the supported {MAX_DELAY_SAMPLES}"
+                Issue(
+                    "delay_s",
+                    f"{d} servo + {int(s)} sensor delay samples at Ts = "
+                    f"{self.sample_time_s:g} s exceed the supported {MAX_DELAY_SAMPLES}",
+                )
             )
         return errors
 
@@ -228,23 +236,24 @@ def check_stability(inp: StabilityInput, n_grid: int = 64) -> StabilityReport:
     """
     _raise_if_invalid(inp)
     if isinstance(n_grid, bool) or not isinstance(n_grid, int) or n_grid < 2:
-        raise ValueError(f"n_grid: must be an integer of at least 2 (got {n_grid!r})")
+        raise ValueError(Issue("n_grid", f"must be an integer of at least 2 (got {n_grid!r})"))
     ke_min, ke_max = float(inp.ke_min_n_per_m), float(inp.ke_max_n_per_m)
     ts = float(inp.sample_time_s)
 
-    grid = np.unique(np.geomspace(ke_min, ke_max, n_grid))
-    radii = np.empty(grid.size)
-    zetas = np.empty(grid.size)
-    for i, ke in enumerate(grid):
-        poles = np.linalg.eigvals(_matrix(inp, float(ke))).astype(np.complex128)
-        radii[i] = float(np.max(np.abs(poles)))
-        zetas[i] = _dominant_damping_ratio(poles, radii[i], ts)
+    scan = scan_ke(
+        lambda ke: np.linalg.eigvals(_matrix(inp, ke)).astype(np.complex128),
+        ke_min,
+        ke_max,
+        ts,
+        n_grid,
+    )
+    grid, radii, zetas = scan.grid_n_per_m, scan.radii, scan.damping_ratios
     worst = int(np.argmax(radii))
-    rho_worst = float(radii[worst])
-    ke_limit = _ke_limit(inp, grid, radii)
-    stable = bool(np.all(radii < 1.0)) and ke_limit >= ke_max
+    rho_worst = scan.spectral_radius
+    ke_limit = scan.ke_limit_n_per_m
+    stable = scan.stable
     margin = ke_limit / ke_max
-    zeta = float(np.min(zetas))
+    zeta = scan.damping_ratio
 
     messages: list[str] = []
     d = _delay_samples(inp)
@@ -284,6 +293,144 @@ def check_stability(inp: StabilityInput, n_grid: int = 64) -> StabilityReport:
         damping_ratio=zeta,
         messages=tuple(messages),
     )
+
+
+@dataclass(frozen=True)
+class KeScan:
+    """A closed loop checked over ``K_e``: :func:`scan_ke`'s result.
+
+    Attributes
+    ----------
+    grid_n_per_m, radii, damping_ratios : array, shape (g,)
+        The log-spaced ``K_e`` grid (N/m), the spectral radius and the dominant poles' damping
+        ratio at each.
+    stable : bool
+        ``ρ < 1`` on the whole grid and no crossing below its top.
+    ke_limit_n_per_m : float
+        The first stable-to-unstable crossing (0: unstable at the bottom; inf: none up to
+        :data:`KE_SEARCH_FACTOR` times the top).
+    spectral_radius, worst_ke_n_per_m : float
+        The largest ``ρ`` on the grid, and where.
+    damping_ratio : float
+        The smallest dominant ``ζ`` on the grid.
+    """
+
+    grid_n_per_m: FloatArray
+    radii: FloatArray
+    damping_ratios: FloatArray
+    stable: bool
+    ke_limit_n_per_m: float
+    spectral_radius: float
+    worst_ke_n_per_m: float
+    damping_ratio: float
+
+
+def scan_ke(
+    poles_at: Callable[[float], npt.NDArray[np.complex128]],
+    ke_min_n_per_m: float,
+    ke_max_n_per_m: float,
+    sample_time_s: float,
+    n_grid: int = 64,
+) -> KeScan:
+    """Check a discrete closed loop whose poles at contact stiffness ``K_e`` are
+    ``poles_at(K_e)`` over ``[ke_min, ke_max]`` (N/m) and find where it goes unstable: the one
+    search every stability model here uses."""
+    grid = np.unique(np.geomspace(ke_min_n_per_m, ke_max_n_per_m, n_grid))
+    radii = np.empty(grid.size)
+    zetas = np.empty(grid.size)
+    for i, ke in enumerate(grid):
+        poles = poles_at(float(ke))
+        radii[i] = float(np.max(np.abs(poles)))
+        zetas[i] = _dominant_damping_ratio(poles, radii[i], sample_time_s)
+    worst = int(np.argmax(radii))
+    limit = _ke_limit(lambda ke: float(np.max(np.abs(poles_at(ke)))), grid, radii)
+    return KeScan(
+        grid_n_per_m=grid,
+        radii=radii,
+        damping_ratios=zetas,
+        stable=bool(np.all(radii < 1.0)) and limit >= ke_max_n_per_m,
+        ke_limit_n_per_m=limit,
+        spectral_radius=float(radii[worst]),
+        worst_ke_n_per_m=float(grid[worst]),
+        damping_ratio=float(np.min(zetas)),
+    )
+
+
+def polishcell_loop_matrix(
+    gains: PolishcellGains,
+    ke_n_per_m: float,
+    ke_hat_n_per_m: float,
+    sample_time_s: float,
+    delay_s: float,
+    lag_s: float,
+) -> FloatArray:
+    """Closed loop of :class:`core.control.PolishcellController` at a frozen ``K̂``,
+    linearised in contact, behind the servo of this module (``d`` samples of delay, an exact
+    first-order lag).
+
+    State ``[e, ŝ_obs, v̂_s, x_t[k-1] … x_t[k-d], x_a]`` as the controller's step computes it
+    (surface at rest, ``s = 0``): ``ŝ = (1 - K_e/K̂) x_a``, the tracking observer, the target
+    ``ŝ + v̂_s τ``, ``ė = ω (target - e) + v̂_s``. The rate bound is left out (it only acts on
+    large errors).
+
+    Returns
+    -------
+    array, shape (4 + d, 4 + d)
+    """
+    ts = sample_time_s
+    d = math.floor(delay_s / ts + 0.5)
+    alpha = 0.0 if lag_s == 0 else math.exp(-ts / lag_s)
+    i_e, i_so, i_vs, i_q = 0, 1, 2, 3
+    i_xa = i_q + d
+    n = i_xa + 1
+    eye = np.eye(n)
+    r = ke_n_per_m / ke_hat_n_per_m
+    w = 2.0 * math.pi * gains.surface_filter_hz
+    s_new = (1.0 - r) * eye[i_xa]
+    innov = s_new - eye[i_so]
+    so_new = eye[i_so] + ts * (eye[i_vs] + 2.0 * w * innov)
+    vs_new = eye[i_vs] + ts * w * w * innov
+    target = s_new + gains.delay_s * vs_new
+    e_new = eye[i_e] + ts * (gains.bandwidth_rad_s * (target - eye[i_e]) + vs_new)
+    A = np.zeros((n, n))
+    A[i_e], A[i_so], A[i_vs] = e_new, so_new, vs_new
+    if d:
+        A[i_q] = e_new
+        for j in range(1, d):
+            A[i_q + j] = eye[i_q + j - 1]
+    A[i_xa] = alpha * eye[i_xa] + (1.0 - alpha) * (eye[i_q + d - 1] if d else e_new)
+    return A
+
+
+def polishcell_k_hats(gains: PolishcellGains, ke_n_per_m: float) -> tuple[float, float]:
+    """The two ``K̂`` the controller runs with on a part of ``K_e`` (N/m): its start (the top
+    of its range) and what it identifies (``K_e`` times its margin, within range)."""
+    identified = min(max(ke_n_per_m * gains.ke_margin, gains.ke_min_n_per_m), gains.ke_max_n_per_m)
+    return gains.ke_max_n_per_m, identified
+
+
+def scan_polishcell(
+    gains: PolishcellGains,
+    ke_min_n_per_m: float,
+    ke_max_n_per_m: float,
+    sample_time_s: float,
+    delay_s: float,
+    lag_s: float,
+    n_grid: int = 64,
+) -> KeScan:
+    """:func:`scan_ke` of polishcell's loop, at each ``K_e`` the worse of its two ``K̂``."""
+
+    def poles_at(ke: float) -> npt.NDArray[np.complex128]:
+        worst: npt.NDArray[np.complex128] | None = None
+        for k_hat in polishcell_k_hats(gains, ke):
+            A = polishcell_loop_matrix(gains, ke, k_hat, sample_time_s, delay_s, lag_s)
+            poles = np.linalg.eigvals(A).astype(np.complex128)
+            if worst is None or np.max(np.abs(poles)) > np.max(np.abs(worst)):
+                worst = poles
+        assert worst is not None
+        return worst
+
+    return scan_ke(poles_at, ke_min_n_per_m, ke_max_n_per_m, sample_time_s, n_grid)
 
 
 def simulate_closed_loop(
@@ -328,7 +475,7 @@ def simulate_closed_loop(
         if message is not None
     ]
     if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
-        problems.append(f"steps: must be a positive integer (got {steps!r})")
+        problems.append(Issue("steps", f"must be a positive integer (got {steps!r})"))
     if problems:
         raise ValueError("; ".join(problems))
 
@@ -407,12 +554,9 @@ def _matrix(inp: StabilityInput, ke: float) -> FloatArray:
     return A
 
 
-def _spectral_radius(inp: StabilityInput, ke: float) -> float:
-    return float(np.max(np.abs(np.linalg.eigvals(_matrix(inp, ke)))))
-
-
-def _ke_limit(inp: StabilityInput, grid: FloatArray, radii: FloatArray) -> float:
-    """First stable-to-unstable crossing in ``K_e``, bisected on a log scale."""
+def _ke_limit(radius: Callable[[float], float], grid: FloatArray, radii: FloatArray) -> float:
+    """First stable-to-unstable crossing in ``K_e``, bisected on a log scale; ``radius(K_e)``
+    is the loop's spectral radius, ``radii`` its values on ``grid``."""
     if radii[0] >= 1.0:
         return 0.0
     unstable = np.flatnonzero(radii >= 1.0)
@@ -424,7 +568,7 @@ def _ke_limit(inp: StabilityInput, grid: FloatArray, radii: FloatArray) -> float
         n_scan = max(2, math.ceil(decades * KE_SCAN_PER_DECADE) + 1)
         lo, hi = ke_max, math.inf
         for ke in np.geomspace(ke_max, KE_SEARCH_FACTOR * ke_max, n_scan)[1:]:
-            if _spectral_radius(inp, float(ke)) >= 1.0:
+            if radius(float(ke)) >= 1.0:
                 hi = float(ke)
                 break
             lo = float(ke)
@@ -432,7 +576,7 @@ def _ke_limit(inp: StabilityInput, grid: FloatArray, radii: FloatArray) -> float
             return math.inf
     while hi / lo - 1.0 > KE_REL_TOL:
         mid = math.sqrt(lo * hi)
-        if _spectral_radius(inp, mid) < 1.0:
+        if radius(mid) < 1.0:
             lo = mid
         else:
             hi = mid
@@ -471,21 +615,21 @@ def _raise_if_invalid(inp: StabilityInput) -> None:
 
 def _number_error(name: str, value: object, *, allow_zero: bool) -> str | None:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        return f"{name}: must be a number (got {value!r})"
+        return Issue(name, f"must be a number (got {value!r})")
     if not math.isfinite(value):
-        return f"{name}: must be finite (got {value})"
+        return Issue(name, f"must be finite (got {value})")
     if allow_zero and value < 0.0:
-        return f"{name}: must be non-negative (got {value:g})"
+        return Issue(name, f"must be non-negative (got {value:g})")
     if not allow_zero and value <= 0.0:
-        return f"{name}: must be positive (got {value:g})"
+        return Issue(name, f"must be positive (got {value:g})")
     return None
 
 
 def _finite_error(name: str, value: object) -> str | None:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        return f"{name}: must be a number (got {value!r})"
+        return Issue(name, f"must be a number (got {value!r})")
     if not math.isfinite(value):
-        return f"{name}: must be finite (got {value})"
+        return Issue(name, f"must be finite (got {value})")
     return None
 
 

@@ -52,6 +52,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from core.validation import Issue
 from drivers.base import Device, DriverError, FloatArray, ForceSample, SensorHealth
 
 __all__ = [
@@ -122,18 +123,18 @@ _NEWTON_METRE_PER_UNIT = {
 
 def _positive_error(name: str, value: object) -> str | None:
     if isinstance(value, bool) or not isinstance(value, int | float):
-        return f"{name}: must be a number (got {value!r})"
+        return Issue(name, f"must be a number (got {value!r})")
     if not (math.isfinite(value) and value > 0):
-        return f"{name}: must be positive and finite (got {value})"
+        return Issue(name, f"must be positive and finite (got {value})")
     return None
 
 
 def _int_error(name: str, value: object, lo: int, hi: int | None = None) -> str | None:
     if isinstance(value, bool) or not isinstance(value, int):
-        return f"{name}: must be a whole number (got {value!r})"
+        return Issue(name, f"must be a whole number (got {value!r})")
     if value < lo or (hi is not None and value > hi):
         limit = f"≥ {lo}" if hi is None else f"{lo}–{hi}"
-        return f"{name}: must be {limit} (got {value})"
+        return Issue(name, f"must be {limit} (got {value})")
     return None
 
 
@@ -183,9 +184,11 @@ class NetFtConfig:
     def validate(self) -> list[str]:
         """One message per bad field, each starting with the field name; empty when valid."""
         host: object = self.host
-        messages = []
+        messages: list[str] = []
         if not isinstance(host, str) or not host.strip() or any(c.isspace() for c in host):
-            messages.append(f"host: must be a name or address without spaces (got {host!r})")
+            messages.append(
+                Issue("host", f"must be a name or address without spaces (got {host!r})")
+            )
         messages += [
             m
             for m in (
@@ -244,11 +247,11 @@ def parse_netftapi2_xml(data: str | bytes) -> NetFtCalibration:
         Not XML, a count missing or not a positive number, or a unit not known.
     """
     if len(data) > _XML_MAX_BYTES:
-        raise ValueError(f"netftapi2.xml: larger than {_XML_MAX_BYTES} bytes")
+        raise ValueError(Issue("netftapi2.xml", f"larger than {_XML_MAX_BYTES} bytes"))
     try:
         root = ET.fromstring(data)
     except ET.ParseError as exc:
-        raise ValueError(f"netftapi2.xml: not XML ({exc})") from None
+        raise ValueError(Issue("netftapi2.xml", f"not XML ({exc})")) from None
     # Local names, whatever namespace a firmware puts the elements in.
     fields: dict[str, str] = {}
     for element in root.iter():
@@ -259,20 +262,22 @@ def parse_netftapi2_xml(data: str | bytes) -> NetFtCalibration:
     def counts(name: str) -> float:
         text = fields.get(name)
         if text is None:
-            raise ValueError(f"netftapi2.xml: no <{name}>")
+            raise ValueError(Issue("netftapi2.xml", f"no <{name}>"))
         try:
             value = float(text)
         except ValueError:
-            raise ValueError(f"netftapi2.xml: <{name}> is not a number ({text!r})") from None
+            raise ValueError(
+                Issue("netftapi2.xml", f"<{name}> is not a number ({text!r})")
+            ) from None
         if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"netftapi2.xml: <{name}> must be positive (got {text!r})")
+            raise ValueError(Issue("netftapi2.xml", f"<{name}> must be positive (got {text!r})"))
         return value
 
     def si_per_unit(name: str, table: dict[str, float], default: str) -> tuple[str, float]:
         unit = fields.get(name, "")
         factor = table.get(_unit_key(unit or default))
         if factor is None:
-            raise ValueError(f"netftapi2.xml: <{name}> unit {unit!r} is not known")
+            raise ValueError(Issue("netftapi2.xml", f"<{name}> unit {unit!r} is not known"))
         return unit, factor
 
     force_unit, n_per_unit = si_per_unit("scfgfu", _NEWTON_PER_UNIT, "N")

@@ -47,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.profile import positive_number_error
+from core.validation import Issue
 from drivers.base import (
     Device,
     DriverError,
@@ -229,15 +230,17 @@ def _range_error(name: str, value: object, low: float, high: float, unit: str) -
         return message
     assert isinstance(value, int | float | np.floating | np.integer)
     if not low <= value <= high:
-        return f"{name}: must be in [{low:g}, {high:g}]{unit} as ur_rtde requires (got {value:g})"
+        return Issue(
+            name, f"must be in [{low:g}, {high:g}]{unit} as ur_rtde requires (got {value:g})"
+        )
     return None
 
 
 def _non_negative_error(name: str, value: object) -> str | None:
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        return f"{name}: must be a number (got {value!r})"
+        return Issue(name, f"must be a number (got {value!r})")
     if not math.isfinite(value) or value < 0.0:
-        return f"{name}: must be zero or positive and finite (got {value})"
+        return Issue(name, f"must be zero or positive and finite (got {value})")
     return None
 
 
@@ -295,9 +298,11 @@ class UrConfig:
         messages: list[str] = []
         host: object = self.host
         if not isinstance(host, str) or not host.strip():
-            messages.append(f"host: must be a non-empty hostname or IP address (got {host!r})")
+            messages.append(
+                Issue("host", f"must be a non-empty hostname or IP address (got {host!r})")
+            )
         if self.model not in _MODEL_RATE_HZ:
-            messages.append(f"model: must be 'cb3' or 'e-series' (got {self.model!r})")
+            messages.append(Issue("model", f"must be 'cb3' or 'e-series' (got {self.model!r})"))
         rate_message = positive_number_error("rate_hz", self.rate_hz)
         if rate_message is None and self.rate_hz is not None and self.rate_hz > E_SERIES_RATE_HZ:
             rate_message = f"rate_hz: at most {E_SERIES_RATE_HZ:g} Hz (got {self.rate_hz:g})"
@@ -317,8 +322,11 @@ class UrConfig:
             and self.watchdog_min_hz > self.effective_rate_hz
         ):
             messages.append(
-                f"watchdog_min_hz: {self.watchdog_min_hz:g} Hz is faster than the "
-                f"{self.effective_rate_hz:g} Hz cycle that kicks it; it would always trip"
+                Issue(
+                    "watchdog_min_hz",
+                    f"{self.watchdog_min_hz:g} Hz is faster than the "
+                    f"{self.effective_rate_hz:g} Hz cycle that kicks it; it would always trip",
+                )
             )
         return messages
 

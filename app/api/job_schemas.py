@@ -12,6 +12,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.api.problems import PROBLEM_JSON
+from app.planning import DEFAULT_RATE_HZ
 from app.services.jobs import MAX_ID, MAX_KEY_CHARS, MAX_REASON_CHARS, MAX_REFERENCE_CHARS
 
 JobState = Literal[
@@ -46,7 +47,7 @@ class JobPlanOptions(BaseModel):
     degree: Annotated[int, Field(ge=1)] | None = None
     timing: Literal["accurate", "quintic"] = "accurate"
     spin: Literal["fixed", "free"] = "fixed"
-    rate_hz: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10_000)] = 500.0
+    rate_hz: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10_000)] = DEFAULT_RATE_HZ
 
 
 class JobCreate(BaseModel):

@@ -13,6 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, computed_field
 from pydantic.config import JsonDict
 
 from app.api.params import BodyId, QueryId, Version
+from app.planning import DEFAULT_RATE_HZ
 from core.planner import PlannerOptions
 from core.poses import MM_PER_M, rpy_from_rotvec
 
@@ -160,7 +161,7 @@ class _PlanFields(BaseModel):
     duration_s: PositiveLax | None = None
     t_acc_s: PositiveLax | None = None
     t_dec_s: PositiveLax | None = None
-    rate_hz: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10_000)] = 500.0
+    rate_hz: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10_000)] = DEFAULT_RATE_HZ
     fit: Literal["interpolate", "approximate", "composite"] = "interpolate"
     # Past ~30 a Bernstein least-squares fit is ill-conditioned and slow; no taught path needs it.
     degree: Annotated[int, Field(ge=1, le=30)] | None = None

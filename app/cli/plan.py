@@ -10,27 +10,19 @@ from typing import Any
 
 from app.cli.errors import UsageError
 from app.formats.pose_csv import CsvFormatError, read_ur_poses_csv, write_trajectory_csv
-from core.planner import PlannerInput, PlannerOptions, PlanningError, plan_trajectory
-from core.poses import MM_PER_M, pq_from_ur_pose_mm
+from app.planning import (
+    DEFAULT_RAMP_S,
+    DEFAULT_RATE_HZ,
+    DEFAULT_VMAX_MM_PER_S,
+    names_for,
+    planner_input,
+    shown_issues,
+)
+from core.planner import PlanningError, plan_trajectory
+from core.poses import MM_PER_M
 
-DEFAULT_VMAX_MM_PER_S = 50.0
-DEFAULT_RAMP_S = 1.0
-DEFAULT_RATE_HZ = 500.0
-
-# Core speaks SI field names; the command line speaks its options.
-_OPTION_OF_FIELD = {
-    "v_max_m_per_s": "--vmax",
-    "duration_s": "--duration",
-    "t_acc_s": "--t-acc",
-    "t_dec_s": "--t-dec",
-    "rate_hz": "--rate",
-    "degree": "--degree",
-    "fit": "--fit",
-    "timing": "--timing",
-    "spin": "--spin",
-    "p_base_m": "points",
-    "length_m": "points",
-}
+#: The planner's fields as the command line names them.
+_OPTIONS = names_for("cli", points="points")
 
 
 def add_parser(sub: Any) -> None:
@@ -71,16 +63,7 @@ def _check_positive(option: str, value: float | None) -> None:
 
 
 def _option_message(errors: list[str]) -> str:
-    out = []
-    for err in errors:
-        head, sep, rest = err.partition(": ")
-        fields = [f.strip() for f in head.split(",")]
-        if sep and all(f in _OPTION_OF_FIELD for f in fields):
-            names = ", ".join(dict.fromkeys(_OPTION_OF_FIELD[f] for f in fields))
-            out.append(f"{names}: {rest}")
-        else:
-            out.append(err)
-    return "; ".join(out)
+    return "; ".join(shown_issues(errors, _OPTIONS, whole=None))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -106,21 +89,17 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.points}: {exc.strerror or exc}") from None
     except CsvFormatError as exc:
         raise UsageError(f"{args.points}: {exc}") from None
-    p_m, q = pq_from_ur_pose_mm(poses_mm)
-    vmax = (
-        args.vmax if args.vmax is not None or args.duration is not None else (DEFAULT_VMAX_MM_PER_S)
-    )
-    inp = PlannerInput(
-        p_base_m=p_m,
-        q_base_tcp=q,
-        v_max_m_per_s=None if vmax is None else vmax / MM_PER_M,
+    inp = planner_input(
+        poses_mm,
+        v_max_mm_per_s=args.vmax,
         duration_s=args.duration,
         t_acc_s=args.t_acc,
         t_dec_s=args.t_dec,
         rate_hz=args.rate,
-        options=PlannerOptions(
-            fit=args.fit, degree=args.degree, timing=args.timing, spin=args.spin
-        ),
+        fit=args.fit,
+        degree=args.degree,
+        timing=args.timing,
+        spin=args.spin,
     )
     try:
         traj = plan_trajectory(inp)

@@ -49,6 +49,7 @@ from app.models import (
     User,
     utcnow,
 )
+from app.planning import DEFAULT_RATE_HZ
 from app.services import paths
 from app.services.common import (
     ConflictError,
@@ -118,7 +119,7 @@ class PlanOptions:
     degree: int | None = None
     timing: str = "accurate"
     spin: str = "fixed"
-    rate_hz: float = 500.0
+    rate_hz: float = DEFAULT_RATE_HZ
 
 
 @dataclass(frozen=True)

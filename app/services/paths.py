@@ -37,6 +37,7 @@ from app.models import (
     Workpiece,
     utcnow,
 )
+from app.planning import DEFAULT_RATE_HZ, names_for, planner_input, shown_issues
 from app.services.common import (
     ConflictError,
     InvalidInputError,
@@ -50,7 +51,6 @@ from app.services.common import (
 from core.planner import (
     PlannedMotion,
     PlannerInput,
-    PlannerOptions,
     PlanningError,
     Trajectory,
     TrajectorySummary,
@@ -59,9 +59,7 @@ from core.planner import (
     plan_trajectory,
 )
 from core.poses import (
-    MM_PER_M,
     matrix_from_rotvec,
-    pq_from_ur_pose_mm,
     rotvec_from_matrix,
     rpy_from_rotvec,
 )
@@ -71,21 +69,14 @@ READ_ROLES = ("operator", "engineer", "admin", "mes")
 WRITE_ROLES = ("operator", "admin")
 MAX_WAYPOINTS = 10_000
 MAX_NAME_CHARS = 255
-DEFAULT_VMAX_MM_PER_S = 50.0
-DEFAULT_RAMP_S = 1.0
 OBJECT_TYPE = "path"
 #: The waypoints whose spin about the tool axis is the path's, not the operator's: a click
 #: fixes only the tool axis (core.spin), so their spin follows the order of the path.
 SPIN_FROM_PATH_SOURCES = frozenset({"clicked"})
 
 # Core speaks SI field names; the API speaks millimetres and waypoints.
-_API_FIELD = {
-    "v_max_m_per_s": "v_max_mm_per_s",
-    "v_limit_m_per_s": "v_max_mm_per_s",
-    "p_base_m": "waypoints",
-    "q_base_tcp": "waypoints",
-    "length_m": "waypoints",
-}
+#: The planner's fields as this API names them; the taught points are the waypoints.
+_API_NAMES = names_for("api", points="waypoints")
 
 
 class PathNotFoundError(NotFoundError):
@@ -570,14 +561,13 @@ def import_waypoints_csv(
 
 
 def _api_errors(errors: list[str]) -> InvalidInputError:
-    out: list[tuple[tuple[str | int, ...], str]] = []
-    for err in errors:
-        head, sep, rest = err.partition(": ")
-        fields = [f.strip() for f in head.split(",")] if sep else []
-        names = list(dict.fromkeys(_API_FIELD.get(f, f) for f in fields)) or ["waypoints"]
-        message = f"{', '.join(names)}: {rest}" if sep else err
-        out.extend(((name,), message) for name in names)
-    return InvalidInputError(out)
+    return InvalidInputError(
+        [
+            ((name,), str(issue))
+            for issue in shown_issues(errors, _API_NAMES, whole="waypoints", keep_unknown=True)
+            for name in issue.fields
+        ]
+    )
 
 
 _Planned = TypeVar("_Planned", Trajectory, TrajectorySummary)
@@ -623,7 +613,7 @@ def read_for_planning(
     duration_s: float | None = None,
     t_acc_s: float | None = None,
     t_dec_s: float | None = None,
-    rate_hz: float = 500.0,
+    rate_hz: float = DEFAULT_RATE_HZ,
     fit: str = "interpolate",
     degree: int | None = None,
     timing: str = "accurate",
@@ -701,44 +691,3 @@ def _run_planner(planner: Callable[[PlannerInput], _Planned], inp: PlannerInput)
         return planner(inp)
     except PlanningError as exc:
         raise _api_errors(exc.errors) from None
-
-
-def planner_input(
-    poses_mm_rad: npt.ArrayLike,
-    *,
-    v_max_mm_per_s: float | None = None,
-    duration_s: float | None = None,
-    t_acc_s: float | None = None,
-    t_dec_s: float | None = None,
-    rate_hz: float = 500.0,
-    fit: str = "interpolate",
-    degree: int | None = None,
-    timing: str = "accurate",
-    spin: str = "fixed",
-    fit_tolerance_mm: float | None = None,
-) -> PlannerInput:
-    """The planner's input (SI) for waypoints given as UR poses (n, 6), mm and rad, base
-    frame: 50 mm/s when neither speed nor duration is given, ramps of 1 s by default;
-    ``fit_tolerance_mm``: warn when the curve misses a taught point by more (default 0.5)."""
-    poses = np.asarray(poses_mm_rad, dtype=np.float64).reshape(-1, 6)
-    if v_max_mm_per_s is None and duration_s is None:
-        v_max_mm_per_s = DEFAULT_VMAX_MM_PER_S
-    p_m, q = pq_from_ur_pose_mm(poses)
-    options = PlannerOptions(
-        fit=fit,  # type: ignore[arg-type]
-        degree=degree,
-        timing=timing,  # type: ignore[arg-type]
-        spin=spin,  # type: ignore[arg-type]
-    )
-    if fit_tolerance_mm is not None:
-        options = replace(options, fit_deviation_warn_m=fit_tolerance_mm / MM_PER_M)
-    return PlannerInput(
-        p_base_m=p_m,
-        q_base_tcp=q,
-        v_max_m_per_s=None if v_max_mm_per_s is None else v_max_mm_per_s / MM_PER_M,
-        duration_s=duration_s,
-        t_acc_s=DEFAULT_RAMP_S if t_acc_s is None else t_acc_s,
-        t_dec_s=DEFAULT_RAMP_S if t_dec_s is None else t_dec_s,
-        rate_hz=rate_hz,
-        options=options,
-    )

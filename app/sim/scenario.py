@@ -151,6 +151,13 @@ from app.config.cell import (
     resolve_cell_config,
 )
 from app.formats.pose_csv import parse_ur_poses_csv
+from app.planning import (
+    DEFAULT_RAMP_S,
+    DEFAULT_RATE_HZ,
+    DEFAULT_VMAX_MM_PER_S,
+    names_for,
+    shown_issues,
+)
 from app.sim.runner import (
     RUN_MARGIN_S,
     OfflineJob,
@@ -161,7 +168,14 @@ from app.sim.runner import (
 )
 from app.worker.commands import JobPlan, StartJob
 from core import contact
-from core.control import CONTROLLERS, GAIN_NAMES, AxisInput, ForceController
+from core.control import (
+    CONTROLLERS,
+    GAIN_NAMES,
+    AxisInput,
+    ForceController,
+    build_controller,
+    controller_issue,
+)
 from core.job import JobRecipe
 from core.planner import (
     PlannerInput,
@@ -181,8 +195,6 @@ MM = 1e-3
 #: Table 3 with P4's rx sign restored (-1.8732: as printed P4 is 172° from P3 and 177° from P5,
 #: with the sign 13° and 16°; see tests/fixtures/README.md).
 PAPER_TABLES = ("paper-table1", "paper-table2", "paper-table3", "paper-table3-corrected")
-
-DEFAULT_VMAX_MM_PER_S = 50.0
 
 #: Short ``--set`` keys and the dotted key each stands for.
 ALIASES: dict[str, str] = {
@@ -421,9 +433,9 @@ class PathSpec:
     options: PlannerOptions = field(default_factory=PlannerOptions)
     v_max_m_per_s: float | None = DEFAULT_VMAX_MM_PER_S * MM
     duration_s: float | None = None
-    t_acc_s: float = 1.0
-    t_dec_s: float = 1.0
-    rate_hz: float = 500.0
+    t_acc_s: float = DEFAULT_RAMP_S
+    t_dec_s: float = DEFAULT_RAMP_S
+    rate_hz: float = DEFAULT_RATE_HZ
 
 
 @dataclass(frozen=True)
@@ -866,9 +878,9 @@ def _path(t: _Table, surface: SurfaceSpec) -> PathSpec:
         options=PlannerOptions(fit=fit, degree=degree, timing=timing, spin=spin),  # type: ignore[arg-type]
         v_max_m_per_s=None if vmax is None else vmax * MM,
         duration_s=duration,
-        t_acc_s=t.req_number("t_acc_s", 1.0, positive=True),
-        t_dec_s=t.req_number("t_dec_s", 1.0, positive=True),
-        rate_hz=t.req_number("rate_hz", 500.0, positive=True, at_most=10000.0),
+        t_acc_s=t.req_number("t_acc_s", DEFAULT_RAMP_S, positive=True),
+        t_dec_s=t.req_number("t_dec_s", DEFAULT_RAMP_S, positive=True),
+        rate_hz=t.req_number("rate_hz", DEFAULT_RATE_HZ, positive=True, at_most=10000.0),
         **extra,
     )
     if degree is not None and spec.source != "on_surface" and degree > len(poses) - 1:
@@ -1193,14 +1205,16 @@ def make_controller(scenario: Scenario, name: str | None = None) -> ForceControl
         )
     gains = _controller_gains(scenario, name)
     try:
-        return CONTROLLERS[name](**gains)
+        return build_controller(name, gains)
     except ValueError as exc:
-        head, sep, reason = str(exc).partition(": ")
-        if sep and head in gains:
+        issue = controller_issue(exc)
+        if len(issue.fields) == 1 and issue.fields[0] in gains:
+            (gain,) = issue.fields
+            reason = issue.reason
             if _GOT.search(reason):
-                reason = _GOT.sub("", reason) + f" (got {_show(gains[head])})"
-            raise ScenarioError(f"controller.{name}.{head}", reason) from None
-        raise ScenarioError(f"controller.{name}", str(exc)) from None
+                reason = _GOT.sub("", reason) + f" (got {_show(gains[gain])})"
+            raise ScenarioError(f"controller.{name}.{gain}", reason) from None
+        raise ScenarioError(f"controller.{name}", str(issue)) from None
 
 
 def random_force_n(spec: DisturbanceSpec, n: int, rate_hz: float, seed: int) -> FloatArray:
@@ -1246,28 +1260,15 @@ class Built(NamedTuple):
     command: StartJob
 
 
-_PLANNER_KEYS = {
-    "v_max_m_per_s": "vmax_mm_per_s",
-    "duration_s": "duration_s",
-    "t_acc_s": "t_acc_s",
-    "t_dec_s": "t_dec_s",
-    "rate_hz": "rate_hz",
-    "degree": "degree",
-    "fit": "fit",
-    "timing": "timing",
-    "spin": "spin",
-}
-
-
 def _planning_error(exc: PlanningError, source_key: str) -> ScenarioError:
-    message = exc.errors[0] if exc.errors else str(exc)
-    head, sep, reason = message.partition(": ")
-    fields = [f.strip() for f in head.split(",")]
-    if sep and fields and all(f in _PLANNER_KEYS for f in fields):
-        return ScenarioError(", ".join(f"path.{_PLANNER_KEYS[f]}" for f in fields), reason)
-    if sep and fields[0] in ("p_base_m", "q_base_tcp", "length_m"):
-        return ScenarioError(source_key, reason)
-    return ScenarioError("path", message)
+    """The planner's first error on the scenario file's key (``path.vmax_mm_per_s``, the
+    taught points' ``source_key``), else on ``path``."""
+    errors = exc.errors or [str(exc)]
+    names = names_for("file", points=source_key, prefix="path.")
+    (issue,) = shown_issues(errors[:1], names, whole="path")
+    if issue.fields == ("path",):
+        return ScenarioError("path", issue.reason)
+    return ScenarioError(", ".join(issue.fields), issue.reason)
 
 
 def _nominal_surface(scenario: Scenario) -> contact.HeightField:

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from core.validation import Issue
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -116,40 +118,55 @@ class SafetyLimits:
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
-                errors.append(f"{name}: must be a number (got {value!r})")
+                errors.append(Issue(name, f"must be a number (got {value!r})"))
             elif not (math.isfinite(value) and value > 0):
-                errors.append(f"{name}: must be positive and finite (got {value})")
+                errors.append(Issue(name, f"must be positive and finite (got {value})"))
         if not (math.isfinite(self.overrun_factor) and self.overrun_factor > 1):
-            errors.append(f"overrun_factor: must be above 1 (got {self.overrun_factor})")
+            errors.append(Issue("overrun_factor", f"must be above 1 (got {self.overrun_factor})"))
         if self.min_sensor_rate_fraction > 1:
             errors.append(
-                f"min_sensor_rate_fraction: at most 1 (got {self.min_sensor_rate_fraction:g})"
+                Issue(
+                    "min_sensor_rate_fraction", f"at most 1 (got {self.min_sensor_rate_fraction:g})"
+                )
             )
         if self.fault_retract_speed_m_per_s > 0.05:
             errors.append(
-                "fault_retract_speed_m_per_s: at most 0.05 m/s, the back-off does not look at "
-                f"the force (got {self.fault_retract_speed_m_per_s:g})"
+                Issue(
+                    "fault_retract_speed_m_per_s",
+                    "at most 0.05 m/s, the back-off does not look at "
+                    f"the force (got {self.fault_retract_speed_m_per_s:g})",
+                )
             )
         for name in ("max_sequence_gap", "max_consecutive_overruns", "frozen_sensor_samples"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                errors.append(f"{name}: must be a whole number ≥ 1 (got {value!r})")
+                errors.append(Issue(name, f"must be a whole number ≥ 1 (got {value!r})"))
         if self.frozen_sensor_samples == 1:
-            errors.append("frozen_sensor_samples: at least 2 (one sample always equals itself)")
+            errors.append(
+                Issue("frozen_sensor_samples", "at least 2 (one sample always equals itself)")
+            )
         if self.jog_max_speed_m_per_s > 0.25:
             errors.append(
-                f"jog_max_speed_m_per_s: at most 0.25 m/s (got {self.jog_max_speed_m_per_s:g})"
+                Issue(
+                    "jog_max_speed_m_per_s",
+                    f"at most 0.25 m/s (got {self.jog_max_speed_m_per_s:g})",
+                )
             )
         lo = np.asarray(self.workspace_min_m, dtype=np.float64)
         hi = np.asarray(self.workspace_max_m, dtype=np.float64)
         if lo.shape != (3,) or hi.shape != (3,):
-            errors.append("workspace_min_m, workspace_max_m: must be three numbers each")
+            errors.append(
+                Issue(("workspace_min_m", "workspace_max_m"), "must be three numbers each")
+            )
         elif not (np.isfinite(lo).all() and np.isfinite(hi).all()):
-            errors.append("workspace_min_m, workspace_max_m: must be finite")
+            errors.append(Issue(("workspace_min_m", "workspace_max_m"), "must be finite"))
         elif not (lo < hi).all():
             errors.append(
-                f"workspace_min_m: must be below workspace_max_m on every axis "
-                f"(got {lo.tolist()} and {hi.tolist()})"
+                Issue(
+                    "workspace_min_m",
+                    f"must be below workspace_max_m on every axis "
+                    f"(got {lo.tolist()} and {hi.tolist()})",
+                )
             )
         return errors
 
