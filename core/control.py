@@ -28,12 +28,13 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields
 from functools import partial
 from typing import Literal, Protocol
 
 from core.profile import positive_number_error
+from core.validation import Issue
 
 
 class AxisInput:
@@ -90,9 +91,11 @@ def _finite(inp: AxisInput) -> bool:
 def _check_reset(sample_time_s: float, offset_m: float) -> None:
     """``reset`` runs before a job, not in the cycle: bad arguments raise."""
     if not (math.isfinite(sample_time_s) and sample_time_s > 0):
-        raise ValueError(f"sample_time_s: must be positive and finite (got {sample_time_s})")
+        raise ValueError(
+            Issue("sample_time_s", f"must be positive and finite (got {sample_time_s})")
+        )
     if not math.isfinite(offset_m):
-        raise ValueError(f"offset_m: must be finite (got {offset_m})")
+        raise ValueError(Issue("offset_m", f"must be finite (got {offset_m})"))
 
 
 class _Admittance:
@@ -140,7 +143,7 @@ class _Admittance:
 def _check_gains(**gains: float) -> None:
     for name, value in gains.items():
         if not math.isfinite(value) or value < 0:
-            raise ValueError(f"{name}: must be finite and ≥ 0 (got {value})")
+            raise ValueError(Issue(name, f"must be finite and ≥ 0 (got {value})"))
 
 
 def _check_positive(**params: float) -> None:
@@ -172,7 +175,9 @@ class ConstantImpedance(_Admittance):
         _check_gains(damping_n_s_per_m=damping_n_s_per_m, stiffness_n_per_m=stiffness_n_per_m)
         _check_positive(mass_kg=mass_kg)
         if damping not in ("relative", "absolute"):
-            raise ValueError(f"damping: must be 'relative' or 'absolute' (got {damping!r})")
+            raise ValueError(
+                Issue("damping", f"must be 'relative' or 'absolute' (got {damping!r})")
+            )
         self.m = mass_kg
         self.c = damping_n_s_per_m
         self.k = stiffness_n_per_m
@@ -222,7 +227,7 @@ class Abbifc(_Admittance):
         )
         _check_positive(mass_kg=mass_kg, ke_nominal_n_per_m=ke_nominal_n_per_m)
         if variant not in ("eq29", "eq26"):
-            raise ValueError(f"variant: must be 'eq29' or 'eq26' (got {variant!r})")
+            raise ValueError(Issue("variant", f"must be 'eq29' or 'eq26' (got {variant!r})"))
         self.m = mass_kg
         self.c = damping_n_s_per_m
         self.ke = ke_nominal_n_per_m
@@ -349,13 +354,15 @@ class PolishcellGains:
             if message is not None:
                 errors.append(message)
         if not (math.isfinite(self.delay_s) and self.delay_s >= 0):
-            errors.append(f"delay_s: must be ≥ 0 (got {self.delay_s})")
+            errors.append(Issue("delay_s", f"must be ≥ 0 (got {self.delay_s})"))
         if not (math.isfinite(self.ke_margin) and self.ke_margin >= 1):
-            errors.append(f"ke_margin: must be ≥ 1 (got {self.ke_margin})")
+            errors.append(Issue("ke_margin", f"must be ≥ 1 (got {self.ke_margin})"))
         if not errors and self.ke_min_n_per_m > self.ke_max_n_per_m:
             errors.append(
-                f"ke_min_n_per_m: {self.ke_min_n_per_m:g} is above ke_max_n_per_m "
-                f"{self.ke_max_n_per_m:g}"
+                Issue(
+                    "ke_min_n_per_m",
+                    f"{self.ke_min_n_per_m:g} is above ke_max_n_per_m {self.ke_max_n_per_m:g}",
+                )
             )
         return errors
 
@@ -394,7 +401,8 @@ class PolishcellController:
         self.gains = gains or PolishcellGains()
         errors = self.gains.validate()
         if errors:
-            raise ValueError("; ".join(errors))
+            # One issue as itself: a caller reads its field and reason.
+            raise ValueError(errors[0] if len(errors) == 1 else "; ".join(errors))
         self.faulted = False
         self.fault_reason = ""
         self.dt = 0.002
@@ -556,3 +564,39 @@ def _default_gains(factory: Callable[..., ForceController]) -> dict[str, float]:
 #: The default value of every numeric gain of each controller: a stored recipe completes its
 #: gains with these, so a later change of a default cannot change what a used recipe does.
 DEFAULT_GAINS: dict[str, dict[str, float]] = {n: _default_gains(f) for n, f in CONTROLLERS.items()}
+
+
+def build_controller(name: str, gains: Mapping[str, float] | None = None) -> ForceController:
+    """The controller ``name`` of :data:`CONTROLLERS` with ``gains`` (the others at their
+    defaults): the one way a recipe, a scenario and the worker build one.
+
+    Raises
+    ------
+    ValueError
+        Its first argument an :class:`core.validation.Issue`: on ``controller`` for an unknown
+        name, on the gain for an unknown or refused gain (the gain's own name).
+    """
+    factory = CONTROLLERS.get(name)
+    if factory is None:
+        raise ValueError(
+            Issue("controller", f"unknown controller {name!r} (one of {', '.join(CONTROLLERS)})")
+        )
+    given = dict(gains or {})
+    unknown = [g for g in given if g not in GAIN_NAMES[name]]
+    if unknown:
+        raise ValueError(
+            Issue(
+                unknown[0],
+                f"not a gain of {name} (its gains: {', '.join(GAIN_NAMES[name]) or 'none'})",
+            )
+        )
+    try:
+        return factory(**given)
+    except ValueError as exc:
+        raise ValueError(controller_issue(exc)) from None
+
+
+def controller_issue(exc: ValueError) -> Issue:
+    """The :class:`core.validation.Issue` a :func:`build_controller` error carries."""
+    first = exc.args[0] if exc.args else str(exc)
+    return first if isinstance(first, Issue) else Issue((), str(first))

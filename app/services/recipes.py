@@ -24,7 +24,7 @@ import hashlib
 import json
 import math
 import re
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -49,6 +49,7 @@ from app.services.common import (
     require,
 )
 from app.services.recipe_ranges import RANGES, range_error
+from core import control
 from core.control import (
     CONTROLLERS,
     DEFAULT_GAINS,
@@ -58,17 +59,15 @@ from core.control import (
     ConstantImpedance,
     ForceController,
     PolishcellController,
-    PolishcellGains,
 )
 from core.job import JobRecipe
 from core.poses import MM_PER_M
 from core.stability import (
-    KE_REL_TOL,
-    KE_SCAN_PER_DECADE,
-    KE_SEARCH_FACTOR,
     LOW_DAMPING_RATIO,
     StabilityInput,
     check_stability,
+    polishcell_k_hats,
+    scan_polishcell,
 )
 
 READ_ROLES = ("operator", "engineer", "admin", "mes")
@@ -286,8 +285,9 @@ def controller_kwargs(data: VersionData) -> dict[str, float]:
 
 
 def build_controller(data: VersionData) -> ForceController:
-    """The version's controller; raises ``ValueError`` for gains it refuses."""
-    return CONTROLLERS[data.controller](**controller_kwargs(data))
+    """The version's controller (:func:`core.control.build_controller`); raises ``ValueError``
+    carrying an :class:`core.validation.Issue` for gains it refuses."""
+    return control.build_controller(data.controller, controller_kwargs(data))
 
 
 def job_recipe(data: VersionData) -> JobRecipe:
@@ -356,8 +356,8 @@ def _gain_errors(data: VersionData, bad: set[str]) -> list[tuple[Loc, str]]:
         return errors
     try:
         build_controller(data)
-    except (ValueError, TypeError) as exc:
-        errors.append((("controller_gains",), f"controller_gains: {exc}"))
+    except ValueError as exc:
+        errors.append((("controller_gains",), f"controller_gains: {control.controller_issue(exc)}"))
     return errors
 
 
@@ -446,115 +446,15 @@ def _admittance_cases(
     raise TypeError(f"no admittance model for {type(ctrl).__name__}")
 
 
-def _polishcell_matrix(
-    g: PolishcellGains, ke: float, ke_hat: float, ts: float, delay_s: float, lag_s: float
-) -> FloatArray:
-    """Closed loop of :class:`PolishcellController` at a frozen ``K̂``, linearised in contact.
-
-    State ``[e, ŝ_obs, v̂_s, x_t[k-1] … x_t[k-d], x_a]`` as the controller's step computes it
-    (surface at rest, ``s = 0``): ``ŝ = (1 - K_e/K̂) x_a``, the tracking observer, the target
-    ``ŝ + v̂_s τ``, ``ė = ω (target - e) + v̂_s``; then the servo of :mod:`core.stability`
-    (``d`` samples of delay, an exact first-order lag). The rate bound is left out (it only
-    acts on large errors).
-    """
-    d = math.floor(delay_s / ts + 0.5)
-    alpha = 0.0 if lag_s == 0 else math.exp(-ts / lag_s)
-    i_e, i_so, i_vs, i_q = 0, 1, 2, 3
-    i_xa = i_q + d
-    n = i_xa + 1
-    eye = np.eye(n)
-    r = ke / ke_hat
-    w = 2.0 * math.pi * g.surface_filter_hz
-    s_new = (1.0 - r) * eye[i_xa]
-    innov = s_new - eye[i_so]
-    so_new = eye[i_so] + ts * (eye[i_vs] + 2.0 * w * innov)
-    vs_new = eye[i_vs] + ts * w * w * innov
-    target = s_new + g.delay_s * vs_new
-    e_new = eye[i_e] + ts * (g.bandwidth_rad_s * (target - eye[i_e]) + vs_new)
-    A = np.zeros((n, n))
-    A[i_e], A[i_so], A[i_vs] = e_new, so_new, vs_new
-    if d:
-        A[i_q] = e_new
-        for j in range(1, d):
-            A[i_q + j] = eye[i_q + j - 1]
-    A[i_xa] = alpha * eye[i_xa] + (1.0 - alpha) * (eye[i_q + d - 1] if d else e_new)
-    return A
-
-
-def _dominant_zeta(poles: npt.NDArray[np.complex128], rho: float, ts: float) -> float:
-    dominant = poles[np.abs(poles) >= rho * (1.0 - 1e-9)]
-    zetas = []
-    for z in dominant:
-        if z == 0:
-            continue
-        s = np.log(complex(z)) / ts
-        zetas.append(0.0 if abs(s) == 0.0 else -s.real / abs(s))
-    return min(zetas) if zetas else 1.0
-
-
-def _scan(
-    radius: Callable[[float], tuple[float, npt.NDArray[np.complex128]]],
-    ke_lo: float,
-    ke_hi: float,
-    ts: float,
-    n_grid: int = 64,
-) -> tuple[bool, float, float, float, float]:
-    """``(stable, ke_limit, worst ρ, K_e at worst, ζ)`` of ``radius`` over ``[ke_lo, ke_hi]``,
-    the limit found as :func:`core.stability.check_stability` finds it."""
-    grid = np.unique(np.geomspace(ke_lo, ke_hi, n_grid))
-    radii, zetas = np.empty(grid.size), np.empty(grid.size)
-    for i, ke in enumerate(grid):
-        rho, poles = radius(float(ke))
-        radii[i], zetas[i] = rho, _dominant_zeta(poles, rho, ts)
-    worst = int(np.argmax(radii))
-    if radii[0] >= 1.0:
-        limit = 0.0
-    else:
-        unstable = np.flatnonzero(radii >= 1.0)
-        if unstable.size:
-            lo, hi = float(grid[unstable[0] - 1]), float(grid[unstable[0]])
-        else:
-            n_scan = max(2, math.ceil(math.log10(KE_SEARCH_FACTOR) * KE_SCAN_PER_DECADE) + 1)
-            lo, hi = ke_hi, math.inf
-            for ke in np.geomspace(ke_hi, KE_SEARCH_FACTOR * ke_hi, n_scan)[1:]:
-                if radius(float(ke))[0] >= 1.0:
-                    hi = float(ke)
-                    break
-                lo = float(ke)
-        if math.isinf(hi):
-            limit = math.inf
-        else:
-            while hi / lo - 1.0 > KE_REL_TOL:
-                mid = math.sqrt(lo * hi)
-                lo, hi = (mid, hi) if radius(mid)[0] < 1.0 else (lo, mid)
-            limit = lo
-    stable = bool(np.all(radii < 1.0)) and limit >= ke_hi
-    return stable, limit, float(radii[worst]), float(grid[worst]), float(np.min(zetas))
-
-
 def _polishcell_stability(
     ctrl: PolishcellController, ke_lo: float, ke_hi: float, limits: CellLimits
 ) -> StabilityResult:
     g = ctrl.gains
     ts = 1.0 / limits.control_rate_hz
-    delay, lag = limits.servo_delay_s, limits.servo_lag_s
-
-    def k_hats(ke: float) -> list[tuple[str, float]]:
-        identified = min(max(ke * g.ke_margin, g.ke_min_n_per_m), g.ke_max_n_per_m)
-        return [("K̂ = ke_max (start)", g.ke_max_n_per_m), ("K̂ identified", identified)]
-
-    def radius(ke: float) -> tuple[float, npt.NDArray[np.complex128]]:
-        best: tuple[float, npt.NDArray[np.complex128]] | None = None
-        for _label, k_hat in k_hats(ke):
-            poles = np.linalg.eigvals(_polishcell_matrix(g, ke, k_hat, ts, delay, lag))
-            rho = float(np.max(np.abs(poles)))
-            if best is None or rho > best[0]:
-                best = (rho, poles.astype(np.complex128))
-        assert best is not None
-        return best
-
-    stable, limit, rho, ke_worst, zeta = _scan(radius, ke_lo, ke_hi, ts)
-    ratio = ke_worst / min(k for _label, k in k_hats(ke_worst))
+    scan = scan_polishcell(g, ke_lo, ke_hi, ts, limits.servo_delay_s, limits.servo_lag_s)
+    stable, limit, rho = scan.stable, scan.ke_limit_n_per_m, scan.spectral_radius
+    ke_worst, zeta = scan.worst_ke_n_per_m, scan.damping_ratio
+    ratio = ke_worst / min(polishcell_k_hats(g, ke_worst))
     messages = [_summary(stable, limit, ke_lo, ke_hi, rho)]
     if stable and zeta < LOW_DAMPING_RATIO:
         messages.append(f"lightly damped: ζ = {zeta:.3g} (below {LOW_DAMPING_RATIO:g})")

@@ -20,7 +20,7 @@ from app.worker.commands import JobPlan, Jog, StartJob
 from app.worker.limits import SafetyLimits
 from app.worker.loop import normal_priority
 from app.worker.telemetry import PHASE_CODES
-from core.control import CONTROLLERS, ForceController
+from core.control import build_controller
 from core.job import PHASE_APPROACH, PHASE_DONE, PHASE_FAILED, PHASE_POLISH, JobSequencer
 from core.poses import (
     matrix_from_quat,
@@ -51,16 +51,6 @@ def cap_norm(v: FloatArray, limit: float) -> FloatArray:
         scaled: FloatArray = v * (limit / n)
         return scaled
     return v
-
-
-def _build_controller(name: str, gains: dict[str, float]) -> ForceController:
-    factory = CONTROLLERS.get(name)
-    if factory is None:
-        raise ValueError(f"controller: unknown {name!r} (one of {', '.join(sorted(CONTROLLERS))})")
-    try:
-        return factory(**gains)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"controller {name!r} gains: {e}") from e
 
 
 def _plan_errors(
@@ -113,7 +103,7 @@ class JobRun:
             errors.append(f"force_cap_n: must be positive (got {cmd.force_cap_n})")
         if errors:
             raise ValueError("; ".join(errors))
-        self.controller = _build_controller(cmd.controller, dict(cmd.gains))
+        self.controller = build_controller(cmd.controller, dict(cmd.gains))
         self.job_id = cmd.job_id
         self.recipe = recipe
         plan = cmd.plan
