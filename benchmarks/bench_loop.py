@@ -289,9 +289,9 @@ def stop(server: Server, worker_pid: int | None) -> None:
 
 
 @contextlib.contextmanager
-def data_dir_for(keep: Path | None) -> Iterator[Path]:
+def data_dir_for(keep: Path | None, name: str = "bench-loop") -> Iterator[Path]:
     if keep is None:
-        with tempfile.TemporaryDirectory(prefix="polishcell-bench-loop-") as tmp:
+        with tempfile.TemporaryDirectory(prefix=f"polishcell-{name}-") as tmp:
             yield Path(tmp) / "data"
         return
     keep = keep.resolve()
@@ -302,10 +302,16 @@ def data_dir_for(keep: Path | None) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def running_server(keep: Path | None, worker_pid: list[int]) -> Iterator[Server]:
+def running_server(
+    keep: Path | None, worker_pid: list[int], name: str = "bench-loop"
+) -> Iterator[Server]:
     """A migrated data dir with an operator and an engineer and their tokens, and
-    ``polishcell serve`` with its worker on it; stopped on the way out (Ctrl-C too)."""
-    with data_dir_for(keep) as data_dir:
+    ``polishcell serve`` with its worker on it; stopped on the way out (Ctrl-C too).
+
+    ``worker_pid``: the caller appends the worker's pid once it is up, so that the stop can
+    wait for it (and kill it if it outlives serve). ``name`` names the data dir and the tokens
+    (bench_stop.py serves through this too)."""
+    with data_dir_for(keep, name) as data_dir:
         host, port = "127.0.0.1", free_port()
         env = server_env(data_dir, port)
         polishcell(["db", "upgrade"], env)
@@ -316,7 +322,7 @@ def running_server(keep: Path | None, worker_pid: list[int]) -> Iterator[Server]
                 env,
                 stdin=PASSWORD + "\n",
             )
-            out = polishcell(["token", "create", user, "--name", "bench-loop", "--days", "1"], env)
+            out = polishcell(["token", "create", user, "--name", name, "--days", "1"], env)
             tokens[role] = out.strip()
         log_path = data_dir / "serve.log"
         with log_path.open("wb") as log:

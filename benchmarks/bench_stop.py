@@ -74,24 +74,29 @@ import json
 import math
 import multiprocessing
 import os
-import signal
 import sqlite3
 import struct
-import subprocess
 import sys
-import tempfile
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from http.client import HTTPConnection
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from bench_loop import Z_MM, Server, create_path, expect, recipe_version, stroke_waypoints
-from harness import free_port, polishcell, sweep_waypoints, wait_ready
+from bench_loop import (
+    Z_MM,
+    Server,
+    create_path,
+    expect,
+    recipe_version,
+    running_server,
+    stroke_waypoints,
+    wait_worker,
+)
+from harness import sweep_waypoints
 
 DEFAULTS = {
     "stops": 50,
@@ -119,16 +124,10 @@ IN_FLIGHT_TIMEOUT_S = 15.0
 
 
 API = "/api/v1"
-ROOT = Path(__file__).resolve().parents[1]
-OPERATOR, ENGINEER = "bench-operator", "bench-engineer"
-PASSWORD = "bench-password-not-secret"
-WORKER_TIMEOUT_S = 90.0
-SERVE_STOP_TIMEOUT_S = 30.0
-#: Near the simulated arm's resting pose (400, -100, 300 mm, tool down): a short approach.
 
 
 # --------------------------------------------------------------------------------------------
-# The server (as bench_loop.py starts it, through harness.py)
+# The server: bench_loop.running_server starts and stops it; polls here tolerate the load
 # --------------------------------------------------------------------------------------------
 
 _OPENER = urllib.request.build_opener(urllib.request.ProxyHandler({}))
@@ -152,94 +151,6 @@ def http(
         return exc.code, exc.read().decode(errors="replace")
     except OSError as exc:  # a timeout, a reset connection
         return 0, f"{type(exc).__name__}: {exc}"
-
-
-@contextlib.contextmanager
-def running_server(keep: Path | None) -> Iterator[Server]:
-    """A migrated data dir with an operator and an engineer and their tokens, and ``polishcell
-    serve`` with its worker on it (SQLite); SIGTERM on the way out."""
-    with contextlib.ExitStack() as stack:
-        if keep is None:
-            tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="polishcell-bench-stop-"))
-            data_dir = Path(tmp) / "data"
-        else:
-            data_dir = keep.resolve()
-            if data_dir.exists() and any(data_dir.iterdir()):
-                raise RuntimeError(f"--keep {data_dir}: not empty")
-            data_dir.mkdir(parents=True, exist_ok=True)
-        host, port = "127.0.0.1", free_port()
-        env = {k: v for k, v in os.environ.items() if not k.startswith("POLISHCELL_")}
-        env.update(
-            POLISHCELL_DATA_DIR=str(data_dir),
-            POLISHCELL_ENVIRONMENT="development",
-            POLISHCELL_HOST=host,
-            POLISHCELL_PORT=str(port),
-            POLISHCELL_WORKER="true",
-            POLISHCELL_REALTIME_PRIORITY="50",
-            PYTHONUNBUFFERED="1",
-        )
-        polishcell(["db", "upgrade"], env)
-        tokens = {}
-        for user, role in ((OPERATOR, "operator"), (ENGINEER, "engineer")):
-            polishcell(
-                ["user", "create", user, "--role", role, "--password-stdin"],
-                env,
-                stdin=PASSWORD + "\n",
-            )
-            out = polishcell(["token", "create", user, "--name", "bench-stop", "--days", "1"], env)
-            tokens[role] = out.strip()
-        log_path = data_dir / "serve.log"
-        log = stack.enter_context(log_path.open("wb"))
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve"],
-            cwd=ROOT,
-            env=env,
-            stdin=subprocess.DEVNULL,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-        server = Server(
-            f"http://{host}:{port}",
-            host,
-            port,
-            tokens["operator"],
-            tokens["engineer"],
-            proc,
-            data_dir,
-            log_path,
-        )
-        try:
-            wait_ready(server.base_url, proc, log_path)
-            yield server
-        finally:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=SERVE_STOP_TIMEOUT_S)
-                    server.stop_note = f"serve stopped on SIGTERM (exit {proc.returncode})"
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(timeout=5)
-                    server.stop_note = "serve did not stop on SIGTERM: killed"
-
-
-def wait_worker(server: Server) -> dict[str, Any]:
-    deadline = time.monotonic() + WORKER_TIMEOUT_S
-    body: Any = None
-    while time.monotonic() < deadline:
-        if server.proc.poll() is not None:
-            raise RuntimeError(f"polishcell serve exited with {server.proc.returncode}")
-        status, body = http("GET", f"{server.base_url}{API}/cell", server.operator, timeout=5.0)
-        if status == 200 and body["connected"] and body["worker"]["pid"]:
-            return dict(body)
-        time.sleep(0.2)
-    raise RuntimeError(f"the cell's worker did not come up: {body!r:.500}")
-
-
-# --------------------------------------------------------------------------------------------
-# The load, in a process of its own
-# --------------------------------------------------------------------------------------------
 
 
 def stl_bytes(megabytes: float) -> bytes:
@@ -718,8 +629,10 @@ def main(argv: list[str] | None = None) -> int:
     head: dict[str, Any] = {"notes": []}
     ctx = multiprocessing.get_context("spawn")
     try:
-        with running_server(args.keep) as server:
+        worker_pid: list[int] = []
+        with running_server(args.keep, worker_pid, "bench-stop") as server:
             cell = wait_worker(server)
+            worker_pid.append(int(cell["worker"]["pid"]))
             head.update(cell=cell["name"], robot=cell["robot"], rate_hz=float(cell["rate_hz"]))
             jobs = ready_jobs(server, args.stops)
             read_path = create_path(server, "bench read", sweep_waypoints(100))
