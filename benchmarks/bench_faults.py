@@ -1,10 +1,13 @@
 """What each fault does to the part: the worker on the simulated cell, in virtual time.
 
 A 10 N job (polishcell's controller, a 50 mm stroke at 20 mm/s, K_e = 5000 N/m, 0.5 N sensor
-noise, the default ``SafetyLimits``) polishes for 0.3 s, then one fault is injected:
+noise, the default ``SafetyLimits``) polishes for 0.3 s, then one fault is injected. The rig is
+the worker tests' (``tests/worker/conftest.py:make_rig``) and the drills are the simulated
+cell's own (``SimCell.inject``, what ``POST /cell/sim/faults`` arms on a served cell), except
+the under-reading sensor, which the cell has no drill for (the tests' ``TamperedSensor``):
 
-* force spike: the part jumps 4 mm towards the tool (+20 N)
-* frozen sensor: the same 9 N reading, bit for bit, with fresh times
+* force spike: the part jumps 4 mm towards the tool (+20 N; ``surface_shift``)
+* frozen sensor: its last reading, bit for bit, with fresh times (``sensor_frozen``)
 * slow sensor: 22 Hz instead of 500 (each sample fresh enough for the stale rule)
 * under-reading sensor: a third of the force
 * protective stop: the robot's own stop (the worker cannot move it)
@@ -19,7 +22,8 @@ Deterministic (seeded noise, virtual time): the same numbers on every machine.
     .venv/bin/python benchmarks/bench_faults.py
 
 Measured (the same script run on the code before the back-off and the frozen, rate and push
-rules, then after them; "end" is 0.5 s after the worker is idle again):
+rules, then after them; "end" is 0.5 s after the worker is idle again; the frozen sensor then
+read a fixed 9 N, now the cell's drill freezes the last reading: the same 48 ms, 9.9 N peak):
 
 | fault | before: faulted, true force at the end | after: faulted, true force at the end, gap |
 |---|---|---|
@@ -33,147 +37,67 @@ rules, then after them; "end" is 0.5 s after the worker is idle again):
 
 from __future__ import annotations
 
-import math
-import queue
 import sys
 from collections.abc import Callable
-from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from app.worker.commands import Command, Event, Fault, JobFinished, JobPlan, Jog, StartJob
-from app.worker.limits import SafetyLimits
-from app.worker.loop import VirtualClock
-from app.worker.runner import Worker
-from core.job import JobRecipe
-from core.planner import PlannerInput, plan_trajectory
-from core.poses import quat_from_rotvec
-from drivers.base import ForceSample
-from drivers.sim.devices import SimCell, SimCellConfig, WristSensorConfig
+from app.worker.commands import Fault, JobFinished, Jog
+from tests.worker.conftest import RECIPE, Rig, make_rig, plan_path, start_job
+from tests.worker.test_worker_safety import TamperedSensor
 
-RATE_HZ = 500.0
-DOWN = (0.0, math.pi, 0.0)
-REST = (0.40, -0.10, 0.003, *DOWN)
-RECIPE = JobRecipe(force_n=10.0, standoff_m=0.002, ramp_s=0.5, ramp_down_s=0.3, retract_m=0.005)
 AFTER_S = 0.5
+#: The noise of the cell's sensor, N per axis, and its seed.
+NOISE_N, SEED = 0.5, 1
 
 
-class Sensor:
-    """The simulated sensor with a real one's faults: frozen, slow, under-reading."""
-
-    def __init__(self, inner: Any, clock: Callable[[], float]) -> None:
-        self._inner, self._clock = inner, clock
-        self.frozen: np.ndarray | None = None
-        self.every, self.scale = 1, 1.0
-        self._reads, self._seq = 0, 0
-        self._held: ForceSample | None = None
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._inner, name)
-
-    def __enter__(self) -> Sensor:
-        self._inner.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._inner.close()
-
-    def latest(self) -> ForceSample | None:
-        sample: ForceSample | None = self._inner.latest()
-        if sample is None:
-            return None
-        self._reads += 1
-        if self.frozen is not None:
-            self._seq += 1
-            return ForceSample(self.frozen.copy(), self._seq, self._clock(), 0)
-        if self.every > 1:
-            if self._held is None or self._reads % self.every == 0:
-                self._held = sample
-            return self._held
-        return replace(sample, wrench_n=sample.wrench_n * self.scale)
-
-
-def plan() -> JobPlan:
-    p = np.array([[0.40, -0.10, 0.0], [0.45, -0.10, 0.0]])
-    q = np.tile(quat_from_rotvec(DOWN), (2, 1))
-    traj = plan_trajectory(
-        PlannerInput(p, q, v_max_m_per_s=0.02, t_acc_s=0.5, t_dec_s=0.5, rate_hz=RATE_HZ)
-    )
-    return JobPlan.from_trajectory(traj)
-
-
-def run(name: str, inject: Callable[[SimCell, Sensor, queue.Queue[Command]], None]) -> list[str]:
-    vt = VirtualClock(start_s=100.0)
-    cell = SimCell(
-        SimCellConfig(initial_pose=REST, sensor=WristSensorConfig(noise_n=0.5), seed=1),
-        clock=vt.clock,
-        sleep=vt.sleep,
-    )
-    sensor = Sensor(cell.sensor, vt.clock)
-    commands: queue.Queue[Command] = queue.Queue()
-    events: queue.Queue[Event] = queue.Queue()
-    worker = Worker(
-        cell,
-        sensor,  # type: ignore[arg-type]
-        SafetyLimits(),
-        RATE_HZ,
-        commands,
-        events,
-        clock=vt.clock,
-        sleep=vt.sleep,
-        spin_s=0.0,
-        switch_interval_s=None,
-        prepare_in_thread=False,
-        freeze_gc=False,
-    )
-    seen: list[Event] = []
+def run(name: str, inject: Callable[[Rig, TamperedSensor], None]) -> list[str]:
+    """One drill on the worker tests' rig (tests/worker/conftest.py: the default
+    ``SafetyLimits``, a ``SimCell`` resting 3 mm above the path's start, virtual time): polish
+    for 0.3 s, inject, tick until the worker is idle again and ``AFTER_S`` more."""
+    rig = make_rig(noise_n=NOISE_N, seed=SEED)
+    # Only the under-reading sensor needs this: SimCell.inject has no such drill.
+    sensor = TamperedSensor(rig.cell.sensor, rig.vt.clock)
+    rig.worker.sensor = sensor
+    cell, vt = rig.cell, rig.vt
+    rig.worker.open()
+    rig.tick(3)
+    if name != "jog into the part":
+        traj = plan_path()
+        rig.send(start_job(traj, recipe=RECIPE, depth=np.zeros(traj.n_samples)))
+        rig.tick_until(lambda: rig.phase() == "polish")
+        rig.tick(150)
+    t0 = vt.now_s
+    inject(rig, sensor)
+    force, depth = [], []
 
     def tick() -> None:
-        worker.tick()
-        while not events.empty():
-            seen.append(events.get_nowait())
-
-    worker.open()
-    for _ in range(3):
-        tick()
-    if name != "jog into the part":
-        m = plan()
-        commands.put(StartJob(1, m, RECIPE, surface_depth_m=np.zeros(m.n_samples)))
-        while worker.job is None or worker.job.phase != "polish":
-            tick()
-        for _ in range(150):
-            tick()
-    t0 = vt.now_s
-    inject(cell, sensor, commands)
-    force, depth = [], []
-    while not any(isinstance(e, Fault) for e in seen) and vt.now_s - t0 < 10.0:
-        tick()
+        rig.tick()
         force.append(cell.force_true_n)
         depth.append(cell.penetration_m)
-    fault = next((e for e in seen if isinstance(e, Fault)), None)
+
+    while not rig.events_of(Fault) and vt.now_s - t0 < 10.0:
+        tick()
+    faults = rig.events_of(Fault)
+    fault = faults[0] if faults else None
     z_fault = cell.state().pose_base_tcp[2]
     # Until the back-off (if any) has finished, then AFTER_S more.
     end_s = vt.now_s + 30.0
-    while worker.mode != "idle" and vt.now_s < end_s:
+    while rig.worker.mode != "idle" and vt.now_s < end_s:
         tick()
-        force.append(cell.force_true_n)
-        depth.append(cell.penetration_m)
     t_idle = vt.now_s
     while vt.now_s - t_idle < AFTER_S:
         tick()
-        force.append(cell.force_true_n)
-        depth.append(cell.penetration_m)
     z_end, force_end, gap_end = (
         cell.state().pose_base_tcp[2],
         cell.force_true_n,
         -cell.penetration_m,
     )
-    worker.close()
-    done = [e for e in seen if isinstance(e, JobFinished)]
+    rig.worker.close()
+    done = rig.events_of(JobFinished)
     if fault is None:
         outcome = f"no fault; job {done[0].state if done else 'running'}"
         detect = "—"
@@ -195,27 +119,29 @@ def run(name: str, inject: Callable[[SimCell, Sensor, queue.Queue[Command]], Non
 
 
 def main() -> int:
-    def spike(cell: SimCell, s: Sensor, c: queue.Queue[Command]) -> None:
-        cell.surface_shift_m = 0.004
+    # The cell's own drills (SimCell.inject, as POST /cell/sim/faults arms them on a served
+    # cell); only the under-reading sensor is tampered with here.
+    def spike(rig: Rig, s: TamperedSensor) -> None:
+        rig.cell.inject("surface_shift", 0.004)
 
-    def frozen(cell: SimCell, s: Sensor, c: queue.Queue[Command]) -> None:
-        s.frozen = np.array([0.05, -0.02, -9.0, 0.0, 0.0, 0.0])
+    def frozen(rig: Rig, s: TamperedSensor) -> None:
+        rig.cell.inject("sensor_frozen")
 
-    def slow(cell: SimCell, s: Sensor, c: queue.Queue[Command]) -> None:
-        s.every = 23
+    def slow(rig: Rig, s: TamperedSensor) -> None:
+        rig.cell.inject("sensor_rate", 22.0)
 
-    def under(cell: SimCell, s: Sensor, c: queue.Queue[Command]) -> None:
+    def under(rig: Rig, s: TamperedSensor) -> None:
         s.scale = 1.0 / 3.0
 
-    def pstop(cell: SimCell, s: Sensor, c: queue.Queue[Command]) -> None:
-        cell.arm.safety = "protective_stop"
+    def pstop(rig: Rig, s: TamperedSensor) -> None:
+        rig.cell.inject("protective_stop")
 
-    def jog(cell: SimCell, s: Sensor, c: queue.Queue[Command]) -> None:
-        c.put(Jog(linear_m_per_s=(0.0, 0.0, -0.25)))
+    def jog(rig: Rig, s: TamperedSensor) -> None:
+        rig.send(Jog(linear_m_per_s=(0.0, 0.0, -0.25)))
 
     rows = [
         run("force spike (+4 mm)", spike),
-        run("frozen sensor (9 N)", frozen),
+        run("frozen sensor (its last reading)", frozen),
         run("slow sensor (22 Hz)", slow),
         run("sensor reads 1/3", under),
         run("protective stop", pstop),
