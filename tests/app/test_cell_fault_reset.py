@@ -13,35 +13,20 @@ from sqlalchemy import select
 from app.db import session_scope
 from app.models import AuditLog, User
 from tests.app import test_sim_drills
-from tests.app.test_cell_jobs import _finished, _ready_job, _wait
+from tests.app.test_cell_jobs import _finished, _wait
 from tests.app.test_sim_drills import (
     CELL,
     FAULTS,
-    JOBS,
     RESTING_N,
     Service,
     _connected,
     _lift,
     _true_force,
+    polishing_job,
 )
 
 #: One served cell with its worker for this module, as test_sim_drills has.
 service = test_sim_drills.service
-
-
-def _polishing_job(service: Service) -> int:
-    c, op = service.client, service.operator
-    _connected(service)
-    job_id = _ready_job(c, service.db, op, n=6)
-    assert c.post(f"{JOBS}/{job_id}/start", headers=op).status_code == 200
-
-    def polishing() -> bool:
-        job = c.get(f"{JOBS}/{job_id}", headers=op).json()
-        assert job["state"] == "running", job["reason"]
-        return bool(job["phase"] == "polish")
-
-    _wait(polishing, 30.0, "polish")
-    return job_id
 
 
 def test_bad_bodies_and_no_fault_change_nothing(service: Service) -> None:
@@ -66,7 +51,7 @@ def test_a_fault_is_shown_and_reset_only_once_the_robot_and_the_tool_are_free(
     service: Service,
 ) -> None:
     c, op = service.client, service.operator
-    job_id = _polishing_job(service)
+    job_id = polishing_job(service)
     r = c.post(FAULTS, json={"fault": "protective_stop"}, headers=service.engineer)
     assert r.status_code == 200, r.text
     job = _finished(c, op, job_id, timeout_s=30.0)
@@ -123,7 +108,7 @@ def test_a_fault_is_shown_and_reset_only_once_the_robot_and_the_tool_are_free(
 
 def test_abort_from_the_cell_halts_the_job_at_once(service: Service) -> None:
     c, op = service.client, service.operator
-    job_id = _polishing_job(service)
+    job_id = polishing_job(service)
     r = c.post(f"{CELL}/abort", headers=op)
     assert r.status_code == 200, r.text
     job = _finished(c, op, job_id, timeout_s=10.0)

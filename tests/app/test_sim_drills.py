@@ -157,10 +157,9 @@ def _poll(condition: Any, timeout_s: float) -> bool:
     return True
 
 
-def run_drill(service: Service, drill: Drill) -> dict[str, Any]:
-    """Start a job, inject the drill while it polishes, and record how it ended (once)."""
-    if drill.fault in service.outcomes:
-        return service.outcomes[drill.fault]
+def polishing_job(service: Service) -> int:
+    """A ready job started on the connected cell, once it polishes (its id); the drills here
+    and the fault resets of tests/app/test_cell_fault_reset.py start from it."""
     c, op = service.client, service.operator
     _connected(service)
     job_id = _ready_job(c, service.db, op, n=6)
@@ -172,6 +171,15 @@ def run_drill(service: Service, drill: Drill) -> dict[str, Any]:
         return bool(job["phase"] == "polish")
 
     _wait(polishing, 30.0, "polish")
+    return job_id
+
+
+def run_drill(service: Service, drill: Drill) -> dict[str, Any]:
+    """Start a job, inject the drill while it polishes, and record how it ended (once)."""
+    if drill.fault in service.outcomes:
+        return service.outcomes[drill.fault]
+    c, op = service.client, service.operator
+    job_id = polishing_job(service)
     r = c.post(FAULTS, json={"fault": drill.fault, **drill.body}, headers=service.engineer)
     assert r.status_code == 200, r.text
     armed = r.json()["faults"]
