@@ -78,6 +78,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import copy
 import csv
 import io
 import json
@@ -110,6 +111,8 @@ from harness import (
     wait_ready,
 )
 from websockets.asyncio.client import connect as ws_connect
+
+from app.services.recipe_templates import TEMPLATES
 
 ROOT = Path(__file__).resolve().parents[1]
 API = "/api/v1"
@@ -555,22 +558,16 @@ def stroke_waypoints() -> list[dict[str, float]]:
 
 
 def recipe_version(seconds: float) -> dict[str, Any]:
+    """The recipe page's finish-pass template (10 N, polishcell's controller) for ``seconds``
+    of polishing, with a quicker approach and ramp and a short retract: the run is the polish."""
+    (finish,) = (t["version"] for t in TEMPLATES if t["key"] == "finish-10n-50")
     return {
-        "force_n": 10.0,
+        **copy.deepcopy(finish),
         "duration_s": float(seconds),
-        "t_acc_s": 1.0,
-        "t_dec_s": 1.0,
-        "abrasive_grit": 240,
-        "air_pressure_bar": 4.0,
-        "tool_speed_rpm": 6000.0,
-        "controller": "polishcell",
-        "controller_gains": {},
-        "ke_nominal_n_per_m": 5000.0,
+        "v_max_mm_per_s": None,
         "approach_speed_mm_per_s": 10.0,
-        "contact_threshold_n": 2.0,
         "force_ramp_s": 0.5,
         "retract_mm": 5.0,
-        "passes": 1,
         "notes": "benchmarks/bench_loop.py",
     }
 

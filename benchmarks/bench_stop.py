@@ -78,13 +78,12 @@ import sqlite3
 import struct
 import sys
 import time
-import urllib.error
-import urllib.request
 from dataclasses import dataclass, field
 from http.client import HTTPConnection
 from pathlib import Path
 from typing import Any
 
+import bench_loop
 import numpy as np
 from bench_loop import (
     Z_MM,
@@ -130,25 +129,14 @@ API = "/api/v1"
 # The server: bench_loop.running_server starts and stops it; polls here tolerate the load
 # --------------------------------------------------------------------------------------------
 
-_OPENER = urllib.request.build_opener(urllib.request.ProxyHandler({}))
-
 
 def http(
     method: str, url: str, token: str | None = None, body: object = None, timeout: float = 30.0
 ) -> tuple[int, Any]:
-    """One request with the standard library (set-up and polling, never timed); status 0 when
-    the server did not answer in time (under this load a poll can take seconds)."""
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(url, data=data, method=method)
-    if data is not None:
-        req.add_header("Content-Type", "application/json")
-    if token is not None:
-        req.add_header("Authorization", f"Bearer {token}")
+    """bench_loop's request (set-up and polling, never timed), with status 0 when the server
+    did not answer in time (under this load a poll can take seconds)."""
     try:
-        with _OPENER.open(req, timeout=timeout) as resp:
-            return resp.status, json.loads(resp.read() or b"null")
-    except urllib.error.HTTPError as exc:
-        return exc.code, exc.read().decode(errors="replace")
+        return bench_loop.http(method, url, token, body, timeout)
     except OSError as exc:  # a timeout, a reset connection
         return 0, f"{type(exc).__name__}: {exc}"
 

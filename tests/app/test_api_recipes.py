@@ -20,6 +20,7 @@ from app.services import recipes as svc
 from core.control import DEFAULT_GAINS
 from tests.app.api_helpers import locs as _locs
 from tests.app.api_helpers import problem as _problem
+from tests.recipe_bodies import template_version
 
 RECIPES = f"{API_PREFIX}/recipes"
 LIMITS = f"{API_PREFIX}/limits"
@@ -29,24 +30,9 @@ READERS = ("operator", "engineer", "admin", "mes")
 WRITERS = ("engineer", "admin")
 Headers = dict[str, dict[str, str]]
 
-VERSION: dict[str, Any] = {
-    "force_n": 10.0,
-    "v_max_mm_per_s": 50.0,
-    "t_acc_s": 1.0,
-    "t_dec_s": 1.0,
-    "abrasive_grit": 240,
-    "air_pressure_bar": 4.0,
-    "tool_speed_rpm": 6000.0,
-    "controller": "polishcell",
-    "controller_gains": {},
-    "ke_nominal_n_per_m": 5000.0,
-    "approach_speed_mm_per_s": 5.0,
-    "contact_threshold_n": 2.0,
-    "force_ramp_s": 1.0,
-    "retract_mm": 20.0,
-    "passes": 1,
-    "notes": "",
-}
+#: A whole version body: the finish-pass template (10 N at 50 mm/s, polishcell's controller,
+#: P240 at 4 bar on about 5000 N/m), without its notes.
+VERSION: dict[str, Any] = template_version("finish-10n-50", notes="")
 #: The paper's ABBIFC gains (M_r = 1, C_r = 40; K̂ = 0 whenever F_ref < 2 F_d).
 PAPER_ABBIFC = {
     "controller": "abbifc",

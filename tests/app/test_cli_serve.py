@@ -17,6 +17,7 @@ from app.db import make_engine, session_scope
 from app.models import ApiToken, AuditLog, User
 from app.security import check_password, hash_token, verify_password
 from tests.app.test_config import STRONG_KEY
+from tests.recipe_bodies import template_version
 
 PASSWORD_LINE = re.compile(r"created user 'admin' with password (\S+) ")
 
@@ -327,24 +328,17 @@ def test_serve_really_serves_on_a_free_local_port(tmp_path: Path) -> None:
 # --- SIGTERM or SIGINT of a serving cell in the middle of a job ---------------------------------
 
 RETRACT_MM = 5.0
-_RECIPE: dict[str, Any] = {
-    "force_n": 10.0,
-    "duration_s": 30.0,
-    "t_acc_s": 1.0,
-    "t_dec_s": 1.0,
-    "abrasive_grit": 240,
-    "air_pressure_bar": 4.0,
-    "tool_speed_rpm": 6000.0,
-    "controller": "polishcell",
-    "controller_gains": {},
-    "ke_nominal_n_per_m": 5000.0,
-    "approach_speed_mm_per_s": 10.0,
-    "contact_threshold_n": 2.0,
-    "force_ramp_s": 0.5,
-    "retract_mm": RETRACT_MM,
-    "passes": 1,
-    "notes": "tests/app/test_cli_serve.py",
-}
+#: The finish-pass template for 30 s of polishing, with a quicker approach and ramp and a short
+#: retract (the test stops the job in its polish and measures the retract).
+_RECIPE: dict[str, Any] = template_version(
+    "finish-10n-50",
+    duration_s=30.0,
+    v_max_mm_per_s=None,
+    approach_speed_mm_per_s=10.0,
+    force_ramp_s=0.5,
+    retract_mm=RETRACT_MM,
+    notes="tests/app/test_cli_serve.py",
+)
 CI_CELL = Path(__file__).parents[1] / "fixtures" / "cells" / "sim-ci.toml"
 
 
