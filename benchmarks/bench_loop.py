@@ -78,6 +78,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import copy
 import csv
 import io
 import json
@@ -110,6 +111,8 @@ from harness import (
     wait_ready,
 )
 from websockets.asyncio.client import connect as ws_connect
+
+from app.services.recipe_templates import TEMPLATES
 
 ROOT = Path(__file__).resolve().parents[1]
 API = "/api/v1"
@@ -289,9 +292,9 @@ def stop(server: Server, worker_pid: int | None) -> None:
 
 
 @contextlib.contextmanager
-def data_dir_for(keep: Path | None) -> Iterator[Path]:
+def data_dir_for(keep: Path | None, name: str = "bench-loop") -> Iterator[Path]:
     if keep is None:
-        with tempfile.TemporaryDirectory(prefix="polishcell-bench-loop-") as tmp:
+        with tempfile.TemporaryDirectory(prefix=f"polishcell-{name}-") as tmp:
             yield Path(tmp) / "data"
         return
     keep = keep.resolve()
@@ -302,10 +305,16 @@ def data_dir_for(keep: Path | None) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def running_server(keep: Path | None, worker_pid: list[int]) -> Iterator[Server]:
+def running_server(
+    keep: Path | None, worker_pid: list[int], name: str = "bench-loop"
+) -> Iterator[Server]:
     """A migrated data dir with an operator and an engineer and their tokens, and
-    ``polishcell serve`` with its worker on it; stopped on the way out (Ctrl-C too)."""
-    with data_dir_for(keep) as data_dir:
+    ``polishcell serve`` with its worker on it; stopped on the way out (Ctrl-C too).
+
+    ``worker_pid``: the caller appends the worker's pid once it is up, so that the stop can
+    wait for it (and kill it if it outlives serve). ``name`` names the data dir and the tokens
+    (bench_stop.py serves through this too)."""
+    with data_dir_for(keep, name) as data_dir:
         host, port = "127.0.0.1", free_port()
         env = server_env(data_dir, port)
         polishcell(["db", "upgrade"], env)
@@ -316,7 +325,7 @@ def running_server(keep: Path | None, worker_pid: list[int]) -> Iterator[Server]
                 env,
                 stdin=PASSWORD + "\n",
             )
-            out = polishcell(["token", "create", user, "--name", "bench-loop", "--days", "1"], env)
+            out = polishcell(["token", "create", user, "--name", name, "--days", "1"], env)
             tokens[role] = out.strip()
         log_path = data_dir / "serve.log"
         with log_path.open("wb") as log:
@@ -549,22 +558,16 @@ def stroke_waypoints() -> list[dict[str, float]]:
 
 
 def recipe_version(seconds: float) -> dict[str, Any]:
+    """The recipe page's finish-pass template (10 N, polishcell's controller) for ``seconds``
+    of polishing, with a quicker approach and ramp and a short retract: the run is the polish."""
+    (finish,) = (t["version"] for t in TEMPLATES if t["key"] == "finish-10n-50")
     return {
-        "force_n": 10.0,
+        **copy.deepcopy(finish),
         "duration_s": float(seconds),
-        "t_acc_s": 1.0,
-        "t_dec_s": 1.0,
-        "abrasive_grit": 240,
-        "air_pressure_bar": 4.0,
-        "tool_speed_rpm": 6000.0,
-        "controller": "polishcell",
-        "controller_gains": {},
-        "ke_nominal_n_per_m": 5000.0,
+        "v_max_mm_per_s": None,
         "approach_speed_mm_per_s": 10.0,
-        "contact_threshold_n": 2.0,
         "force_ramp_s": 0.5,
         "retract_mm": 5.0,
-        "passes": 1,
         "notes": "benchmarks/bench_loop.py",
     }
 
