@@ -25,6 +25,7 @@ where millimetres appear.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -57,6 +58,10 @@ __all__ = [
     "rotvec_from_quat",
     "rpy_from_rotvec",
     "tool_axis_from_quat",
+    "unchecked_canonical_rotvec",
+    "unchecked_quat_from_rotvec",
+    "unchecked_quat_multiply",
+    "unchecked_rotvec_from_quat",
     "ur_pose_mm_from_pq",
 ]
 
@@ -383,6 +388,75 @@ def rotvec_from_quat(q: npt.ArrayLike, canonical: bool = True) -> FloatArray:
     # θ = 2π lies outside [0, 2π); the rotation is the identity (x, y, z all zero: s == 0).
     r[s == 0.0] = 0.0
     return r
+
+
+# -- Unchecked kernels on one rotation, plain floats ---------------------------------------------
+# A simulation tick turns one pose a few times: numpy's per-call overhead and the checks above
+# cost ~20 µs a call on a 3- or 4-vector, against ~1 µs for the same arithmetic on floats. These
+# follow the checked functions step for step (same branches and thresholds; the tests compare
+# them) and check nothing: the caller passes finite numbers.
+
+Vec3 = tuple[float, float, float]
+Quat4 = tuple[float, float, float, float]
+
+
+def unchecked_quat_from_rotvec(rx: float, ry: float, rz: float) -> Quat4:
+    """:func:`quat_from_rotvec` of one finite rotation vector, rad: ``(w, x, y, z)``."""
+    vx, vy, vz = 0.5 * rx, 0.5 * ry, 0.5 * rz
+    h = math.hypot(vx, vy, vz)
+    if h < _TAYLOR_THRESHOLD:
+        h2 = h * h
+        sin_over_h = 1.0 - h2 / 6.0 + h2 * h2 / 120.0
+    else:
+        sin_over_h = math.sin(h) / h
+    return math.cos(h), vx * sin_over_h, vy * sin_over_h, vz * sin_over_h
+
+
+def unchecked_rotvec_from_quat(
+    w: float, x: float, y: float, z: float, canonical: bool = True
+) -> Vec3:
+    """:func:`rotvec_from_quat` of one finite, non-zero quaternion ``[w, x, y, z]``, rad."""
+    sq = w * w + x * x + y * y + z * z
+    if not 1e-280 < sq < 1e280:
+        # Norms at the ends of the float range: the checked function scales first.
+        r = rotvec_from_quat(np.array([w, x, y, z]), canonical)
+        return float(r[0]), float(r[1]), float(r[2])
+    n = math.sqrt(sq)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    if canonical and w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.hypot(x, y, z)
+    if s == 0.0:
+        return 0.0, 0.0, 0.0  # the identity, or -1 (θ = 2π): zero either way
+    half = math.atan2(s, w)
+    if half < _TAYLOR_THRESHOLD:
+        h2 = half * half
+        ratio = 1.0 + h2 / 6.0 + 7.0 * h2 * h2 / 360.0
+    elif s > _TINY_SIN:
+        ratio = half / s
+    else:
+        # Within a subnormal of -1: the checked function rescales the axis first.
+        r = rotvec_from_quat(np.array([w, x, y, z]), canonical=False)
+        return float(r[0]), float(r[1]), float(r[2])
+    return 2.0 * (x * ratio), 2.0 * (y * ratio), 2.0 * (z * ratio)
+
+
+def unchecked_quat_multiply(a: Quat4, b: Quat4) -> Quat4:
+    """:func:`quat_multiply` of two quaternions ``(w, x, y, z)``: ``a ⊗ b``."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return (
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    )
+
+
+def unchecked_canonical_rotvec(rx: float, ry: float, rz: float) -> Vec3:
+    """The canonical rotation vector (θ ≤ π) of the same rotation, rad, as
+    ``rotvec_from_quat(quat_from_rotvec(r))``."""
+    return unchecked_rotvec_from_quat(*unchecked_quat_from_rotvec(rx, ry, rz))
 
 
 def matrix_from_quat(q: npt.ArrayLike) -> FloatArray:

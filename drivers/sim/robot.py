@@ -1,20 +1,25 @@
 """A simulated arm behind the :class:`drivers.base.Robot` interface, on the servo model.
 
-The TCP position follows the commanded one through :class:`drivers.sim.servo.ServoModel3D`
-(a transport delay, then a first-order lag; UR-like numbers by default). The orientation goes
-through a second ServoModel3D on the rotation vector, *unwrapped* against the previous
-command first: UR poses of a tool pointing down sit near θ = π, where the canonical rotation
-vector jumps from ``π·n`` to ``-π·n`` between two nearly equal commands, and a componentwise
-filter across that jump would swing the tool through the identity. Unwrapped, a delay gives
-back exactly an earlier command's rotation; the lag interpolates componentwise, which differs
-from the geodesic by second order in the (sub-milliradian) step per tick. Reported rotation
-vectors are canonical (θ ≤ π), as a UR reports them.
+The TCP position follows the commanded one through the servo model of
+:mod:`drivers.sim.servo` (a transport delay, then a first-order lag; UR-like numbers by
+default). The orientation goes through the same servo on the rotation vector, *unwrapped*
+against the previous command first: UR poses of a tool pointing down sit near θ = π, where
+the canonical rotation vector jumps from ``π·n`` to ``-π·n`` between two nearly equal
+commands, and a componentwise filter across that jump would swing the tool through the
+identity. Unwrapped, a delay gives back exactly an earlier command's rotation; the lag
+interpolates componentwise, which differs from the geodesic by second order in the
+(sub-milliradian) step per tick. Reported rotation vectors are canonical (θ ≤ π), as a UR
+reports them.
 
 Time is the worker's: one :meth:`SimRobot.wait_cycle` is one servo tick, and it returns at
 once unless ``realtime`` is set (then it sleeps to the cycle's deadline, on a fixed grid of
-periods from the first :meth:`~SimRobot.start_cycle`, so the servo tick's own ~100 µs and the
+periods from the first :meth:`~SimRobot.start_cycle`, so the servo tick's own few µs and the
 sleep's late wake-ups do not stretch every period). Between
 :meth:`~SimRobot.servo` calls the last command is held, as a UR holds its servo target.
+
+A tick works on plain floats (:class:`~drivers.sim.servo.ServoModelN`, the unchecked
+single-rotation kernels of :mod:`core.poses`): numpy calls on 3- and 4-vectors cost several
+times the arithmetic they do, and a simulated job runs tens of thousands of ticks.
 
 Knobs for tests: :attr:`SimRobot.safety`, :attr:`SimRobot.connected`,
 :attr:`SimRobot.program_running`, :attr:`SimRobot.tcp_force_n` and :meth:`SimRobot.move_to`
@@ -32,16 +37,24 @@ from typing import get_args
 import numpy as np
 import numpy.typing as npt
 
-from core.poses import quat_conjugate, quat_from_rotvec, quat_multiply, rotvec_from_quat
+from core.poses import (
+    Quat4,
+    unchecked_canonical_rotvec,
+    unchecked_quat_from_rotvec,
+    unchecked_quat_multiply,
+    unchecked_rotvec_from_quat,
+)
 from core.profile import positive_number_error
 from drivers.base import Device, DriverError, FloatArray, RobotState, SafetyState, check_pose
-from drivers.sim.servo import UR_SERVO_DELAY_S, UR_SERVO_LAG_S, ServoConfig, ServoModel3D
+from drivers.sim.servo import UR_SERVO_DELAY_S, UR_SERVO_LAG_S, ServoConfig, ServoModelN
 
 __all__ = ["SimRobot", "SimRobotConfig"]
 
 _SAFETY_STATES: tuple[str, ...] = get_args(SafetyState)
 _MOVING_STATES = ("normal", "reduced")
 _TAU = 2.0 * math.pi
+Pose6 = tuple[float, float, float, float, float, float]
+_AT_REST: Pose6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -83,29 +96,52 @@ class SimRobotConfig:
         return messages
 
 
-_checked_pose = check_pose
+def _pose_floats(pose: npt.ArrayLike, name: str = "pose_base_tcp") -> Pose6:
+    """``pose`` as six finite floats (m, rad), or :func:`drivers.base.check_pose`'s ValueError.
+
+    A (6,) float array, what the worker sends every tick, is checked on floats; anything else
+    goes through check_pose.
+    """
+    if isinstance(pose, np.ndarray) and pose.shape == (6,) and pose.dtype == np.float64:
+        x0, x1, x2, x3, x4, x5 = pose.tolist()
+        isfinite = math.isfinite
+        if (
+            isfinite(x0)
+            and isfinite(x1)
+            and isfinite(x2)
+            and isfinite(x3)
+            and isfinite(x4)
+            and isfinite(x5)
+        ):
+            return x0, x1, x2, x3, x4, x5
+    x0, x1, x2, x3, x4, x5 = check_pose(pose, name).tolist()
+    return x0, x1, x2, x3, x4, x5
 
 
-def _unwrap_rotvec(r: FloatArray, reference: FloatArray) -> FloatArray:
-    """The rotation vector of the same rotation as ``r`` nearest to ``reference``.
+def _unwrap_rotvec(
+    rx: float, ry: float, rz: float, reference: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """The rotation vector of the same rotation as ``r`` nearest to ``reference`` (rad).
 
     The equivalents of ``θ·n`` are ``(θ + 2πk)·n`` for integer ``k``.
     """
-    theta = float(np.linalg.norm(r))
+    theta = math.sqrt(rx * rx + ry * ry + rz * rz)
+    fx, fy, fz = reference
     if theta > 1e-12:
-        axis = r / theta
+        ax, ay, az = rx / theta, ry / theta, rz / theta
     else:
-        ref_norm = float(np.linalg.norm(reference))
+        ref_norm = math.sqrt(fx * fx + fy * fy + fz * fz)
         if ref_norm < math.pi:
-            return r.copy()
-        axis = reference / ref_norm
-    k = round((float(axis @ reference) - theta) / _TAU)
-    unwrapped: FloatArray = (theta + _TAU * k) * axis
-    return unwrapped
+            return rx, ry, rz
+        ax, ay, az = fx / ref_norm, fy / ref_norm, fz / ref_norm
+    k = round((ax * fx + ay * fy + az * fz - theta) / _TAU)
+    length = theta + _TAU * k
+    return length * ax, length * ay, length * az
 
 
-def _canonical_rotvec(r: FloatArray) -> FloatArray:
-    return rotvec_from_quat(quat_from_rotvec(r), canonical=True)
+def _canonical_pose(pose: Pose6) -> Pose6:
+    rx, ry, rz = unchecked_canonical_rotvec(pose[3], pose[4], pose[5])
+    return pose[0], pose[1], pose[2], rx, ry, rz
 
 
 class SimRobot(Device):
@@ -152,13 +188,14 @@ class SimRobot(Device):
         self._clock = clock
         self._sleep = sleep
         servo = self.config.servo
-        self._position = ServoModel3D(servo.sample_time_s, servo.delay_s, servo.lag_s, servo.ideal)
-        self._rotation = ServoModel3D(servo.sample_time_s, servo.delay_s, servo.lag_s, servo.ideal)
-        self._pose = _checked_pose(initial_pose, "initial_pose")
-        self._pose[3:] = _canonical_rotvec(self._pose[3:])
-        self._speed: FloatArray = np.zeros(6)
-        self._held: FloatArray | None = None
-        self._rotvec_command: FloatArray = self._pose[3:].copy()
+        # Position and rotation vector through one servo: both are reset and stepped together.
+        self._servo = ServoModelN(6, servo.sample_time_s, servo.delay_s, servo.lag_s, servo.ideal)
+        self._pose: Pose6 = _canonical_pose(_pose_floats(initial_pose, "initial_pose"))
+        # The quaternion of the pose's rotation, kept for the next tick's angular speed.
+        self._quat: Quat4 = unchecked_quat_from_rotvec(*self._pose[3:])
+        self._speed: Pose6 = _AT_REST
+        self._held: Pose6 | None = None
+        self._rotvec_command: tuple[float, float, float] = self._pose[3:]
         self._safety: SafetyState = "normal"
         self.connected = True
         self.program_running = True
@@ -188,8 +225,8 @@ class SimRobot(Device):
 
     def move_to(self, pose_base_tcp: npt.ArrayLike) -> None:
         """Put the arm at ``pose_base_tcp`` now, at rest (what a hand does in freedrive)."""
-        self._pose = _checked_pose(pose_base_tcp)
-        self._pose[3:] = _canonical_rotvec(self._pose[3:])
+        self._pose = _canonical_pose(_pose_floats(pose_base_tcp))
+        self._quat = unchecked_quat_from_rotvec(*self._pose[3:])
         self._halt()
 
     @property
@@ -227,8 +264,8 @@ class SimRobot(Device):
         self._check_open()
         force = None if self.tcp_force_n is None else np.array(self.tcp_force_n, dtype=float)
         return RobotState(
-            pose_base_tcp=self._pose.copy(),
-            speed_base_tcp=self._speed.copy(),
+            pose_base_tcp=np.array(self._pose),
+            speed_base_tcp=np.array(self._speed),
             connected=self.connected,
             safety=self._safety,
             program_running=self.program_running,
@@ -271,7 +308,7 @@ class SimRobot(Device):
         DriverError
             Not connected, or the link is down.
         """
-        pose = _checked_pose(pose_base_tcp)
+        x, y, z, rx, ry, rz = _pose_floats(pose_base_tcp)
         self._check_open()
         if self._freedrive:
             raise ValueError("servo() refused: freedrive is on")
@@ -280,9 +317,9 @@ class SimRobot(Device):
         if self._safety not in _MOVING_STATES or not self.program_running:
             self.rejected_commands += 1
             return
-        pose[3:] = _unwrap_rotvec(pose[3:], self._rotvec_command)
-        self._rotvec_command = pose[3:].copy()
-        self._held = pose
+        rotvec = _unwrap_rotvec(rx, ry, rz, self._rotvec_command)
+        self._rotvec_command = rotvec
+        self._held = (x, y, z, *rotvec)
 
     def stop(self) -> None:
         """Halt where the arm is now (an instant servoStop). Idempotent."""
@@ -298,31 +335,41 @@ class SimRobot(Device):
     # -- the model --------------------------------------------------------------------------
 
     def _rest(self) -> None:
-        """Both servos at rest at the actual pose, nothing held."""
-        self._position.reset(self._pose[:3])
-        self._rotvec_command = self._pose[3:].copy()
-        self._rotation.reset(self._rotvec_command)
+        """The servo at rest at the actual pose, nothing held."""
+        self._servo.reset(self._pose)
+        self._rotvec_command = self._pose[3:]
         self._held = None
 
     def _halt(self) -> None:
-        self._speed = np.zeros(6)
+        self._speed = _AT_REST
         self._rest()
 
     def _tick(self) -> None:
         self.cycles += 1
-        if self._held is None:
-            self._speed = np.zeros(6)
+        held = self._held
+        if held is None:
+            self._speed = _AT_REST
             return
+        x, y, z, px, py, pz = self._servo.step(held)
+        rx, ry, rz = unchecked_canonical_rotvec(px, py, pz)
         previous = self._pose
-        position = self._position.step(self._held[:3])
-        rotvec = _canonical_rotvec(self._rotation.step(self._held[3:]))
-        pose: FloatArray = np.concatenate([position, rotvec])
-        speed: FloatArray = np.empty(6)
-        speed[:3] = (position - previous[:3]) / self._period_s
+        dt = self._period_s
         # Base-frame angular velocity: the rotation from the last pose to this one.
-        step = quat_multiply(
-            quat_from_rotvec(rotvec), quat_conjugate(quat_from_rotvec(previous[3:]))
+        q = unchecked_quat_from_rotvec(rx, ry, rz)
+        w0, x0, y0, z0 = self._quat
+        wx, wy, wz = unchecked_rotvec_from_quat(*unchecked_quat_multiply(q, (w0, -x0, -y0, -z0)))
+        self._speed = (
+            (x - previous[0]) / dt,
+            (y - previous[1]) / dt,
+            (z - previous[2]) / dt,
+            wx / dt,
+            wy / dt,
+            wz / dt,
         )
-        speed[3:] = rotvec_from_quat(step, canonical=True) / self._period_s
-        self._pose = pose
-        self._speed = speed
+        self._pose = (x, y, z, rx, ry, rz)
+        self._quat = q
+
+    def pose_floats(self) -> Pose6:
+        """The actual pose as six floats, m and rad, without :meth:`state`'s arrays (for the
+        simulated cell's own tick; it does not check the link)."""
+        return self._pose

@@ -49,6 +49,7 @@ __all__ = [
     "ServoConfig",
     "ServoModel",
     "ServoModel3D",
+    "ServoModelN",
 ]
 
 #: Command to actual position under ``servoj`` on a UR10e (lookahead 0.03 s), s.
@@ -298,3 +299,66 @@ class ServoModel3D(_Servo):
         x: FloatArray = self._alpha * self._x + self._gain * old
         self._x = x
         return x.copy()
+
+
+class ServoModelN(_Servo):
+    """The same servo on ``n`` coordinates at once, as plain floats.
+
+    For a simulation tick: one call moves a whole pose, and no numpy array is made (numpy's
+    per-call overhead on a 3-vector is most of :class:`ServoModel3D`'s cost). Each coordinate
+    follows exactly the arithmetic of :class:`ServoModel`.
+
+    Parameters
+    ----------
+    n : int
+        Number of coordinates (≥ 1).
+    sample_time_s, delay_s, lag_s, ideal
+        See :class:`ServoConfig`.
+    """
+
+    __slots__ = ("_buffer", "_n", "_x")
+
+    def __init__(
+        self,
+        n: int,
+        sample_time_s: float,
+        delay_s: float = UR_SERVO_DELAY_S,
+        lag_s: float = UR_SERVO_LAG_S,
+        ideal: bool = False,
+    ) -> None:
+        if n < 1:
+            raise ValueError(f"n: must be at least 1 (got {n})")
+        self._n = n
+        super().__init__(sample_time_s, delay_s, lag_s, ideal)
+
+    def _init_state(self) -> None:
+        self._buffer: list[tuple[float, ...]] = [(0.0,) * self._n] * self._length
+        self._x: tuple[float, ...] = (0.0,) * self._n
+
+    @property
+    def x_actual(self) -> tuple[float, ...]:
+        return self._x
+
+    def reset(self, x0: tuple[float, ...]) -> None:
+        """Rest at ``x0`` (``n`` floats)."""
+        x = tuple(float(v) for v in x0)
+        if len(x) != self._n:
+            raise ValueError(f"x0 must have {self._n} values, got {len(x)}")
+        self._buffer = [x] * self._length
+        self._index = 0
+        self._x = x
+
+    def step(self, x_cmd: tuple[float, ...]) -> tuple[float, ...]:
+        """Send this tick's command (``n`` floats, not checked); returns the actual position."""
+        n = self._length
+        if n == 0:
+            self._x = x_cmd
+            return x_cmd
+        i = self._index
+        old = self._buffer[i]
+        self._buffer[i] = x_cmd
+        self._index = i + 1 if i + 1 < n else 0
+        a, g = self._alpha, self._gain
+        x = tuple([a * xi + g * oi for xi, oi in zip(self._x, old, strict=True)])
+        self._x = x
+        return x

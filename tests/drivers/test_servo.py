@@ -15,6 +15,7 @@ from drivers.sim.servo import (
     ServoConfig,
     ServoModel,
     ServoModel3D,
+    ServoModelN,
 )
 
 SETTINGS = settings(max_examples=30, deadline=None, derandomize=True, database=None)
@@ -202,3 +203,34 @@ def test_several_problems_are_all_reported() -> None:
 def test_from_config_round_trips() -> None:
     config = ServoConfig(0.004, 0.02, 0.0)
     assert ServoModel.from_config(config).config == config
+
+
+@SETTINGS
+@given(
+    st.lists(st.tuples(*(st.floats(-4, 4) for _ in range(6))), min_size=1, max_size=60),
+    st.sampled_from(
+        [(0.034, 0.010, False), (0.004, 0.0, False), (0.0, 0.006, False), (0.03, 0.01, True)]
+    ),
+)
+def test_n_coordinates_are_the_1d_model_each_bit_for_bit(
+    commands: list[tuple[float, ...]], params: tuple[float, float, bool]
+) -> None:
+    delay, lag, ideal = params
+    x0 = (0.1, -0.2, 0.3, 0.0, math.pi, 0.0)
+    servo = ServoModelN(6, TS, delay, lag, ideal)
+    servo.reset(x0)
+    singles = [ServoModel(TS, delay, lag, ideal) for _ in range(6)]
+    for s, x in zip(singles, x0, strict=True):
+        s.reset(x)
+    for u in commands:
+        y = servo.step(u)
+        assert list(y) == [s.step(c) for s, c in zip(singles, u, strict=True)]
+    assert list(servo.x_actual) == [s.x_actual for s in singles]
+
+
+def test_n_coordinates_refuse_a_wrong_length() -> None:
+    with pytest.raises(ValueError, match=r"^n: must be at least 1"):
+        ServoModelN(0, TS)
+    servo = ServoModelN(6, TS)
+    with pytest.raises(ValueError, match=r"^x0 must have 6 values, got 3"):
+        servo.reset((0.0, 0.0, 0.0))
