@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,13 +134,19 @@ class SafetyInput:
 
 
 def _finite(a: FloatArray | None) -> bool:
-    return a is not None and bool(np.isfinite(a).all())
+    if a is None:
+        return False
+    if a.ndim != 1:
+        return bool(np.isfinite(a).all())
+    # On floats: np.isfinite(a).all() costs a few µs on six numbers, every tick, three times.
+    isfinite = math.isfinite
+    return all(isfinite(v) for v in a.tolist())
 
 
-def _rotation_angle(r0: FloatArray, r1: FloatArray) -> float:
+def _rotation_angle(r0: Sequence[float], r1: Sequence[float]) -> float:
     """Angle of the rotation from rotation vector ``r0`` to ``r1``, rad (plain floats)."""
 
-    def quat(r: FloatArray) -> tuple[float, float, float, float]:
+    def quat(r: Sequence[float]) -> tuple[float, float, float, float]:
         x, y, z = float(r[0]), float(r[1]), float(r[2])
         theta = math.sqrt(x * x + y * y + z * z)
         if theta < 1e-12:
@@ -187,6 +194,18 @@ class SafetyMonitor:
         self.expected_sensor_rate_hz = min(sensor_rate_hz or loop_hz, loop_hz)
         self._lo = np.asarray(limits.workspace_min_m, dtype=np.float64)
         self._hi = np.asarray(limits.workspace_max_m, dtype=np.float64)
+        self._lo_m: list[float] = self._lo.tolist()
+        self._hi_m: list[float] = self._hi.tolist()
+        # The rules in their order, bound once (module docstring; a back-off checks two).
+        self._rules = (
+            ("robot", self._robot),
+            ("sensor", self._sensor),
+            ("force", self._force),
+            ("loop", self._loop),
+            ("command", self._command),
+            ("contact", self._contact),
+        )
+        self._retract_rules = (("robot", self._robot), ("command", self._command))
         # The sensor's own history (kept across jobs: it is the sensor's, not the job's): per
         # tick, whether a new sample arrived. Counted in ticks, not seconds, so that a loop
         # that stalls once (a late wake-up) does not read as a slow sensor.
@@ -216,18 +235,7 @@ class SafetyMonitor:
         """The first rule ``tick`` breaks, as a sentence with the numbers; None if none."""
         self._track(tick)
         self.last_rule = None
-        rules = (
-            (("robot", self._robot), ("command", self._command))
-            if tick.retracting
-            else (
-                ("robot", self._robot),
-                ("sensor", self._sensor),
-                ("force", self._force),
-                ("loop", self._loop),
-                ("command", self._command),
-                ("contact", self._contact),
-            )
-        )
+        rules = self._retract_rules if tick.retracting else self._rules
         for name, rule in rules:
             reason = rule(tick)
             if reason is not None:
@@ -376,8 +384,12 @@ class SafetyMonitor:
         lim = self.limits
         if cmd.shape != (6,) or not _finite(cmd):
             return f"non-finite command refused: {np.asarray(cmd).tolist()}"
-        p = cmd[:3]
-        if (p < self._lo).any() or (p > self._hi).any():
+        # On floats from here: numpy on 3-vectors would cost most of this rule's time.
+        c = cmd.tolist()
+        x, y, z = c[0], c[1], c[2]
+        lo, hi = self._lo_m, self._hi_m
+        if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]):
+            p = cmd[:3]
             return (
                 f"command {np.round(p * 1e3, 1).tolist()} mm outside the workspace box "
                 f"{np.round(self._lo * 1e3).tolist()}–{np.round(self._hi * 1e3).tolist()} mm"
@@ -387,13 +399,15 @@ class SafetyMonitor:
             reference = tick.pose_act
         if reference is not None:
             dt = self.nominal_period_s
-            step = float(np.linalg.norm(p - reference[:3]))
+            r = reference.tolist()
+            dx, dy, dz = x - r[0], y - r[1], z - r[2]
+            step = math.sqrt(dx * dx + dy * dy + dz * dz)
             if step > lim.max_command_speed_m_per_s * dt:
                 return (
                     f"command jumps {step * 1e3:.2f} mm in one tick "
                     f"(limit {lim.max_command_speed_m_per_s * dt * 1e3:.2f} mm)"
                 )
-            angle = _rotation_angle(reference[3:], cmd[3:])
+            angle = _rotation_angle(r[3:], c[3:])
             if angle > lim.max_command_angular_speed_rad_per_s * dt:
                 return (
                     f"command turns {angle:.4f} rad in one tick "
@@ -404,8 +418,13 @@ class SafetyMonitor:
             and tick.plan_position_m is not None
             and tick.plan_axis is not None
         ):
-            d = p - tick.plan_position_m - tick.plan_offset_m * tick.plan_axis
-            deviation = float(np.linalg.norm(d))
+            px, py, pz = tick.plan_position_m.tolist()
+            ax, ay, az = tick.plan_axis.tolist()
+            offset = tick.plan_offset_m
+            dx = x - px - offset * ax
+            dy = y - py - offset * ay
+            dz = z - pz - offset * az
+            deviation = math.sqrt(dx * dx + dy * dy + dz * dz)
             if not deviation <= lim.max_path_deviation_m:
                 return (
                     f"command {deviation * 1e3:.1f} mm from the plan "

@@ -345,3 +345,37 @@ def test_above_the_cap_freedrive_and_a_jog_away_are_allowed(monitor: SafetyMonit
     jog = clean(phase=None, job_force_cap_n=None, plan_position_m=None, force_n=160.0)
     assert "absolute cap" in (monitor.check(jog) or "")
     assert monitor.check(replace(jog, away_from_part=True)) is None
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("i", range(6))
+def test_a_non_finite_value_anywhere_in_a_pose_or_wrench_is_caught(i: int, bad: float) -> None:
+    """The checks run on floats, element by element: each position must count."""
+    for field, match in (
+        ("command", "non-finite command"),
+        ("pose_act", "non-finite actual pose"),
+        ("wrench_n", "non-finite force"),
+    ):
+        monitor = SafetyMonitor(LIMITS, DT)
+        tick = clean()
+        values = getattr(tick, field).copy()
+        values[i] = bad
+        reason = monitor.check(replace(tick, **{field: values}))
+        assert reason is not None and match in reason, (field, reason)
+
+
+@pytest.mark.parametrize("axis", range(3))
+@pytest.mark.parametrize("side", ["min", "max"])
+def test_each_face_of_the_workspace_box_holds(axis: int, side: str) -> None:
+    lo, hi = np.array(LIMITS.workspace_min_m), np.array(LIMITS.workspace_max_m)
+    for beyond, inside in ((1e-6, False), (-1e-6, True)):
+        command = COMMAND.copy()
+        face = lo[axis] - beyond if side == "min" else hi[axis] + beyond
+        command[axis] = face
+        # The arm already there, the plan following: only the box can object.
+        tick = clean(command=command, pose_act=command.copy(), plan_position_m=None)
+        reason = SafetyMonitor(LIMITS, DT).check(tick)
+        if inside:
+            assert reason is None, reason
+        else:
+            assert reason is not None and "outside the workspace box" in reason, reason
