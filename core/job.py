@@ -519,6 +519,26 @@ def locate_on_plan(
     return j, min(max(fraction(j), 0.0), 1.0)
 
 
+def plan_point_and_axis(
+    p: Sequence[Sequence[float]], axis: Sequence[Sequence[float]], j: int, f: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    """The planned point (m) and tool axis at ``(j, f)``, each interpolated linearly between
+    samples ``j`` and ``j + 1``; the axis is not renormalised, its norm comes with it (1.0 at
+    a sample, ``f == 0``: the plan's axes are unit). Plain floats, for every tick."""
+    pj, aj = p[j], axis[j]
+    if f == 0.0:
+        return (pj[0], pj[1], pj[2]), (aj[0], aj[1], aj[2]), 1.0
+    pn, an = p[j + 1], axis[j + 1]
+    ax = aj[0] + f * (an[0] - aj[0])
+    ay = aj[1] + f * (an[1] - aj[1])
+    az = aj[2] + f * (an[2] - aj[2])
+    return (
+        (pj[0] + f * (pn[0] - pj[0]), pj[1] + f * (pn[1] - pj[1]), pj[2] + f * (pn[2] - pj[2])),
+        (ax, ay, az),
+        math.sqrt(ax * ax + ay * ay + az * az),
+    )
+
+
 def offset_on_plan(
     p: Sequence[Sequence[float]],
     axis: Sequence[Sequence[float]],
@@ -527,21 +547,7 @@ def offset_on_plan(
     f: float,
 ) -> float:
     """Offset of ``point`` along the plan's tool axis at ``(j, f)``, m."""
-    pj, aj = p[j], axis[j]
-    if f == 0.0:
-        return (point[0] - pj[0]) * aj[0] + (point[1] - pj[1]) * aj[1] + (point[2] - pj[2]) * aj[2]
-    pn, an = p[j + 1], axis[j + 1]
-    bx, by, bz = (
-        pj[0] + f * (pn[0] - pj[0]),
-        pj[1] + f * (pn[1] - pj[1]),
-        pj[2] + f * (pn[2] - pj[2]),
-    )
-    ax, ay, az = (
-        aj[0] + f * (an[0] - aj[0]),
-        aj[1] + f * (an[1] - aj[1]),
-        aj[2] + f * (an[2] - aj[2]),
-    )
-    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    (bx, by, bz), (ax, ay, az), norm = plan_point_and_axis(p, axis, j, f)
     return ((point[0] - bx) * ax + (point[1] - by) * ay + (point[2] - bz) * az) / norm
 
 

@@ -75,7 +75,7 @@ from core.gravity import (
     gravity_wrench_sensor,
     wrench_sensor_from_wrench_tool,
 )
-from core.job import locate_on_plan, rows_as_lists
+from core.job import locate_on_plan, plan_point_and_axis, rows_as_lists
 from drivers.base import Device, FaultName, FloatArray, InjectedFault, RobotState
 from drivers.sim.faults import FORCE_SPIKE_S, check_fault
 from drivers.sim.robot import SimRobot, SimRobotConfig
@@ -333,24 +333,8 @@ def _offset_and_lateral2(
     """The offset of ``point`` along the plan's tool axis at ``(j, f)`` (m), its squared
     distance from that tool line (m²) and that axis (unit), as
     :func:`core.job.offset_on_plan` (plain floats)."""
-    pj, aj = p[j], axis[j]
-    if f == 0.0:
-        bx, by, bz = pj
-        ax, ay, az = aj
-    else:
-        pn, an = p[j + 1], axis[j + 1]
-        bx, by, bz = (
-            pj[0] + f * (pn[0] - pj[0]),
-            pj[1] + f * (pn[1] - pj[1]),
-            pj[2] + f * (pn[2] - pj[2]),
-        )
-        ax, ay, az = (
-            aj[0] + f * (an[0] - aj[0]),
-            aj[1] + f * (an[1] - aj[1]),
-            aj[2] + f * (an[2] - aj[2]),
-        )
-        norm = math.sqrt(ax * ax + ay * ay + az * az)
-        ax, ay, az = ax / norm, ay / norm, az / norm
+    (bx, by, bz), (ax, ay, az), norm = plan_point_and_axis(p, axis, j, f)
+    ax, ay, az = ax / norm, ay / norm, az / norm
     dx, dy, dz = point[0] - bx, point[1] - by, point[2] - bz
     along = dx * ax + dy * ay + dz * az
     return along, max(dx * dx + dy * dy + dz * dz - along * along, 0.0), (ax, ay, az)
@@ -494,15 +478,14 @@ class SimCell(Device):
         self._clear_when_free = False
         self._prev_pen = 0.0
 
-    def _penetration(self, pose: FloatArray) -> float:
+    def _penetration(self, pose: Pose6) -> float:
         """The penetration this cycle, the knob's ``surface_shift_m`` included (m)."""
-        point: list[float] = pose[:3].tolist()
         if self._surface is not None:
-            return self._surface.penetration(point, self.surface_shift_m)
-        _, _, az = _tool_axis(float(pose[3]), float(pose[4]), float(pose[5]))
+            return self._surface.penetration([pose[0], pose[1], pose[2]], self.surface_shift_m)
+        _, _, az = _tool_axis(pose[3], pose[4], pose[5])
         if az > -1e-6:
             return -math.inf  # the tool does not point down into the plane
-        return (point[2] - self.config.plane_z_m) / az + self.surface_shift_m
+        return (pose[2] - self.config.plane_z_m) / az + self.surface_shift_m
 
     def _next_noise(self) -> list[float]:
         if not self._noise:
@@ -518,7 +501,7 @@ class SimCell(Device):
         now = self._clock()
         if self._waiting:
             self._take_due(now)
-        pose = self.arm.state().pose_base_tcp
+        pose = self.arm.pose_floats()
         cfg = self.config
         pen = self._penetration(pose)
         if self._clear_when_free and not pen > 0.0:
@@ -555,9 +538,9 @@ class SimCell(Device):
         self._slow_phase -= 1.0
         return True
 
-    def _reading(self, pose: FloatArray, f: float) -> list[float]:
+    def _reading(self, pose: Pose6, f: float) -> list[float]:
         """The wrist sensor's wrench for a contact force ``f`` along the tool axis."""
-        gx, gy, gz = _gravity_in_tool(float(pose[3]), float(pose[4]), float(pose[5]))
+        gx, gy, gz = _gravity_in_tool(pose[3], pose[4], pose[5])
         wrench = [
             b + wx * gx + wy * gy + wz * gz + wf * f + e
             for (b, wx, wy, wz, wf), e in zip(self._rows, self._next_noise(), strict=True)

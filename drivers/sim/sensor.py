@@ -9,6 +9,8 @@ than real time.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -81,7 +83,8 @@ class SimForceSensor(Device):
             raise ValueError(f"wrench_n must be 6 numbers, got shape {np.shape(wrench_n)}")
         if not self._started:
             return
-        if not np.isfinite(raw).all():
+        # On floats: np.isfinite(...).all() costs more than the rest of a push.
+        if not all(math.isfinite(v) for v in raw.tolist()):
             self._fault("non-finite wrench")
             return
         self._raw = raw
