@@ -32,7 +32,7 @@ import queue
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
@@ -223,6 +223,26 @@ class _SimChannel:
         return out
 
 
+_T = TypeVar("_T")
+
+
+class _OneThreadQueue(queue.Queue[_T]):
+    """A queue for the offline run, where the worker and this runner share one thread: no
+    locks taken (a Queue's get_nowait and put_nowait cost a few µs each, twice a tick)."""
+
+    def put_nowait(self, item: _T) -> None:
+        self.queue.append(item)
+
+    def put(self, item: _T, block: bool = True, timeout: float | None = None) -> None:
+        self.queue.append(item)
+
+    def get_nowait(self) -> _T:
+        if not self.queue:
+            raise queue.Empty
+        item: _T = self.queue.popleft()
+        return item
+
+
 def rest_above_start(cell: CellSpec, command: StartJob, lift_m: float) -> CellSpec:
     """The cell with its arm resting ``lift_m`` back along the plan's first tool axis from its
     first sample, already turned to it: where an offline job starts (a scenario's
@@ -267,8 +287,8 @@ def run_offline(job: OfflineJob) -> OfflineRun:
     limit_s = plan_s + RUN_MARGIN_S if job.max_duration_s is None else job.max_duration_s
     max_ticks = math.ceil(limit_s / period_s) + 1
     channel = _SimChannel(robot, max_ticks + WIND_DOWN_TICKS + 1)
-    commands: queue.Queue[Command] = queue.Queue()
-    events: queue.Queue[Event] = queue.Queue()
+    commands: queue.Queue[Command] = _OneThreadQueue()
+    events: queue.Queue[Event] = _OneThreadQueue()
 
     def sink(_job_id: int) -> TelemetryChannel:
         return channel

@@ -139,8 +139,7 @@ def _finite(a: FloatArray | None) -> bool:
     if a.ndim != 1:
         return bool(np.isfinite(a).all())
     # On floats: np.isfinite(a).all() costs a few µs on six numbers, every tick, three times.
-    isfinite = math.isfinite
-    return all(isfinite(v) for v in a.tolist())
+    return all(map(math.isfinite, a.tolist()))
 
 
 def _rotation_angle(r0: Sequence[float], r1: Sequence[float]) -> float:
@@ -156,8 +155,8 @@ def _rotation_angle(r0: Sequence[float], r1: Sequence[float]) -> float:
 
     a, b = quat(r0), quat(r1)
     dot = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-    na = math.sqrt(sum(v * v for v in a))
-    nb = math.sqrt(sum(v * v for v in b))
+    na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
+    nb = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3])
     return 2.0 * math.acos(min(dot / (na * nb), 1.0))
 
 

@@ -84,7 +84,7 @@ class SimForceSensor(Device):
         if not self._started:
             return
         # On floats: np.isfinite(...).all() costs more than the rest of a push.
-        if not all(math.isfinite(v) for v in raw.tolist()):
+        if not all(map(math.isfinite, raw.tolist())):
             self._fault("non-finite wrench")
             return
         self._raw = raw
