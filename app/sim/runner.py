@@ -73,6 +73,8 @@ __all__ = [
 
 #: A job may run this much longer than its plan before it is aborted as a timeout, s.
 RUN_MARGIN_S = 30.0
+#: Snapshots a simulated second in an offline run (the worker's own: 30, for the live view).
+OFFLINE_SNAPSHOT_HZ = 1.0
 #: Idle ticks before the job is sent: the sensor has a first sample when the job starts, as
 #: on a served cell that has been running for a while.
 IDLE_TICKS = 3
@@ -306,6 +308,9 @@ def run_offline(job: OfflineJob) -> OfflineRun:
         switch_interval_s=None,
         prepare_in_thread=False,
         freeze_gc=False,
+        # Nothing reads snapshots here (they feed a served cell's live view, and each one takes
+        # percentiles of the last 1024 periods): one a simulated second, not thirty.
+        snapshot_hz=OFFLINE_SNAPSHOT_HZ,
     )
     finished: list[JobFinished] = []
 
