@@ -407,6 +407,14 @@ class SimCell(Device):
         self._dt = 1.0 / self.rate_hz
         sensor = self.config.sensor
         self._rows = _reading_rows(sensor)
+        # A weightless payload (the default) reads no gravity: the turn of the arm need not be
+        # worked out each cycle. Only when dropping the terms cannot change a bit: every weight
+        # coefficient exactly zero and no bias -0.0 (to which a +0.0 product would add).
+        self._weightless = all(
+            wx == 0.0 and wy == 0.0 and wz == 0.0 and math.copysign(1.0, b) > 0.0
+            for b, wx, wy, wz, _ in self._rows
+        )
+        self._contact_rows = [(b, wf) for b, _, _, _, wf in self._rows]
         self._sigma = (sensor.noise_n,) * 3 + (sensor.torque_noise_nm,) * 3
         rate = sensor.rate_hz
         self._hold = 1 if rate is None else max(round(self.rate_hz / rate), 1)
@@ -540,16 +548,26 @@ class SimCell(Device):
 
     def _reading(self, pose: Pose6, f: float) -> list[float]:
         """The wrist sensor's wrench for a contact force ``f`` along the tool axis."""
-        gx, gy, gz = _gravity_in_tool(pose[3], pose[4], pose[5])
-        wrench = [
-            b + wx * gx + wy * gy + wz * gz + wf * f + e
-            for (b, wx, wy, wz, wf), e in zip(self._rows, self._next_noise(), strict=True)
-        ]
+        if self._weightless:
+            wrench = [
+                b + wf * f + e
+                for (b, wf), e in zip(self._contact_rows, self._next_noise(), strict=True)
+            ]
+        else:
+            wrench = self._weighed(pose, f)
         q = self.config.sensor.quantisation_n
         if q > 0:
             for i in range(3):
                 wrench[i] = round(wrench[i] / q) * q
         return wrench
+
+    def _weighed(self, pose: Pose6, f: float) -> list[float]:
+        """The reading with the payload's weight at the arm's orientation, before rounding."""
+        gx, gy, gz = _gravity_in_tool(pose[3], pose[4], pose[5])
+        return [
+            b + wx * gx + wy * gy + wz * gz + wf * f + e
+            for (b, wx, wy, wz, wf), e in zip(self._rows, self._next_noise(), strict=True)
+        ]
 
     # -- fault drills (FaultInjectable) ----------------------------------------------------------
 

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from drivers.base import Device, DriverError, FloatArray, ForceSample, SensorHealth
+from drivers.base import Device, DriverError, ForceSample, SensorHealth
 
 __all__ = ["SimForceSensor"]
 
@@ -32,8 +32,9 @@ class SimForceSensor(Device):
     def __init__(self) -> None:
         self._connected = False
         self._started = False
-        self._offset = np.zeros(6)
-        self._raw: FloatArray | None = None
+        # Plain floats: a push is one list and one small array, every tick of a simulation.
+        self._offset: list[float] = [0.0] * 6
+        self._raw: list[float] | None = None
         self._latest: ForceSample | None = None
         self._sequence = 0
         self._health = SensorHealth()
@@ -78,13 +79,20 @@ class SimForceSensor(Device):
         ValueError
             ``wrench_n`` is not six numbers (a bug in the caller, not a sensor condition).
         """
-        raw = np.array(wrench_n, dtype=np.float64).reshape(-1)
-        if raw.shape != (6,):
-            raise ValueError(f"wrench_n must be 6 numbers, got shape {np.shape(wrench_n)}")
+        if (
+            isinstance(wrench_n, list)
+            and len(wrench_n) == 6
+            and all(type(v) is float for v in wrench_n)
+        ):
+            raw: list[float] = list(wrench_n)  # six floats, what the simulated cell pushes
+        else:
+            a = np.array(wrench_n, dtype=np.float64).reshape(-1)
+            if a.shape != (6,):
+                raise ValueError(f"wrench_n must be 6 numbers, got shape {np.shape(wrench_n)}")
+            raw = a.tolist()
         if not self._started:
             return
-        # On floats: np.isfinite(...).all() costs more than the rest of a push.
-        if not all(map(math.isfinite, raw.tolist())):
+        if not all(map(math.isfinite, raw)):
             self._fault("non-finite wrench")
             return
         self._raw = raw
@@ -94,7 +102,10 @@ class SimForceSensor(Device):
             self._health.status_errors += 1
             self._fault(f"status error 0x{status:08x}")
         self._latest = ForceSample(
-            wrench_n=raw - self._offset, sequence=self._sequence, t_s=float(t_s), status=status
+            wrench_n=np.array([v - o for v, o in zip(raw, self._offset, strict=True)]),
+            sequence=self._sequence,
+            t_s=float(t_s),
+            status=status,
         )
 
     def latest(self) -> ForceSample | None:
@@ -111,7 +122,7 @@ class SimForceSensor(Device):
         if not self._connected:
             raise DriverError("simulated sensor: not connected")
         if self._raw is not None:
-            self._offset = self._raw.copy()
+            self._offset = list(self._raw)
 
     def health(self) -> SensorHealth:
         h = self._health

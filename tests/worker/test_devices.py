@@ -199,3 +199,30 @@ def test_bad_configuration_is_refused_by_name() -> None:
         SimCell(SimCellConfig(sensor=WristSensorConfig(torque_noise_nm=-1.0)))
     with pytest.raises(ValueError, match=r"sensor\.sensor_to_tool"):
         SimCell(SimCellConfig(sensor=WristSensorConfig(sensor_to_tool=(0, 0, math.nan, 0, 0, 0))))
+
+
+@pytest.mark.parametrize("quantisation_n", [0.0, 0.01])
+def test_a_weightless_payload_reads_bit_for_bit_what_the_full_sum_gives(
+    quantisation_n: float,
+) -> None:
+    """The cell skips the gravity terms when the payload weighs nothing; that must change no
+    bit of any reading, while the arm turns and presses (the twin takes the full sum)."""
+    sensor = WristSensorConfig(noise_n=0.5, torque_noise_nm=0.01, quantisation_n=quantisation_n)
+    fast, full = cell(sensor=sensor, seed=3), cell(sensor=sensor, seed=3)
+    assert fast._weightless
+    full._weightless = False
+    for k in range(300):
+        tilt = 0.3 * math.sin(k / 40.0)
+        pose = (0.4, -0.1, 0.01 - 6e-5 * k, tilt, math.pi - tilt, 0.1 * tilt)
+        cycle(fast, pose)
+        cycle(full, pose)
+        a, b = fast.sensor.latest(), full.sensor.latest()
+        assert a is not None and b is not None
+        assert a.wrench_n.tolist() == b.wrench_n.tolist()
+    assert fast.force_true_n > 0.0  # it did press
+
+
+def test_a_payload_with_weight_takes_the_full_sum() -> None:
+    assert not cell(sensor=WristSensorConfig(payload=Payload(mass_kg=0.6)))._weightless
+    bias = Payload(force_bias_n=np.array([0.0, -0.0, 0.3]))
+    assert not cell(sensor=WristSensorConfig(payload=bias))._weightless
