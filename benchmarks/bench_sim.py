@@ -163,6 +163,14 @@ def main(argv: list[str] | None = None) -> None:
     speed = med["sim_s"] / med["total"]
     loop_speed = med["sim_s"] / med["job"]
     verdict = "PASS" if speed >= TARGET_SPEED else "FAIL"
+    print("\n| the worker's loop | per wall-clock second | per CPU second |")
+    print("|---|---|---|")
+    print(f"| ticks | {med['ticks'] / med['job']:,.0f} | {med['ticks'] / med['job_cpu']:,.0f} |")
+    print(
+        f"| × real time | {loop_speed:.1f} | {med['sim_s'] / med['job_cpu']:.1f} |"
+        f"\n| µs a tick | {med['job'] / med['ticks'] * 1e6:.0f} | "
+        f"{med['job_cpu'] / med['ticks'] * 1e6:.0f} |"
+    )
     print(
         f"\n{med['ticks']:.0f} ticks ({med['sim_s']:.1f} s simulated incl. approach and retract), "
         f"{speed:.1f}× real time end to end ({loop_speed:.1f}× for the worker's loop alone, "

@@ -142,18 +142,19 @@ def _finite(a: FloatArray | None) -> bool:
     return all(map(math.isfinite, a.tolist()))
 
 
+def _quat(r: Sequence[float]) -> tuple[float, float, float, float]:
+    """The quaternion of rotation vector ``r``, near unit (plain floats)."""
+    x, y, z = float(r[0]), float(r[1]), float(r[2])
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < 1e-12:
+        return 1.0, 0.5 * x, 0.5 * y, 0.5 * z
+    s = math.sin(0.5 * theta) / theta
+    return math.cos(0.5 * theta), s * x, s * y, s * z
+
+
 def _rotation_angle(r0: Sequence[float], r1: Sequence[float]) -> float:
     """Angle of the rotation from rotation vector ``r0`` to ``r1``, rad (plain floats)."""
-
-    def quat(r: Sequence[float]) -> tuple[float, float, float, float]:
-        x, y, z = float(r[0]), float(r[1]), float(r[2])
-        theta = math.sqrt(x * x + y * y + z * z)
-        if theta < 1e-12:
-            return 1.0, 0.5 * x, 0.5 * y, 0.5 * z
-        s = math.sin(0.5 * theta) / theta
-        return math.cos(0.5 * theta), s * x, s * y, s * z
-
-    a, b = quat(r0), quat(r1)
+    a, b = _quat(r0), _quat(r1)
     dot = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
     na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2] + a[3] * a[3])
     nb = math.sqrt(b[0] * b[0] + b[1] * b[1] + b[2] * b[2] + b[3] * b[3])
@@ -381,10 +382,10 @@ class SafetyMonitor:
         if cmd is None:
             return None
         lim = self.limits
-        if cmd.shape != (6,) or not _finite(cmd):
-            return f"non-finite command refused: {np.asarray(cmd).tolist()}"
         # On floats from here: numpy on 3-vectors would cost most of this rule's time.
-        c = cmd.tolist()
+        c = cmd.tolist() if cmd.shape == (6,) else None
+        if c is None or not all(map(math.isfinite, c)):
+            return f"non-finite command refused: {np.asarray(cmd).tolist()}"
         x, y, z = c[0], c[1], c[2]
         lo, hi = self._lo_m, self._hi_m
         if not (lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]):
