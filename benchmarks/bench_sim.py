@@ -2,10 +2,19 @@
 
 The job is the offline run ``polishcell simulate`` makes (:func:`app.sim.runner.run_offline`:
 the worker's loop on the built-in ``sim`` cell's devices in virtual time, its safety limits
-applied), on a 100k-triangle mesh. Prints a markdown table. Targets: controller step ≤ 5 µs
+applied), on a 100k-triangle mesh. Prints markdown tables. Targets: controller step ≤ 5 µs
 (median); the mesh job ≥ 69× real time (issue 15: the retired offline model's speed). Medians
 of repeated runs, in one process; the machine is shared, so compare ratios within a run rather
-than numbers across runs.
+than numbers across runs, and prefer the CPU-time columns to the wall-clock ones.
+
+Measured on the shared 2-core machine (``--repeats 3``, load average 5–6), the worker's loop on
+the job: before the float fast paths of the simulated devices and the safety monitor (commit
+c5400a9) 1,235 ticks per CPU second (810 µs a tick, 2.5× real time on CPU time; 1.7× on the
+wall clock); after them 6,370 ticks per CPU second (157 µs a tick, 12.7×; 8.2× on the wall
+clock, 7.7× end to end with planning and the mesh). Same figures, bit for bit. The 69× target
+is not met: about half of what is left is the worker's own loop (sequencer, loop bookkeeping,
+telemetry row), the rest the simulated cell and the safety monitor (docs/simulation.md,
+"Speed").
 
     .venv/bin/python benchmarks/bench_sim.py [--repeats N]
 """
