@@ -37,7 +37,7 @@ Anyone = Annotated[PageContext, page(*ALL)]
 MAX_CELL_FILE_BYTES = 1 << 20
 
 #: Every safety limit as the page names it: field → (plain name, unit, factor from SI to the
-#: unit shown). ``tests/app/test_cell_page.py`` fails when a limit has no entry here.
+#: unit shown). ``tests/app/test_missing_pages.py`` fails when a limit has no entry here.
 LIMIT_LABELS: dict[str, tuple[str, str, float]] = {
     "force_cap_n": ("Force cap along the tool axis", "N", 1.0),
     "recipe_force_factor": ("A job's force cap, times the recipe's force", "×", 1.0),

@@ -37,7 +37,7 @@ from app.models import (
     Workpiece,
     utcnow,
 )
-from app.planning import DEFAULT_RATE_HZ, names_for, planner_input, shown_issues
+from app.planning import names_for, planner_input, shown_issues
 from app.services.common import (
     ConflictError,
     InvalidInputError,
@@ -609,22 +609,14 @@ def read_for_planning(
     path_id: int,
     *,
     recipe_version_id: int | None = None,
-    v_max_mm_per_s: float | None = None,
-    duration_s: float | None = None,
-    t_acc_s: float | None = None,
-    t_dec_s: float | None = None,
-    rate_hz: float = DEFAULT_RATE_HZ,
-    fit: str = "interpolate",
-    degree: int | None = None,
-    timing: str = "accurate",
-    spin: str = "fixed",
-    fit_tolerance_mm: float | None = None,
+    **options: Any,
 ) -> tuple[npt.NDArray[np.float64], dict[str, Any]]:
-    """The path's poses (n, 6) in mm/rad and the keyword arguments of :func:`plan_poses`.
+    """The path's poses (n, 6) in mm/rad and the keyword arguments of :func:`plan_poses`
+    (``options``: :func:`app.planning.planner_input`'s, its defaults where not given).
 
-    With neither ``v_max_mm_per_s`` nor ``duration_s`` the speed is 50 mm/s, the ramps default
-    to 1 s; a ``recipe_version_id`` supplies all four instead. Read-only: no audit row.
-    CPU-bound (tens of ms for a handful of points): call it off the event loop.
+    A ``recipe_version_id`` supplies the speed or duration and the ramps instead; giving
+    them too is an error. Read-only: no audit row. CPU-bound (tens of ms for a handful of
+    points): call it off the event loop.
     """
     path = get_path(session, actor, path_id)
     poses = np.array(
@@ -635,13 +627,7 @@ def read_for_planning(
             [(("waypoints",), f"waypoints: a path needs at least 2, it has {poses.shape[0]}")]
         )
     if recipe_version_id is not None:
-        given = {
-            "v_max_mm_per_s": v_max_mm_per_s,
-            "duration_s": duration_s,
-            "t_acc_s": t_acc_s,
-            "t_dec_s": t_dec_s,
-        }
-        clash = [name for name, value in given.items() if value is not None]
+        clash = [name for name in _FROM_RECIPE if options.get(name) is not None]
         if clash:
             message = f"{', '.join(clash)}: come from the recipe version; do not send them too"
             raise InvalidInputError([((name,), message) for name in clash])
@@ -655,20 +641,12 @@ def read_for_planning(
                     )
                 ]
             )
-        v_max_mm_per_s, duration_s = recipe.v_max_mm_per_s, recipe.duration_s
-        t_acc_s, t_dec_s = recipe.t_acc_s, recipe.t_dec_s
-    return poses, {
-        "v_max_mm_per_s": v_max_mm_per_s,
-        "duration_s": duration_s,
-        "t_acc_s": t_acc_s,
-        "t_dec_s": t_dec_s,
-        "rate_hz": rate_hz,
-        "fit": fit,
-        "degree": degree,
-        "timing": timing,
-        "spin": spin,
-        "fit_tolerance_mm": fit_tolerance_mm,
-    }
+        options.update({name: getattr(recipe, name) for name in _FROM_RECIPE})
+    return poses, options
+
+
+#: What a recipe version sets of a plan (its own field names are the planner options').
+_FROM_RECIPE = ("v_max_mm_per_s", "duration_s", "t_acc_s", "t_dec_s")
 
 
 def plan_poses(poses_mm_rad: npt.ArrayLike, **options: Any) -> Trajectory:

@@ -335,15 +335,19 @@ class ModeControl:
         self.monitor.reset()
         self._set_mode("retract", f"the tool backs off {distance * 1e3:.1f} mm", now)
 
-    def _contact_force_now(self, state: RobotState) -> float | None:
+    def _contact_force_read(self, state: RobotState) -> float | None:
+        """This tick's contact force as read, inf and NaN included; None without one."""
         sample = self._tick_sample
         if sample is None:
             return None
         try:
-            force = float(self._contact_force(sample, state))
+            return float(self._contact_force(sample, state))
         except Exception:
             return None
-        return force if math.isfinite(force) else None
+
+    def _contact_force_now(self, state: RobotState) -> float | None:
+        force = self._contact_force_read(state)
+        return force if force is not None and math.isfinite(force) else None
 
     def _freedrive(self, command: Freedrive, now: float) -> None:
         if command.on:
@@ -545,15 +549,10 @@ class ModeControl:
         )
 
     def _force_above_cap(self, state: RobotState) -> float | None:
-        """This tick's contact force if it is above the absolute cap, else None."""
-        sample = self._tick_sample
-        if sample is None:
-            return None
-        try:
-            force = float(self._contact_force(sample, state))
-        except Exception:
-            return None
-        return force if abs(force) > self.limits.force_cap_n else None
+        """This tick's contact force if it is above the absolute cap, else None (an infinite
+        reading is above it)."""
+        force = self._contact_force_read(state)
+        return force if force is not None and abs(force) > self.limits.force_cap_n else None
 
     # -- shutdown ----------------------------------------------------------------------------
 
