@@ -7,14 +7,15 @@ the explanation behind it (a ``title`` on hover, or a note under a table) is wri
 The API's JSON keeps the code names: programs read those.
 
 Units are the ones the API, the files and the screens speak (mm, s, N, rad, rpm, bar); a
-recipe field's unit comes from its range (:mod:`app.services.recipe_ranges`), declared there
-once.
+recipe field's words, unit and range are declared once with the field
+(:mod:`app.services.recipe_fields`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from app.services import recipe_fields
 from app.services.recipe_ranges import RANGES
 
 __all__ = [
@@ -174,64 +175,10 @@ GAINS: dict[str, Label] = {
 }
 
 
-def _unit(name: str) -> str:
-    unit = RANGES[name].unit if name in RANGES else ""
-    return "" if unit == "—" else unit
-
-
-#: The fields of a recipe version, in words; units from their ranges. The hint says what the
-#: field does and which of the engineer's cell limits also bounds it.
-FIELDS: dict[str, Label] = {
-    "force_n": Label(
-        "contact force",
-        _unit("force_n"),
-        "the force the tool presses with; ≤ the cell's force limit",
-    ),
-    "v_max_mm_per_s": Label(
-        "cruise speed",
-        _unit("v_max_mm_per_s"),
-        "the tool's speed along the path; give this or a duration; ≤ the cell's speed limit",
-    ),
-    "duration_s": Label(
-        "or: duration of the path", _unit("duration_s"), "the time for the whole path instead"
-    ),
-    "t_acc_s": Label("acceleration time", _unit("t_acc_s"), "from standstill to cruise speed"),
-    "t_dec_s": Label("deceleration time", _unit("t_dec_s"), "from cruise speed to standstill"),
-    "abrasive_grit": Label("abrasive grit (P…)", "", "the grit number: P240 → 240"),
-    "air_pressure_bar": Label(
-        "air pressure", _unit("air_pressure_bar"), "≤ the cell's air pressure limit"
-    ),
-    "tool_speed_rpm": Label(
-        "tool speed", _unit("tool_speed_rpm"), "spindle speed; ≤ the cell's tool speed limit"
-    ),
-    "controller": Label("force controller", "", "how the force is held"),
-    "controller_gains": Label("controller gains", "", "empty: the controller's default"),
-    "ke_nominal_n_per_m": Label(
-        "surface stiffness K_e, nominal",
-        _unit("ke_nominal_n_per_m"),
-        "how hard the part pushes back, N per m pressed in; the stability check scans around it",
-    ),
-    "approach_speed_mm_per_s": Label(
-        "approach speed",
-        _unit("approach_speed_mm_per_s"),
-        "the speed the tool comes down to the part with; at most 10 mm/s to touch safely",
-    ),
-    "contact_threshold_n": Label(
-        "contact threshold",
-        _unit("contact_threshold_n"),
-        "the force that means the tool touches; below the contact force",
-    ),
-    "force_ramp_s": Label(
-        "force ramp", _unit("force_ramp_s"), "the time the force rises to the contact force in"
-    ),
-    "retract_mm": Label(
-        "retract distance",
-        _unit("retract_mm"),
-        "how far the tool lifts off after the last pass or a stop; ≤ the cell's limit",
-    ),
-    "passes": Label("passes", "", "times over the path; ≤ the cell's limit"),
-    "notes": Label("notes", "", "anything the next engineer should know"),
-}
+#: The fields of a recipe version, in words (app.services.recipe_fields, where each field is
+#: declared once with its unit and range). The hint says what the field does and which of the
+#: engineer's cell limits also bounds it.
+FIELDS: dict[str, Label] = {f.name: Label(f.label, f.unit, f.hint) for f in recipe_fields.FIELDS}
 
 
 def field_hint(name: str) -> str:

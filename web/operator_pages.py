@@ -26,6 +26,7 @@ from app.api.routing import api_router
 from app.models import JOB_STATES, RecipeVersion
 from app.services import jobs as job_svc
 from app.services import paths as path_svc
+from app.services import recipe_fields
 from app.services import recipes as recipe_svc
 from app.services import workpieces as workpiece_svc
 from app.services.common import NotFoundError
@@ -66,27 +67,9 @@ RECIPE_WRITERS = recipe_svc.WRITE_ROLES
 
 #: The fields of a recipe version as the forms show them, in order, with their input kind:
 #: ``number`` (finite float), ``integer``, ``controller`` (a select), ``gains`` (one input per
-#: gain of the chosen controller), ``text``. Every field of VersionCreate; their words and
-#: units are app.labels.FIELDS.
-VERSION_FIELDS: tuple[tuple[str, str], ...] = (
-    ("force_n", "number"),
-    ("v_max_mm_per_s", "number"),
-    ("duration_s", "number"),
-    ("t_acc_s", "number"),
-    ("t_dec_s", "number"),
-    ("abrasive_grit", "integer"),
-    ("air_pressure_bar", "number"),
-    ("tool_speed_rpm", "number"),
-    ("controller", "controller"),
-    ("controller_gains", "gains"),
-    ("ke_nominal_n_per_m", "number"),
-    ("approach_speed_mm_per_s", "number"),
-    ("contact_threshold_n", "number"),
-    ("force_ramp_s", "number"),
-    ("retract_mm", "number"),
-    ("passes", "integer"),
-    ("notes", "text"),
-)
+#: gain of the chosen controller), ``text``. The table of app.services.recipe_fields, as are
+#: their words and units (app.labels.FIELDS).
+VERSION_FIELDS: tuple[tuple[str, str], ...] = tuple((f.name, f.kind) for f in recipe_fields.FIELDS)
 
 
 def version_fields() -> list[dict[str, str]]:

@@ -1,5 +1,8 @@
 """Bodies of the recipes and limits routers (Create / Update / Public families).
 
+The version bodies are built from the one declaration of the fields
+(:data:`app.services.recipe_fields.FIELDS`): their types, defaults, descriptions and ranges.
+
 Units are in the field names: mm, s, N, bar, rpm, Hz; controller gains use core's SI names
 (``mass_kg``, ``damping_n_s_per_m``, …). Every number must be a finite JSON number: NaN,
 ±inf and numeric strings are refused with the field's path. The schemas check types; the
@@ -10,15 +13,12 @@ gains), so that ``POST /recipes/validate`` can report on a version it would refu
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from app.services.recipe_ranges import RANGES
+from app.services import recipe_fields
 from app.services.recipes import INT32_MAX, MAX_CONTROLLER_CHARS, MAX_NAME_CHARS, MAX_TEXT_CHARS
-from core.control import CONTROLLERS
-
-CONTROLLER_NAMES = tuple(CONTROLLERS)
 
 Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 Int32 = Annotated[int, Field(strict=True, ge=-INT32_MAX, le=INT32_MAX)]
@@ -29,116 +29,118 @@ GainName = Annotated[str, Field(min_length=1, max_length=64)]
 Gains = Annotated[dict[GainName, Finite], Field(max_length=32)]
 
 #: A recipe version that validates stable on the default cell limits (paper's §5 process:
-#: 10 N, P240, 4 bar, on K_e ≈ 5000 N/m, with polishcell's default controller).
+#: 10 N, P240, 4 bar, on K_e ≈ 5000 N/m, with polishcell's default controller): the fields'
+#: starting values with a cruise speed of 50 mm/s and 1 s ramps.
 VERSION_EXAMPLE: dict[str, Any] = {
-    "force_n": 10.0,
-    "v_max_mm_per_s": 50.0,
-    "t_acc_s": 1.0,
-    "t_dec_s": 1.0,
-    "abrasive_grit": 240,
-    "air_pressure_bar": 4.0,
-    "tool_speed_rpm": 6000.0,
-    "controller": "polishcell",
-    "controller_gains": {"bandwidth_rad_s": 12.0},
-    "ke_nominal_n_per_m": 5000.0,
-    "approach_speed_mm_per_s": 5.0,
-    "contact_threshold_n": 2.0,
-    "force_ramp_s": 1.0,
-    "retract_mm": 20.0,
-    "passes": 1,
-    "notes": "P240 disc, new pad",
+    name: value
+    for name, value in {
+        **{f.name: f.start for f in recipe_fields.FIELDS},
+        "force_n": 10.0,
+        "v_max_mm_per_s": 50.0,
+        "t_acc_s": 1.0,
+        "t_dec_s": 1.0,
+        "controller_gains": {"bandwidth_rad_s": 12.0},
+        "notes": "P240 disc, new pad",
+    }.items()
+    if value is not None
+}
+
+_CONTROLLER_NAME = Annotated[str, Field(min_length=1, max_length=MAX_CONTROLLER_CHARS)]
+#: The type of each kind of field (app.services.recipe_fields.Kind).
+_TYPES: dict[str, Any] = {
+    "number": Finite,
+    "integer": Int32,
+    "controller": _CONTROLLER_NAME,
+    "gains": Gains,
+    "text": Text,
 }
 
 
-def _ranged(name: str, description: str, default: Any = ...) -> Any:
-    """A version field with its physical range (app.services.recipe_ranges) in the OpenAPI
-    document and its description. The service checks it, so that the validate routes can
-    report a value outside it instead of refusing the draft."""
-    r = RANGES[name]
-    unit = "" if r.unit == "—" else f" {r.unit}"
-    return Field(
-        default,
-        description=f"{description}; range {r.text}{unit}",
-        json_schema_extra=r.json_schema(),
-    )
+def _info(f: recipe_fields.RecipeField, description: str | None, default: Any) -> Any:
+    """The field's FieldInfo: its description (with its physical range, which the OpenAPI
+    document also gives as ``minimum``/``maximum``) and its default. The service checks the
+    range, so that the validate routes can report a value outside it instead of refusing the
+    draft."""
+    extra: dict[str, Any] = {}
+    if f.range is not None:
+        unit = "" if f.range.unit == "—" else f" {f.range.unit}"
+        description = f"{description}; range {f.range.text}{unit}"
+        extra["json_schema_extra"] = f.range.json_schema()
+    if f.default_factory is not None and default is ...:
+        return Field(default_factory=f.default_factory, description=description, **extra)
+    return Field(default, description=description, **extra)
 
 
-class _VersionFields(BaseModel):
-    force_n: Finite = _ranged("force_n", "desired contact force, N (≤ max_force_n)")
-    v_max_mm_per_s: Finite | None = _ranged(
-        "v_max_mm_per_s", "cruise speed, mm/s; exactly one of this and duration_s", None
-    )
-    duration_s: Finite | None = _ranged(
-        "duration_s", "time for the whole path, s; exactly one of this and v_max_mm_per_s", None
-    )
-    t_acc_s: Finite = _ranged("t_acc_s", "acceleration ramp of the hexic profile, s")
-    t_dec_s: Finite = _ranged("t_dec_s", "deceleration ramp of the hexic profile, s")
-    abrasive_grit: Int32 = _ranged("abrasive_grit", "abrasive grit number (P240 → 240)")
-    air_pressure_bar: Finite = _ranged(
-        "air_pressure_bar", "tool air pressure, bar (≤ max_air_pressure_bar)"
-    )
-    tool_speed_rpm: Finite = _ranged(
-        "tool_speed_rpm", "tool spindle speed, rpm (≤ max_tool_speed_rpm)"
-    )
-    controller: Annotated[str, Field(min_length=1, max_length=MAX_CONTROLLER_CHARS)] = Field(
-        description="force controller: " + ", ".join(CONTROLLER_NAMES) + " (docs/simulation.md)"
-    )
-    controller_gains: Gains = Field(
-        default_factory=dict,
-        description="the controller's gains by core's SI names; missing ones take defaults",
-    )
-    ke_nominal_n_per_m: Finite = _ranged("ke_nominal_n_per_m", "nominal surface stiffness K_e, N/m")
-    approach_speed_mm_per_s: Finite = _ranged(
-        "approach_speed_mm_per_s",
-        "speed the tool approaches the surface with, mm/s (the guarded move: ≤ 10)",
-    )
-    contact_threshold_n: Finite = _ranged(
-        "contact_threshold_n", "force that ends the guarded contact move, N (below force_n)"
-    )
-    force_ramp_s: Finite = _ranged(
-        "force_ramp_s", "time the force ramps up to force_n in, at one spot, s"
-    )
-    retract_mm: Finite = _ranged(
-        "retract_mm", "retract distance after the last pass or a stop, mm (≤ max_retract_mm)"
-    )
-    passes: Int32 = _ranged("passes", "passes over the path (≤ max_passes)", 1)
-    notes: Text = ""
+def _create_fields() -> dict[str, Any]:
+    """VersionCreate's fields: every field of the table, its type, default and words."""
+    out: dict[str, Any] = {}
+    for f in recipe_fields.FIELDS:
+        kind = _TYPES[f.kind]
+        out[f.name] = (kind | None if f.nullable else kind, _info(f, f.description, f.default))
+    return out
 
 
-class VersionCreate(_VersionFields):
-    """The parameters of a new version: all of them (a new version copies nothing)."""
+def _update_fields() -> dict[str, Any]:
+    """VersionUpdate's fields: every one optional (None: not changed)."""
+    out: dict[str, Any] = {}
+    for f in recipe_fields.FIELDS:
+        description = "as in VersionCreate" if f.range is not None else None
+        out[f.name] = (_TYPES[f.kind] | None, _info(f, description, None))
+    return out
 
+
+class _VersionCreateBase(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [VERSION_EXAMPLE]})
 
 
-class VersionUpdate(BaseModel):
-    """Some fields of an unlocked version; the result is checked as a whole. To switch from a
-    speed to a duration send ``{"duration_s": 30, "v_max_mm_per_s": null}``."""
-
+class _VersionUpdateBase(BaseModel):
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={"examples": [{"force_n": 12.0, "notes": "a little more force"}]},
     )
 
-    force_n: Finite | None = _ranged("force_n", "as in VersionCreate", None)
-    v_max_mm_per_s: Finite | None = _ranged("v_max_mm_per_s", "as in VersionCreate", None)
-    duration_s: Finite | None = _ranged("duration_s", "as in VersionCreate", None)
-    t_acc_s: Finite | None = _ranged("t_acc_s", "as in VersionCreate", None)
-    t_dec_s: Finite | None = _ranged("t_dec_s", "as in VersionCreate", None)
-    abrasive_grit: Int32 | None = _ranged("abrasive_grit", "as in VersionCreate", None)
-    air_pressure_bar: Finite | None = _ranged("air_pressure_bar", "as in VersionCreate", None)
-    tool_speed_rpm: Finite | None = _ranged("tool_speed_rpm", "as in VersionCreate", None)
-    controller: Annotated[str, Field(min_length=1, max_length=MAX_CONTROLLER_CHARS)] | None = None
-    controller_gains: Gains | None = None
-    ke_nominal_n_per_m: Finite | None = _ranged("ke_nominal_n_per_m", "as in VersionCreate", None)
-    approach_speed_mm_per_s: Finite | None = _ranged(
-        "approach_speed_mm_per_s", "as in VersionCreate", None
+
+class _VersionPublicBase(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+if TYPE_CHECKING:
+    # The models are built from the table at run time; mypy sees their bases.
+    VersionCreate = _VersionCreateBase
+    VersionUpdate = _VersionUpdateBase
+    VersionPublic = _VersionPublicBase
+else:
+    VersionCreate = create_model(
+        "VersionCreate",
+        __base__=_VersionCreateBase,
+        __doc__="The parameters of a new version: all of them (a new version copies nothing).",
+        __module__=__name__,
+        **_create_fields(),
     )
-    contact_threshold_n: Finite | None = _ranged("contact_threshold_n", "as in VersionCreate", None)
-    force_ramp_s: Finite | None = _ranged("force_ramp_s", "as in VersionCreate", None)
-    retract_mm: Finite | None = _ranged("retract_mm", "as in VersionCreate", None)
-    passes: Int32 | None = _ranged("passes", "as in VersionCreate", None)
-    notes: Text | None = None
+    VersionUpdate = create_model(
+        "VersionUpdate",
+        __base__=_VersionUpdateBase,
+        __doc__="Some fields of an unlocked version; the result is checked as a whole. To switch "
+        'from a\nspeed to a duration send ``{"duration_s": 30, "v_max_mm_per_s": null}``.',
+        __module__=__name__,
+        **_update_fields(),
+    )
+    VersionPublic = create_model(
+        "VersionPublic",
+        __base__=_VersionPublicBase,
+        __module__=__name__,
+        **{
+            **_create_fields(),
+            # Stored completed with the controller's defaults: always there.
+            "controller_gains": (dict[str, float], ...),
+        },
+        id=(int, ...),
+        recipe_id=(int, ...),
+        version=(int, ...),
+        locked=(bool, Field(description="used by a job: immutable, change it by a new version")),
+        created_by_id=(int | None, ...),
+        created_at=(datetime, ...),
+    )
 
 
 class RecipeCreate(BaseModel):
@@ -177,18 +179,6 @@ class VersionSummary(BaseModel):
     locked: bool
     controller: str
     force_n: float
-    created_by_id: int | None
-    created_at: datetime
-
-
-class VersionPublic(_VersionFields):
-    model_config = ConfigDict(from_attributes=True)
-
-    id: int
-    recipe_id: int
-    version: int
-    controller_gains: dict[str, float]
-    locked: bool = Field(description="used by a job: immutable, change it by a new version")
     created_by_id: int | None
     created_at: datetime
 

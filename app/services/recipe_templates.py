@@ -5,8 +5,9 @@ numbers.
 The process values are the paper's where it gives them (Wahballa et al. 2025, section 5:
 F_d = 10 N, P240 abrasive, 4.0 bar, K_e ≈ 5000 N/m, v_max 110 mm/s on the curved path and
 70 mm/s on the complex one; section 4: F_d = 50 N, v_max 73.2 mm/s with 1.8 s ramps); the
-rest are polishcell's defaults: its own controller with its default gains, a 5 mm/s
-approach, 2 N to detect contact, a 1 s force ramp, 20 mm retract, 6000 rpm. The recipes page
+rest are polishcell's defaults (each field's ``start`` in app.services.recipe_fields): its
+own controller with its default gains, a 5 mm/s approach, 2 N to detect contact, a 1 s force
+ramp, 20 mm retract, 6000 rpm. The recipes page
 embeds them (``/recipes``: "Start from"); ``tests/app/test_recipe_templates.py`` validates
 each one through the API.
 """
@@ -15,22 +16,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from app.services.recipe_fields import FIELDS
+
 __all__ = ["TEMPLATES"]
 
-_COMMON: dict[str, Any] = {
-    "duration_s": None,
-    "abrasive_grit": 240,
-    "air_pressure_bar": 4.0,
-    "tool_speed_rpm": 6000.0,
-    "controller": "polishcell",
-    "controller_gains": {},
-    "ke_nominal_n_per_m": 5000.0,
-    "approach_speed_mm_per_s": 5.0,
-    "contact_threshold_n": 2.0,
-    "force_ramp_s": 1.0,
-    "retract_mm": 20.0,
-    "passes": 1,
-}
+#: What every template shares: each field's starting value (app.services.recipe_fields).
+_COMMON: dict[str, Any] = {f.name: f.start for f in FIELDS if f.start is not ...}
 
 #: ``{key, name, description, version}``; ``version`` is a whole VersionCreate body.
 TEMPLATES: tuple[dict[str, Any], ...] = (

@@ -25,7 +25,7 @@ import json
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -36,7 +36,7 @@ from sqlalchemy.orm import Session
 
 from app import labels
 from app.models import CellLimits, Recipe, RecipeVersion, TaughtPath, User, utcnow
-from app.services import cell_limits, paths
+from app.services import cell_limits, paths, recipe_fields
 from app.services.common import (
     ConflictError,
     InvalidInputError,
@@ -121,23 +121,12 @@ class VersionData:
     notes: str = ""
 
 
-VERSION_FIELDS = tuple(f.name for f in fields(VersionData))
+#: The fields of a version, in the table's order (app.services.recipe_fields).
+VERSION_FIELDS = recipe_fields.NAMES
 #: The numbers of a version; each has a physical range (app.services.recipe_ranges.RANGES).
-_NUMBERS = (
-    "force_n",
-    "v_max_mm_per_s",
-    "duration_s",
-    "t_acc_s",
-    "t_dec_s",
-    "air_pressure_bar",
-    "tool_speed_rpm",
-    "ke_nominal_n_per_m",
-    "approach_speed_mm_per_s",
-    "contact_threshold_n",
-    "force_ramp_s",
-    "retract_mm",
-)
-_INTEGERS = ("abrasive_grit", "passes")
+_NUMBERS = tuple(f.name for f in recipe_fields.FIELDS if f.kind == "number")
+_INTEGERS = tuple(f.name for f in recipe_fields.FIELDS if f.kind == "integer")
+_NULLABLE = frozenset(f.name for f in recipe_fields.FIELDS if f.nullable)
 
 
 def _unit(name: str) -> str:
@@ -147,15 +136,7 @@ def _unit(name: str) -> str:
 
 
 #: Recipe field → the cell limit it may not exceed.
-_LIMITED = {
-    "force_n": "max_force_n",
-    "v_max_mm_per_s": "max_speed_mm_per_s",
-    "approach_speed_mm_per_s": "max_approach_speed_mm_per_s",
-    "tool_speed_rpm": "max_tool_speed_rpm",
-    "air_pressure_bar": "max_air_pressure_bar",
-    "passes": "max_passes",
-    "retract_mm": "max_retract_mm",
-}
+_LIMITED = {f.name: f.limit for f in recipe_fields.FIELDS if f.limit is not None}
 
 
 # --- report types -----------------------------------------------------------------------------
@@ -366,7 +347,7 @@ def hard_errors(data: VersionData, limits: CellLimits) -> list[tuple[Loc, str]]:
     errors: list[tuple[Loc, str]] = []
     for name in _NUMBERS:
         value = getattr(data, name)
-        if value is None and name in ("v_max_mm_per_s", "duration_s"):
+        if value is None and name in _NULLABLE:
             continue
         message = _number_error(name, value)
         if message is not None:
@@ -1051,8 +1032,7 @@ def update_version(
             f"version {version.version} of recipe {version.recipe_id} was changed since "
             f"ETag {expected_etag}: reload and retry"
         )
-    nullable = {"v_max_mm_per_s", "duration_s"}
-    nulls = [k for k, v in changes.items() if v is None and k not in nullable]
+    nulls = [k for k, v in changes.items() if v is None and k not in _NULLABLE]
     if nulls:
         raise InvalidInputError([((k,), f"{k}: may not be null") for k in nulls])
     changes = dict(changes)
