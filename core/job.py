@@ -224,6 +224,9 @@ class JobSequencer:
         is a depth error the force loop would see only after the fact. The plan is run
         through the lag once here and the command pre-compensated by what it predicts. A
         pure transport delay only shifts the motion in time and needs nothing.
+    recipe_checked : bool
+        The caller has run ``recipe.validate()`` and refused on its errors (the worker's
+        JobRun does, to report them with the plan's): the check is not run a second time.
     """
 
     def __init__(
@@ -235,8 +238,10 @@ class JobSequencer:
         controller: ForceController,
         p_start_m: FloatArray,
         servo_lag_s: float = 0.0,
+        *,
+        recipe_checked: bool = False,
     ) -> None:
-        errors = recipe.validate()
+        errors = [] if recipe_checked else recipe.validate()
         if errors:
             raise ValueError("; ".join(errors))
         p = np.asarray(p_ref_m, dtype=np.float64)

@@ -69,7 +69,7 @@ from app.services.common import (
     audit,
     require,
 )
-from app.services.recipes import controller_kwargs, data_of, job_recipe, runnable_errors
+from app.services.recipes import controller_kwargs, data_of, job_recipe, runnable
 from app.services.sim_part import sim_part_along_plan
 from app.services.stop_path import StopReads, StopRecord, StopRecorder, worker_answer
 from app.worker.commands import (
@@ -102,6 +102,7 @@ from app.worker.process import WorkerSpec
 from app.worker.stop_word import StopKind
 from app.worker.supervisor import WorkerSupervisor, WorkerUnavailableError
 from app.worker.telemetry import metrics_from_telemetry, read_telemetry
+from core.job import JobRecipe
 from core.metrics import metrics_to_jsonable
 from core.poses import MM_PER_M
 from drivers.base import FaultName
@@ -438,13 +439,13 @@ class CellRuntime:
         snap = self._require_idle("start a job")
         version = session.get(RecipeVersion, job.recipe_version_id)
         assert version is not None  # a foreign key
-        errors = runnable_errors(session, version)
-        if errors:
+        checked = runnable(session, version)
+        if checked.errors:
             raise ConflictError(
                 f"job {job.id} cannot start: recipe version {version.id} may not run: "
-                + "; ".join(dict.fromkeys(msg for _loc, msg in errors))
+                + "; ".join(dict.fromkeys(msg for _loc, msg in checked.errors))
             )
-        command = self._start_command(session, actor, job, version)
+        command = self._start_command(session, actor, job, version, checked.job_recipe)
         with self._start_lock:
             running = session.scalar(
                 select(Job.id).where(Job.cell == self.name, Job.state == "running").limit(1)
@@ -478,8 +479,16 @@ class CellRuntime:
         return job
 
     def _start_command(
-        self, session: Session, actor: User, job: Job, version: RecipeVersion
+        self,
+        session: Session,
+        actor: User,
+        job: Job,
+        version: RecipeVersion,
+        recipe: JobRecipe | None = None,
     ) -> StartJob:
+        """The worker's command for ``job``. ``recipe`` is the version's JobRecipe as
+        :func:`app.services.recipes.runnable` checked it; without one (a command written for
+        the worker by hand) it is built unchecked and the worker's own check refuses it."""
         data = data_of(version)
         options = dict(job.plan_options)
         # The plan is sampled at the loop's period: the cell's rate, whatever the job was
@@ -502,7 +511,7 @@ class CellRuntime:
         return StartJob(
             job_id=job.id,
             plan=JobPlan.from_trajectory(traj),
-            recipe=job_recipe(data),
+            recipe=job_recipe(data) if recipe is None else recipe,
             controller=version.controller,
             gains=controller_kwargs(data),
             servo_lag_s=self.cell.robot.servo_lag_s,

@@ -14,8 +14,9 @@ Checks come in two kinds:
   approach speed against the guarded-contact limit, and with a path the plan itself) and the
   stability of the force loop behind the cell's servo (:func:`stability`).
 
-:func:`runnable_errors` is both kinds at once, path-free: what the jobs service asks before a
-job may use a version. Every change writes an audit row in the same session.
+:func:`runnable` is both kinds at once, path-free: what the jobs service asks before a job
+may use a version; it hands the start of a job the recipe it checked. Every change writes
+an audit row in the same session.
 """
 
 from __future__ import annotations
@@ -193,10 +194,14 @@ class PlanResult:
 
 @dataclass
 class Report:
+    """``job_recipe``: the version as the job will run it, once its own check
+    (:meth:`core.job.JobRecipe.validate`) has passed; None before or if it refused."""
+
     errors: list[Finding] = field(default_factory=list)
     warnings: list[Notice] = field(default_factory=list)
     stability: StabilityResult | None = None
     plan: PlanResult | None = None
+    job_recipe: JobRecipe | None = None
 
     @property
     def ok(self) -> bool:
@@ -587,9 +592,14 @@ def _feasibility(data: VersionData, report: Report) -> None:
                 f"(got {data.approach_speed_mm_per_s:g})",
             )
         )
-    # Whatever else the job's own check refuses (it is what the job will run with).
+    # Whatever else the job's own check refuses (it is what the job will run with). It runs
+    # here once: the report keeps the checked recipe for the start of a job.
     seen = {f.loc for f in errors}
-    for message in job_recipe(data).validate():
+    recipe = job_recipe(data)
+    messages = recipe.validate()
+    if not messages:
+        report.job_recipe = recipe
+    for message in messages:
         head = message.partition(":")[0].strip()
         loc: Loc = (_JOB_FIELD.get(head, head),)
         if loc not in seen:
@@ -756,17 +766,29 @@ def version_report(session: Session, version: RecipeVersion) -> Report:
     return _report(session, None, data_of(version))
 
 
-def runnable_errors(
-    session: Session, version: RecipeVersion
-) -> list[tuple[tuple[str | int, ...], str]]:
-    """Why a job may not run ``version`` now: ``[(loc, message)]``; empty: it may.
+@dataclass(frozen=True)
+class Runnable:
+    """Whether a job may run a version now: ``errors`` ``[(loc, message)]`` (empty: it may)
+    and, when it may, ``job_recipe``: the version as :class:`core.job.JobRecipe`, already
+    checked (its ``validate()`` has run and found nothing), for the start command."""
 
-    The hard checks against the current cell limits (which may have tightened since the
-    version was stored), the path-free feasibility checks (the ones
-    :meth:`core.job.JobRecipe.validate` would refuse) and the stability check.
-    """
+    errors: list[tuple[Loc, str]]
+    job_recipe: JobRecipe | None
+
+
+def runnable(session: Session, version: RecipeVersion) -> Runnable:
+    """The hard checks against the current cell limits (which may have tightened since the
+    version was stored), the path-free feasibility checks (:meth:`core.job.JobRecipe.validate`
+    among them, run once) and the stability check."""
     report = _report(session, None, data_of(version))
-    return [(f.loc, f.message) for f in report.errors]
+    errors = [(f.loc, f.message) for f in report.errors]
+    return Runnable(errors, report.job_recipe if not errors else None)
+
+
+def runnable_errors(session: Session, version: RecipeVersion) -> list[tuple[Loc, str]]:
+    """Why a job may not run ``version`` now (:func:`runnable`): ``[(loc, message)]``; empty:
+    it may."""
+    return runnable(session, version).errors
 
 
 def lock_version(session: Session, actor: User, version: RecipeVersion) -> None:

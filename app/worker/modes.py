@@ -93,6 +93,8 @@ class JobRun:
 
     def __init__(self, cmd: StartJob, period_s: float, limits: SafetyLimits) -> None:
         recipe = cmd.recipe
+        # The one check of the recipe in the worker (the command came down a pipe): its
+        # errors join the plan's, and the sequencer is told it need not check again.
         errors = [f"recipe.{m}" for m in recipe.validate()]
         errors += _plan_errors(cmd.plan, period_s, limits, recipe.retract_m)
         if not (math.isfinite(cmd.servo_lag_s) and cmd.servo_lag_s >= 0):
@@ -118,6 +120,7 @@ class JobRun:
             self.controller,
             self.p_ref[0].copy(),  # replaced by the actual position in begin()
             servo_lag_s=cmd.servo_lag_s,
+            recipe_checked=True,
         )
         self.axis: FloatArray = self.seq.axis
         cap = limits.job_force_cap_n(recipe.force_n)
