@@ -105,9 +105,11 @@ def _controllers() -> list[tuple[str, str, list[tuple[str, str, float | None]]]]
     ]
 
 
-def _field_words() -> dict[str, dict[str, str]]:
-    """Field and gain names in words, for the messages a validation report shows."""
+def _field_words() -> dict[str, Any]:
+    """Field and gain names in words, for the messages a validation report shows, and the
+    fields' order (a list: ``tojson`` sorts a mapping's keys), for a version's details."""
     return {
+        "order": list(recipe_fields.NAMES),
         "fields": {name: words.caption for name, words in labels.FIELDS.items()},
         "gains": {name: words.caption for name, words in labels.GAINS.items()},
         "controllers": {name: words.text for name, words in labels.CONTROLLERS.items()},

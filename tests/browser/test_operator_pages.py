@@ -534,6 +534,15 @@ def test_the_wrong_role_is_refused_and_operators_read_recipes(
     assert page.query_selector("#new-version") is None
     assert page.query_selector(".version-copy") is None
     page.wait_for_selector("#version-detail:not([hidden])")
+    # One row a field in words with its unit, in the declared order (none for the duration,
+    # which this version leaves out), the controller in words.
+    terms = [t.inner_text() for t in page.query_selector_all("#detail-fields dt")]
+    values = [d.inner_text() for d in page.query_selector_all("#detail-fields dd")]
+    details = dict(zip(terms, values, strict=True))
+    assert terms[:2] == ["Contact force (N)", "Cruise speed (mm/s)"]
+    assert details["Acceleration time (s)"] == "0.30" and details["Abrasive grit (P…)"] == "P240"
+    assert details["Force controller"] == "polishcell (default)"
+    assert "Or: duration of the path (s)" not in details and terms[-1] == "Created"
     _shot(page, "recipe")
     page.goto("/recipes")
     page.wait_for_selector(f'#recipe-table tr[data-id="{recipe_id}"]')

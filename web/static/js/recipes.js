@@ -146,8 +146,8 @@
 
   // --- the validation report ----------------------------------------------------------------
 
-  // Field names in words (app/labels.py, carried by the page): "controller_gains.mass_kg"
-  // reads "Controller gains: virtual mass (kg)".
+  // Field names in words (app/labels.py, carried by the page) and the fields' declared order:
+  // "controller_gains.mass_kg" reads "Controller gains: virtual mass (kg)".
   const FIELD_WORDS = JSON.parse($("field-words")?.textContent || "{}");
   function wordsOf(field) {
     if (!field) return "–";
@@ -310,27 +310,30 @@
     fillPaths().catch(report);
     let versions = [];
 
+    // One row a field, in the order the fields are declared (app/services/recipe_fields.py,
+    // carried by the page with their words and units); a gain is a row of its own.
+    const capital = (text) => text.charAt(0).toUpperCase() + text.slice(1);
+    function detailValue(name, value) {
+      if (name === "controller") return FIELD_WORDS.controllers?.[value] || value;
+      if (name === "notes") return value || "–";
+      if (name === "abrasive_grit") return `P${value}`;
+      return typeof value === "number" && !Number.isInteger(value) ? fmt(value, 2) : String(value);
+    }
+
     function showDetail(v) {
       $("version-detail").hidden = false;
       $("detail-number").textContent = `${v.version}${v.locked ? " (locked: used by a job)" : ""}`;
-      const rows = [
-        ["Force", `${fmt(v.force_n, 2)} N`],
-        ["Speed", v.v_max_mm_per_s !== null ? `${fmt(v.v_max_mm_per_s, 1)} mm/s` : `duration ${fmt(v.duration_s, 2)} s`],
-        ["Ramps (acc / dec)", `${fmt(v.t_acc_s, 2)} / ${fmt(v.t_dec_s, 2)} s`],
-        ["Abrasive", `P${v.abrasive_grit}`],
-        ["Air pressure", `${fmt(v.air_pressure_bar, 2)} bar`],
-        ["Tool speed", `${fmt(v.tool_speed_rpm, 0)} rpm`],
-        ["Controller", FIELD_WORDS.controllers?.[v.controller] || v.controller],
-        ...Object.entries(v.controller_gains).map(([k, g]) => [`  ${FIELD_WORDS.gains?.[k] || k}`, String(g)]),
-        ["Nominal K_e", `${fmt(v.ke_nominal_n_per_m, 0)} N/m`],
-        ["Approach speed", `${fmt(v.approach_speed_mm_per_s, 1)} mm/s`],
-        ["Contact threshold", `${fmt(v.contact_threshold_n, 2)} N`],
-        ["Force ramp", `${fmt(v.force_ramp_s, 2)} s`],
-        ["Retract", `${fmt(v.retract_mm, 1)} mm`],
-        ["Passes", v.passes],
-        ["Notes", v.notes || "–"],
-        ["Created", when(v.created_at)],
-      ];
+      const rows = [];
+      for (const name of FIELD_WORDS.order || []) {
+        const value = v[name];
+        if (value === null || value === undefined) continue; // the speed or the duration
+        if (name === "controller_gains") {
+          rows.push(...Object.entries(value).map(([k, g]) => [`  ${FIELD_WORDS.gains?.[k] || k}`, String(g)]));
+        } else {
+          rows.push([capital(FIELD_WORDS.fields?.[name] || name), detailValue(name, value)]);
+        }
+      }
+      rows.push(["Created", when(v.created_at)]);
       $("detail-fields").replaceChildren(...rows.flatMap(([k, val]) => [el("dt", {}, k), el("dd", {}, val)]));
     }
 
