@@ -14,8 +14,9 @@ Checks come in two kinds:
   approach speed against the guarded-contact limit, and with a path the plan itself) and the
   stability of the force loop behind the cell's servo (:func:`stability`).
 
-:func:`runnable_errors` is both kinds at once, path-free: what the jobs service asks before a
-job may use a version. Every change writes an audit row in the same session.
+:func:`runnable` is both kinds at once, path-free: what the jobs service asks before a job
+may use a version; it hands the start of a job the recipe it checked. Every change writes
+an audit row in the same session.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import json
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -36,7 +37,7 @@ from sqlalchemy.orm import Session
 
 from app import labels
 from app.models import CellLimits, Recipe, RecipeVersion, TaughtPath, User, utcnow
-from app.services import cell_limits, paths
+from app.services import cell_limits, paths, recipe_fields
 from app.services.common import (
     ConflictError,
     InvalidInputError,
@@ -121,23 +122,12 @@ class VersionData:
     notes: str = ""
 
 
-VERSION_FIELDS = tuple(f.name for f in fields(VersionData))
+#: The fields of a version, in the table's order (app.services.recipe_fields).
+VERSION_FIELDS = recipe_fields.NAMES
 #: The numbers of a version; each has a physical range (app.services.recipe_ranges.RANGES).
-_NUMBERS = (
-    "force_n",
-    "v_max_mm_per_s",
-    "duration_s",
-    "t_acc_s",
-    "t_dec_s",
-    "air_pressure_bar",
-    "tool_speed_rpm",
-    "ke_nominal_n_per_m",
-    "approach_speed_mm_per_s",
-    "contact_threshold_n",
-    "force_ramp_s",
-    "retract_mm",
-)
-_INTEGERS = ("abrasive_grit", "passes")
+_NUMBERS = tuple(f.name for f in recipe_fields.FIELDS if f.kind == "number")
+_INTEGERS = tuple(f.name for f in recipe_fields.FIELDS if f.kind == "integer")
+_NULLABLE = frozenset(f.name for f in recipe_fields.FIELDS if f.nullable)
 
 
 def _unit(name: str) -> str:
@@ -147,15 +137,7 @@ def _unit(name: str) -> str:
 
 
 #: Recipe field → the cell limit it may not exceed.
-_LIMITED = {
-    "force_n": "max_force_n",
-    "v_max_mm_per_s": "max_speed_mm_per_s",
-    "approach_speed_mm_per_s": "max_approach_speed_mm_per_s",
-    "tool_speed_rpm": "max_tool_speed_rpm",
-    "air_pressure_bar": "max_air_pressure_bar",
-    "passes": "max_passes",
-    "retract_mm": "max_retract_mm",
-}
+_LIMITED = {f.name: f.limit for f in recipe_fields.FIELDS if f.limit is not None}
 
 
 # --- report types -----------------------------------------------------------------------------
@@ -212,10 +194,14 @@ class PlanResult:
 
 @dataclass
 class Report:
+    """``job_recipe``: the version as the job will run it, once its own check
+    (:meth:`core.job.JobRecipe.validate`) has passed; None before or if it refused."""
+
     errors: list[Finding] = field(default_factory=list)
     warnings: list[Notice] = field(default_factory=list)
     stability: StabilityResult | None = None
     plan: PlanResult | None = None
+    job_recipe: JobRecipe | None = None
 
     @property
     def ok(self) -> bool:
@@ -366,7 +352,7 @@ def hard_errors(data: VersionData, limits: CellLimits) -> list[tuple[Loc, str]]:
     errors: list[tuple[Loc, str]] = []
     for name in _NUMBERS:
         value = getattr(data, name)
-        if value is None and name in ("v_max_mm_per_s", "duration_s"):
+        if value is None and name in _NULLABLE:
             continue
         message = _number_error(name, value)
         if message is not None:
@@ -606,9 +592,14 @@ def _feasibility(data: VersionData, report: Report) -> None:
                 f"(got {data.approach_speed_mm_per_s:g})",
             )
         )
-    # Whatever else the job's own check refuses (it is what the job will run with).
+    # Whatever else the job's own check refuses (it is what the job will run with). It runs
+    # here once: the report keeps the checked recipe for the start of a job.
     seen = {f.loc for f in errors}
-    for message in job_recipe(data).validate():
+    recipe = job_recipe(data)
+    messages = recipe.validate()
+    if not messages:
+        report.job_recipe = recipe
+    for message in messages:
         head = message.partition(":")[0].strip()
         loc: Loc = (_JOB_FIELD.get(head, head),)
         if loc not in seen:
@@ -775,17 +766,29 @@ def version_report(session: Session, version: RecipeVersion) -> Report:
     return _report(session, None, data_of(version))
 
 
-def runnable_errors(
-    session: Session, version: RecipeVersion
-) -> list[tuple[tuple[str | int, ...], str]]:
-    """Why a job may not run ``version`` now: ``[(loc, message)]``; empty: it may.
+@dataclass(frozen=True)
+class Runnable:
+    """Whether a job may run a version now: ``errors`` ``[(loc, message)]`` (empty: it may)
+    and, when it may, ``job_recipe``: the version as :class:`core.job.JobRecipe`, already
+    checked (its ``validate()`` has run and found nothing), for the start command."""
 
-    The hard checks against the current cell limits (which may have tightened since the
-    version was stored), the path-free feasibility checks (the ones
-    :meth:`core.job.JobRecipe.validate` would refuse) and the stability check.
-    """
+    errors: list[tuple[Loc, str]]
+    job_recipe: JobRecipe | None
+
+
+def runnable(session: Session, version: RecipeVersion) -> Runnable:
+    """The hard checks against the current cell limits (which may have tightened since the
+    version was stored), the path-free feasibility checks (:meth:`core.job.JobRecipe.validate`
+    among them, run once) and the stability check."""
     report = _report(session, None, data_of(version))
-    return [(f.loc, f.message) for f in report.errors]
+    errors = [(f.loc, f.message) for f in report.errors]
+    return Runnable(errors, report.job_recipe if not errors else None)
+
+
+def runnable_errors(session: Session, version: RecipeVersion) -> list[tuple[Loc, str]]:
+    """Why a job may not run ``version`` now (:func:`runnable`): ``[(loc, message)]``; empty:
+    it may."""
+    return runnable(session, version).errors
 
 
 def lock_version(session: Session, actor: User, version: RecipeVersion) -> None:
@@ -1051,8 +1054,7 @@ def update_version(
             f"version {version.version} of recipe {version.recipe_id} was changed since "
             f"ETag {expected_etag}: reload and retry"
         )
-    nullable = {"v_max_mm_per_s", "duration_s"}
-    nulls = [k for k, v in changes.items() if v is None and k not in nullable]
+    nulls = [k for k, v in changes.items() if v is None and k not in _NULLABLE]
     if nulls:
         raise InvalidInputError([((k,), f"{k}: may not be null") for k in nulls])
     changes = dict(changes)
