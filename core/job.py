@@ -43,6 +43,7 @@ import numpy.typing as npt
 
 from core.control import AxisInput, ForceController
 from core.profile import positive_number_error
+from core.validation import Issue, as_issue
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -109,8 +110,9 @@ class JobRecipe:
     retract_m: float = 0.02
     retract_speed_m_per_s: float = 0.02
 
-    def validate(self) -> list[str]:
-        errors = []
+    def validate(self) -> list[Issue]:
+        """One issue per problem, on the fields it concerns; empty when valid."""
+        errors: list[Issue] = []
         for name in (
             "force_n",
             "contact_threshold_n",
@@ -127,41 +129,59 @@ class JobRecipe:
         ):
             message = positive_number_error(name, getattr(self, name))
             if message is not None:
-                errors.append(message)
+                errors.append(as_issue(message))
         value = self.standoff_m
         if not (math.isfinite(value) and value >= 0):
-            errors.append(f"standoff_m: must be ≥ 0 and finite (got {value})")
+            errors.append(Issue("standoff_m", f"must be ≥ 0 and finite (got {value})", value))
         value = self.transfer_clearance_m
         if not (math.isfinite(value) and 0 <= value <= MAX_TRANSFER_CLEARANCE_M):
             errors.append(
-                f"transfer_clearance_m: must be 0 to {MAX_TRANSFER_CLEARANCE_M:g} m (got {value})"
+                Issue(
+                    "transfer_clearance_m",
+                    f"must be 0 to {MAX_TRANSFER_CLEARANCE_M:g} m (got {value})",
+                    value,
+                )
             )
         if self.transfer_speed_m_per_s > MAX_TRANSFER_SPEED_M_PER_S:
             errors.append(
-                f"transfer_speed_m_per_s: at most {MAX_TRANSFER_SPEED_M_PER_S:g} m/s "
-                f"(got {self.transfer_speed_m_per_s:g})"
+                Issue(
+                    "transfer_speed_m_per_s",
+                    f"at most {MAX_TRANSFER_SPEED_M_PER_S:g} m/s "
+                    f"(got {self.transfer_speed_m_per_s:g})",
+                    self.transfer_speed_m_per_s,
+                )
             )
         value = self.retract_m
         if not (math.isfinite(value) and value >= MIN_RETRACT_M):
             errors.append(
-                f"retract_m: must be at least {MIN_RETRACT_M:g} m, or the tool stays on the "
-                f"part (got {value})"
+                Issue(
+                    "retract_m",
+                    f"must be at least {MIN_RETRACT_M:g} m, or the tool stays on the part "
+                    f"(got {value})",
+                    value,
+                )
             )
         if self.contact_speed_m_per_s > 0.010:
             errors.append(
-                f"contact_speed_m_per_s: at most 0.010 m/s for a guarded contact "
-                f"(got {self.contact_speed_m_per_s:g})"
+                Issue(
+                    "contact_speed_m_per_s",
+                    f"at most 0.010 m/s for a guarded contact (got {self.contact_speed_m_per_s:g})",
+                    self.contact_speed_m_per_s,
+                )
             )
         if not errors:
             errors.extend(self._dwell_errors())
         if not errors and self.contact_threshold_n >= self.force_n:
             errors.append(
-                f"contact_threshold_n: {self.contact_threshold_n:g} N must be below force_n "
-                f"{self.force_n:g} N"
+                Issue(
+                    "contact_threshold_n",
+                    f"{self.contact_threshold_n:g} N must be below force_n {self.force_n:g} N",
+                    self.contact_threshold_n,
+                )
             )
         return errors
 
-    def _dwell_errors(self) -> list[str]:
+    def _dwell_errors(self) -> list[Issue]:
         """The bounds on time spent at one spot or creeping (the module's ``MAX_*``)."""
         errors = []
         for name, most, unit in (
@@ -174,20 +194,34 @@ class JobRecipe:
         ):
             value = getattr(self, name)
             if value > most:
-                errors.append(f"{name}: at most {most:g} {unit} (got {value:g})")
+                errors.append(Issue(name, f"at most {most:g} {unit} (got {value:g})", value))
         if not 0 < self.ramp_tolerance < 1:
-            errors.append(f"ramp_tolerance: must be between 0 and 1 (got {self.ramp_tolerance:g})")
+            errors.append(
+                Issue(
+                    "ramp_tolerance",
+                    f"must be between 0 and 1 (got {self.ramp_tolerance:g})",
+                    self.ramp_tolerance,
+                )
+            )
         search_s = self.max_search_m / self.contact_speed_m_per_s
         if search_s > MAX_CONTACT_SEARCH_S:
             errors.append(
-                f"contact_speed_m_per_s: {self.contact_speed_m_per_s:g} m/s searches "
-                f"{self.max_search_m:g} m in {search_s:.3g} s, more than {MAX_CONTACT_SEARCH_S:g} s"
+                Issue(
+                    "contact_speed_m_per_s",
+                    f"{self.contact_speed_m_per_s:g} m/s searches {self.max_search_m:g} m in "
+                    f"{search_s:.3g} s, more than {MAX_CONTACT_SEARCH_S:g} s",
+                    self.contact_speed_m_per_s,
+                )
             )
         retract_s = self.retract_m / self.retract_speed_m_per_s
         if retract_s > MAX_RETRACT_S:
             errors.append(
-                f"retract_speed_m_per_s: {self.retract_speed_m_per_s:g} m/s retracts "
-                f"{self.retract_m:g} m in {retract_s:.3g} s, more than {MAX_RETRACT_S:g} s"
+                Issue(
+                    "retract_speed_m_per_s",
+                    f"{self.retract_speed_m_per_s:g} m/s retracts {self.retract_m:g} m in "
+                    f"{retract_s:.3g} s, more than {MAX_RETRACT_S:g} s",
+                    self.retract_speed_m_per_s,
+                )
             )
         return errors
 

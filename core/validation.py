@@ -62,6 +62,20 @@ class Issue(str):
         shown = tuple(dict.fromkeys(names[f] for f in self.fields))
         return Issue(shown, self.reason, self.value)
 
+    def prefixed(self, prefix: str) -> Issue:
+        """The same issue one level down, each field under ``prefix`` (``robot.rate_hz``); an
+        issue of the input as a whole becomes one of ``prefix`` itself."""
+        fields = tuple(f"{prefix}.{f}" for f in self.fields) or (prefix,)
+        if self.has_value():
+            return Issue(fields, self.reason, self.value)
+        return Issue(fields, self.reason)
+
+
+def as_issue(message: str) -> Issue:
+    """``message`` as an Issue: itself when it is one (a check typed ``str`` that returns
+    Issues), else an issue of the input as a whole whose reason is the text."""
+    return message if isinstance(message, Issue) else Issue((), message)
+
 
 def issue_fields(message: str) -> tuple[str, ...]:
     """The fields a message names: an :class:`Issue`'s, none for plain text."""

@@ -305,7 +305,9 @@ class UrConfig:
             messages.append(Issue("model", f"must be 'cb3' or 'e-series' (got {self.model!r})"))
         rate_message = positive_number_error("rate_hz", self.rate_hz)
         if rate_message is None and self.rate_hz is not None and self.rate_hz > E_SERIES_RATE_HZ:
-            rate_message = f"rate_hz: at most {E_SERIES_RATE_HZ:g} Hz (got {self.rate_hz:g})"
+            rate_message = Issue(
+                "rate_hz", f"at most {E_SERIES_RATE_HZ:g} Hz (got {self.rate_hz:g})", self.rate_hz
+            )
         candidates = [
             rate_message,
             _range_error("lookahead_time_s", self.lookahead_time_s, *LOOKAHEAD_RANGE_S, " s"),

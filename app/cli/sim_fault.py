@@ -62,6 +62,10 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+#: A drill's fields (:func:`~drivers.sim.faults.value_error`, ``after_error``) → options.
+_OPTIONS = {"value": "--value", "after_s": "--after-s"}
+
+
 def _request(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
     """The method and body the arguments ask for; UsageError naming the option if bad."""
     if args.clear or args.list:
@@ -77,8 +81,7 @@ def _request(args: argparse.Namespace) -> tuple[str, dict[str, Any] | None]:
         after_error(args.after_s),
     ):
         if problem is not None:
-            option, _, reason = problem.partition(": ")
-            raise UsageError(f"--{option.replace('_', '-')}: {reason}")
+            raise UsageError(str(problem.renamed(_OPTIONS) or problem))
     body: dict[str, Any] = {"fault": args.fault}
     if args.value is not None:
         body["value"] = args.value

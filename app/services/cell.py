@@ -104,6 +104,7 @@ from app.worker.supervisor import WorkerSupervisor, WorkerUnavailableError
 from app.worker.telemetry import metrics_from_telemetry, read_telemetry
 from core.metrics import metrics_to_jsonable
 from core.poses import MM_PER_M
+from core.validation import Issue
 from drivers.base import FaultName
 from drivers.sim.faults import FAULTS, after_error, value_error
 
@@ -264,7 +265,7 @@ def _drill_errors(
     sim_sensor = cell.sensor.sim
     rate = (sim_sensor.rate_hz if sim_sensor else None) or cell.robot.rate_hz
     if wrong is None and fault == "sensor_rate" and value is not None and not value < rate:
-        wrong = f"value: {value:g} Hz is not below the sensor's {rate:g} Hz"
+        wrong = Issue("value", f"{value:g} Hz is not below the sensor's {rate:g} Hz", value)
     errors: list[tuple[tuple[str | int, ...], str]] = []
     if wrong is not None:
         errors.append((("value",), wrong))

@@ -76,6 +76,7 @@ from core.gravity import (
     wrench_sensor_from_wrench_tool,
 )
 from core.job import locate_on_plan, plan_point_and_axis, rows_as_lists
+from core.validation import Issue
 from drivers.base import Device, FaultName, FloatArray, InjectedFault, RobotState
 from drivers.sim.faults import FORCE_SPIKE_S, check_fault
 from drivers.sim.robot import SimRobot, SimRobotConfig
@@ -132,17 +133,18 @@ class WristSensorConfig:
     quantisation_n: float = 0.0
     rate_hz: float | None = None
 
-    def validate(self) -> list[str]:
+    def validate(self) -> list[Issue]:
+        """One issue per bad field (its own names: ``noise_n``); empty when valid."""
         errors = []
         for name in ("noise_n", "torque_noise_nm", "quantisation_n"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
-                errors.append(f"sensor.{name}: must be ≥ 0 and finite (got {value})")
+                errors.append(Issue(name, f"must be ≥ 0 and finite (got {value})", value))
         if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
-            errors.append(f"sensor.rate_hz: must be positive (got {self.rate_hz})")
+            errors.append(Issue("rate_hz", f"must be positive (got {self.rate_hz})", self.rate_hz))
         pose = self.sensor_to_tool
         if len(pose) != 6 or not all(math.isfinite(x) for x in pose):
-            errors.append(f"sensor.sensor_to_tool: must be six finite numbers (got {pose})")
+            errors.append(Issue("sensor_to_tool", f"must be six finite numbers (got {pose})", pose))
         return errors
 
 
@@ -178,18 +180,23 @@ class SimCellConfig:
     initial_pose: Pose6 = DEFAULT_POSE
     seed: int = 0
 
-    def validate(self) -> list[str]:
-        errors = [f"robot.{m}" for m in self.robot.validate()]
-        if not (math.isfinite(self.ke_n_per_m) and self.ke_n_per_m > 0):
-            errors.append(f"ke_n_per_m: must be positive (got {self.ke_n_per_m})")
-        if not (math.isfinite(self.de_n_s_per_m) and self.de_n_s_per_m >= 0):
-            errors.append(f"de_n_s_per_m: must be ≥ 0 and finite (got {self.de_n_s_per_m})")
+    def validate(self) -> list[Issue]:
+        """One issue per bad field, a nested config's under its name (``robot.rate_hz``,
+        ``sensor.noise_n``); empty when valid."""
+        errors = [m.prefixed("robot") for m in self.robot.validate()]
+        ke, de = self.ke_n_per_m, self.de_n_s_per_m
+        if not (math.isfinite(ke) and ke > 0):
+            errors.append(Issue("ke_n_per_m", f"must be positive (got {ke})", ke))
+        if not (math.isfinite(de) and de >= 0):
+            errors.append(Issue("de_n_s_per_m", f"must be ≥ 0 and finite (got {de})", de))
         if not math.isfinite(self.plane_z_m):
-            errors.append(f"plane_z_m: must be finite (got {self.plane_z_m})")
+            errors.append(
+                Issue("plane_z_m", f"must be finite (got {self.plane_z_m})", self.plane_z_m)
+            )
         margin = self.surface_margin_m
         if not (math.isfinite(margin) and margin > 0):
-            errors.append(f"surface_margin_m: must be positive (got {margin})")
-        return errors + self.sensor.validate()
+            errors.append(Issue("surface_margin_m", f"must be positive (got {margin})", margin))
+        return errors + [m.prefixed("sensor") for m in self.sensor.validate()]
 
 
 def _reading_rows(sensor: WristSensorConfig) -> list[tuple[float, float, float, float, float]]:

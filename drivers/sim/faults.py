@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import get_args
 
+from core.validation import Issue
 from drivers.base import FaultName
 
 __all__ = [
@@ -90,34 +91,37 @@ FAULTS: dict[str, FaultSpec] = {
 }
 
 
-def value_error(fault: str, value: float | None, scale: float = 1.0, unit: str = "") -> str | None:
-    """What is wrong with ``value`` for ``fault``, as ``"value: reason"``; None if fine.
+def value_error(
+    fault: str, value: float | None, scale: float = 1.0, unit: str = ""
+) -> Issue | None:
+    """What is wrong with ``value`` for ``fault``, an issue on ``value``; None if fine.
 
     ``value`` is in the SI unit times ``scale`` (the service's mm: ``scale=1000``, ``unit="mm"``);
     ``unit`` names that unit in the message (default: the SI one).
     """
     spec = FAULTS[fault]
     if spec.unit is None:
-        return None if value is None else f"value: {fault} takes no value"
+        return None if value is None else Issue("value", f"{fault} takes no value", value)
     shown = unit or spec.unit
     if value is None:
-        return f"value: {fault} needs a value in {shown} ({spec.meaning})"
+        return Issue("value", f"{fault} needs a value in {shown} ({spec.meaning})")
     if not math.isfinite(value):
-        return f"value: must be a finite number of {shown} (got {value})"
+        return Issue("value", f"must be a finite number of {shown} (got {value})", value)
     lo, hi = spec.lo * scale, spec.hi * scale
     size = abs(value) if spec.signed else value
     if not lo < size <= hi:
         bound = f"0 < |value| ≤ {hi:g}" if spec.signed else f"{lo:g} < value ≤ {hi:g}"
-        return f"value: {value:g} {shown} is out of range for {fault}: {bound} {shown}"
+        reason = f"{value:g} {shown} is out of range for {fault}: {bound} {shown}"
+        return Issue("value", reason, value)
     return None
 
 
-def after_error(after_s: float | None) -> str | None:
-    """What is wrong with a drill's delay, as ``"after_s: reason"``; None if fine."""
+def after_error(after_s: float | None) -> Issue | None:
+    """What is wrong with a drill's delay, an issue on ``after_s``; None if fine."""
     if after_s is None:
         return None
     if not (math.isfinite(after_s) and 0.0 <= after_s <= MAX_AFTER_S):
-        return f"after_s: must be 0 to {MAX_AFTER_S:g} s (got {after_s})"
+        return Issue("after_s", f"must be 0 to {MAX_AFTER_S:g} s (got {after_s})", after_s)
     return None
 
 

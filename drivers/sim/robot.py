@@ -45,6 +45,7 @@ from core.poses import (
     unchecked_rotvec_from_quat,
 )
 from core.profile import positive_number_error
+from core.validation import Issue, as_issue
 from drivers.base import Device, DriverError, FloatArray, RobotState, SafetyState, check_pose
 from drivers.sim.servo import UR_SERVO_DELAY_S, UR_SERVO_LAG_S, ServoConfig, ServoModelN
 
@@ -84,15 +85,18 @@ class SimRobotConfig:
     def servo(self) -> ServoConfig:
         return ServoConfig(1.0 / self.rate_hz, self.delay_s, self.lag_s, self.ideal)
 
-    def validate(self) -> list[str]:
-        """One message per bad field, each starting with the field name; empty when valid."""
+    def validate(self) -> list[Issue]:
+        """One issue per bad field (the servo's on its fields, ``delay_s``, ``lag_s``,
+        ``ideal``); empty when valid."""
         rate = positive_number_error("rate_hz", self.rate_hz)
         if rate is not None:
-            return [rate]
+            return [as_issue(rate)]
         messages = self.servo.validate()
         realtime: object = self.realtime
         if not isinstance(realtime, bool):
-            messages.append(f"realtime: must be True or False (got {realtime!r})")
+            messages.append(
+                Issue("realtime", f"must be True or False (got {realtime!r})", realtime)
+            )
         return messages
 
 

@@ -39,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from core.profile import positive_number_error
+from core.validation import Issue, as_issue
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -61,14 +62,14 @@ UR_SERVO_LAG_S = 0.010
 MAX_DELAY_SAMPLES = 1_000_000
 
 
-def _non_negative_error(name: str, value: object) -> str | None:
-    """Why ``value`` is not a finite number ≥ 0 (``"name: reason"``), or None if it is."""
+def _non_negative_error(name: str, value: object) -> Issue | None:
+    """Why ``value`` is not a finite number ≥ 0 (on field ``name``), or None if it is."""
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        return f"{name}: must be a number (got {value!r})"
+        return Issue(name, f"must be a number (got {value!r})", value)
     if not math.isfinite(value):
-        return f"{name}: must be finite (got {value})"
+        return Issue(name, f"must be finite (got {value})", value)
     if value < 0.0:
-        return f"{name}: must be zero or positive (got {value:g})"
+        return Issue(name, f"must be zero or positive (got {value:g})", value)
     return None
 
 
@@ -93,12 +94,13 @@ class ServoConfig:
     lag_s: float = UR_SERVO_LAG_S
     ideal: bool = False
 
-    def validate(self) -> list[str]:
-        """One message per bad field, each starting with the field name; empty when valid."""
+    def validate(self) -> list[Issue]:
+        """One issue per bad field; empty when valid."""
+        positive = positive_number_error("sample_time_s", self.sample_time_s)
         messages = [
             m
             for m in (
-                positive_number_error("sample_time_s", self.sample_time_s),
+                None if positive is None else as_issue(positive),
                 _non_negative_error("delay_s", self.delay_s),
                 _non_negative_error("lag_s", self.lag_s),
             )
@@ -107,11 +109,15 @@ class ServoConfig:
         # Typed bool, but a config read from a file can carry anything.
         ideal: object = self.ideal
         if not isinstance(ideal, bool):
-            messages.append(f"ideal: must be True or False (got {ideal!r})")
+            messages.append(Issue("ideal", f"must be True or False (got {ideal!r})", ideal))
         if not messages and self.delay_s / self.sample_time_s > MAX_DELAY_SAMPLES:
             messages.append(
-                f"delay_s: {self.delay_s:g} s is more than {MAX_DELAY_SAMPLES} samples of "
-                f"{self.sample_time_s:g} s (seconds, not milliseconds?)"
+                Issue(
+                    "delay_s",
+                    f"{self.delay_s:g} s is more than {MAX_DELAY_SAMPLES} samples of "
+                    f"{self.sample_time_s:g} s (seconds, not milliseconds?)",
+                    self.delay_s,
+                )
             )
         return messages
 
