@@ -20,7 +20,7 @@ import math
 import os
 import time
 import tomllib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -29,9 +29,11 @@ from typing import Any, Literal, cast
 import numpy as np
 import numpy.typing as npt
 
+from app.config.toml_table import CELL_WORDING, TomlTable
 from app.worker.limits import SafetyLimits
 from core.gravity import Payload, R_base_sensor_from_pose_base_tcp
 from core.poses import MM_PER_M
+from core.validation import Issue, issue_fields
 from drivers.base import ForceSensor, Robot
 from drivers.netft import RDT_PORT, NetFtConfig, NetFtSensor
 from drivers.sim.devices import SimCell, SimCellConfig, WristSensorConfig
@@ -93,35 +95,20 @@ _ZERO_POSE: Pose6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 #: SimRobot's resting pose (tool pointing down), mm and rad.
 _SIM_INITIAL_POSE_MM_RAD: Pose6 = (400.0, -100.0, 300.0, 0.0, math.pi, 0.0)
 
-#: Unit text shown in range messages, by key suffix (longest suffix first wins).
-_UNITS: tuple[tuple[str, str], ...] = (
-    ("_mm_per_s2", " mm/s²"),
-    ("_mm_per_s", " mm/s"),
-    ("_rad_per_s", " rad/s"),
-    ("_n_s_per_m", " N·s/m"),
-    ("_n_per_m", " N/m"),
-    ("_mm_rad", ""),
-    ("_mm", " mm"),
-    ("_hz", " Hz"),
-    ("_nm", " N·m"),
-    ("_kg", " kg"),
-    ("_n", " N"),
-    ("_s", " s"),
-)
-
 
 class CellConfigError(ValueError):
     """A cell file that cannot be used.
 
     Attributes
     ----------
-    errors : list of str
-        One message per problem, each starting with the dotted TOML key.
+    errors : list of Issue
+        One per problem: its ``fields`` the dotted TOML keys (none for a file that cannot be
+        read at all), as text starting with them.
     source : str
         The file (or ``<text>``).
     """
 
-    def __init__(self, errors: Sequence[str], source: str) -> None:
+    def __init__(self, errors: Sequence[Issue], source: str) -> None:
         self.errors = list(errors)
         self.source = source
         super().__init__(f"{source}: " + "; ".join(self.errors))
@@ -351,221 +338,13 @@ def resolve_cell_config(name_or_path: str | os.PathLike[str] | None) -> Path:
 
 
 # --------------------------------------------------------------------------------------------
-# Reading tables, collecting errors
+# Reading tables, collecting errors (app.config.toml_table)
 # --------------------------------------------------------------------------------------------
 
 
-class _Missing:
-    pass
-
-
-_MISSING = _Missing()
-
-
-def _show(value: object) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, float):
-        return f"{value:g}"
-    if isinstance(value, dict):
-        return "a table"
-    if isinstance(value, list):
-        return "[" + ", ".join(_show(v) for v in value) + "]"
-    return str(value)
-
-
-def _unit(key: str) -> str:
-    for suffix, text in _UNITS:
-        if key.endswith(suffix):
-            return text
-    return ""
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-def _range_error(
-    value: float,
-    unit: str,
-    lo: float | None,
-    hi: float | None,
-    lo_open: bool,
-) -> str | None:
-    """Why ``value`` is out of range, in the file's unit, or None."""
-    below = lo is not None and (value <= lo if lo_open else value < lo)
-    above = hi is not None and value > hi
-    if not (below or above):
-        return None
-    if lo is not None and hi is not None:
-        if lo == 0 and lo_open:
-            text = f"positive and at most {hi:g}{unit}"
-        elif lo_open:
-            text = f"above {lo:g}{unit} and at most {hi:g}{unit}"
-        else:
-            text = f"{lo:g}–{hi:g}{unit}"
-    elif lo is not None:
-        if lo == 0:
-            text = "positive" if lo_open else "zero or positive"
-        else:
-            text = f"above {lo:g}{unit}" if lo_open else f"at least {lo:g}{unit}"
-    else:
-        text = f"at most {hi:g}{unit}"
-    return f"must be {text}, got {value:g}"
-
-
-class _Table:
-    """One TOML table read key by key; errors go to a shared list; :meth:`done` reports the
-    keys nobody read."""
-
-    def __init__(self, data: dict[str, Any], prefix: str, errors: list[str]) -> None:
-        self.data = data
-        self.prefix = prefix
-        self.errors = errors
-        self.known: list[str] = []
-        self.failed = False
-
-    def key(self, k: str) -> str:
-        return f"{self.prefix}.{k}" if self.prefix else k
-
-    def error(self, k: str, reason: str) -> None:
-        self.failed = True
-        self.errors.append(f"{self.key(k)}: {reason}")
-
-    def take(self, k: str) -> object:
-        if k not in self.known:
-            self.known.append(k)
-        return self.data.get(k, _MISSING)
-
-    def number(
-        self,
-        k: str,
-        default: float | None,
-        *,
-        lo: float | None = None,
-        hi: float | None = None,
-        lo_open: bool = False,
-        scale: float = 1.0,
-        required: bool = False,
-    ) -> float | None:
-        """The value in SI (file value × ``scale``), or ``default`` (already SI)."""
-        v = self.take(k)
-        if v is _MISSING:
-            if required:
-                self.error(k, "required")
-            return default
-        if not _is_number(v):
-            self.error(k, f"must be a number, got {_show(v)}")
-            return default
-        x = float(cast(float, v))
-        if not math.isfinite(x):
-            self.error(k, f"must be finite, got {_show(v)}")
-            return default
-        reason = _range_error(x, _unit(k), lo, hi, lo_open)
-        if reason is not None:
-            self.error(k, reason)
-            return default
-        return x * scale
-
-    def real(self, k: str, default: float, **kw: Any) -> float:
-        x = self.number(k, default, **kw)
-        return default if x is None else x
-
-    def integer(self, k: str, default: int, *, lo: int, hi: int | None = None) -> int:
-        v = self.take(k)
-        if v is _MISSING:
-            return default
-        if isinstance(v, bool) or not isinstance(v, int):
-            self.error(k, f"must be a whole number, got {_show(v)}")
-            return default
-        reason = _range_error(float(v), "", lo, hi, False)
-        if reason is not None:
-            self.error(k, reason)
-            return default
-        return v
-
-    def string(
-        self, k: str, default: str | None, choices: Sequence[str] | None = None
-    ) -> str | None:
-        v = self.take(k)
-        if v is _MISSING:
-            if default is None:
-                self.error(k, "required")
-            return default
-        if not isinstance(v, str):
-            self.error(k, f"must be a string, got {_show(v)}")
-            return default
-        if choices is not None and v not in choices:
-            self.error(k, f"must be one of {', '.join(repr(c) for c in choices)}, got {v!r}")
-            return default
-        return v
-
-    def host(self, k: str) -> str:
-        v = self.string(k, None)
-        if v is not None and (not v.strip() or any(c.isspace() for c in v)):
-            self.error(k, f"must be a host name or address without spaces, got {v!r}")
-            return "-"
-        return v or "-"
-
-    def boolean(self, k: str, default: bool) -> bool:
-        v = self.take(k)
-        if v is _MISSING:
-            return default
-        if not isinstance(v, bool):
-            self.error(k, f"must be true or false, got {_show(v)}")
-            return default
-        return v
-
-    def vector(
-        self,
-        k: str,
-        default: tuple[float, ...],
-        length: int,
-        *,
-        position_limit: float | None = None,
-        scale_position: float = 1.0,
-    ) -> tuple[float, ...]:
-        """An array of ``length`` finite numbers; the first three (a position) are scaled by
-        ``scale_position`` and bounded by ``position_limit`` (file units) in magnitude."""
-        v = self.take(k)
-        if v is _MISSING:
-            return default
-        if not isinstance(v, list) or len(v) != length:
-            self.error(k, f"must be an array of {length} numbers, got {_show(v)}")
-            return default
-        if not all(_is_number(x) and math.isfinite(float(x)) for x in v):
-            self.error(k, f"must hold {length} finite numbers, got {_show(v)}")
-            return default
-        values = [float(x) for x in v]
-        if position_limit is not None:
-            worst = max(abs(x) for x in values[:3])
-            if worst > position_limit:
-                self.error(
-                    k,
-                    f"position must be within ±{position_limit:g}{_unit(k) or ' mm'} "
-                    f"(millimetres, not metres?), got {_show(v)}",
-                )
-                return default
-        n = min(3, length)
-        return tuple([x * scale_position for x in values[:n]] + values[n:])
-
-    def table(self, k: str) -> _Table | None:
-        """The sub-table ``k``, or None when absent (or not a table: then an error)."""
-        v = self.take(k)
-        if v is _MISSING:
-            return None
-        if not isinstance(v, dict):
-            self.error(k, f"must be a table, got {_show(v)}")
-            return None
-        return _Table(v, self.key(k), self.errors)
-
-    def done(self, context: str = "") -> None:
-        for k in self.data:
-            if k not in self.known:
-                expected = ", ".join(self.known)
-                self.error(k, f"unknown key{context} (expected one of: {expected})")
+def _reader(data: dict[str, Any], prefix: str, errors: list[Issue]) -> TomlTable:
+    """A cell file's table: every problem collected, in the cell file's wording."""
+    return TomlTable(data, prefix, wording=CELL_WORDING, errors=errors)
 
 
 def _pose6(values: tuple[float, ...]) -> Pose6:
@@ -583,16 +362,17 @@ def _mm_key(field_name: str) -> str:
     return "_".join("mm" if token == "m" else token for token in field_name.split("_"))
 
 
-def _backstop(messages: list[str], prefix: str, keys: dict[str, str], errors: list[str]) -> None:
-    """A driver's own ``validate()`` messages as file errors: what the file checks missed
-    (cross-field rules, checks added to the driver later). Field names become file keys."""
+def _backstop(messages: Sequence[str], t: TomlTable, keys: Mapping[str, str]) -> None:
+    """A driver's own ``validate()`` issues as problems of table ``t``: what the file checks
+    missed (cross-field rules, checks added to the driver later). Field names become file keys
+    (``keys``); an issue on a field the file has no key for is the table's. The driver's value
+    is in SI, not the file's unit: not carried over."""
     for message in messages:
-        head, sep, rest = message.partition(": ")
-        names = [name.strip() for name in head.split(",")]
-        if sep and all(name in keys for name in names):
-            errors.append(", ".join(f"{prefix}.{keys[name]}" for name in names) + f": {rest}")
+        shown = message.renamed(keys) if isinstance(message, Issue) else None
+        if shown is None:
+            t.error((), str(message))
         else:
-            errors.append(f"{prefix}: {message}")
+            t.error(shown.fields, shown.reason)
 
 
 # --------------------------------------------------------------------------------------------
@@ -600,7 +380,7 @@ def _backstop(messages: list[str], prefix: str, keys: dict[str, str], errors: li
 # --------------------------------------------------------------------------------------------
 
 
-def _robot(t: _Table, sim: SimSpec) -> RobotSpec | None:
+def _robot(t: TomlTable, sim: SimSpec) -> RobotSpec | None:
     kind = t.string("kind", None, ROBOT_KINDS)
     if kind is None:
         return None
@@ -611,10 +391,8 @@ def _robot(t: _Table, sim: SimSpec) -> RobotSpec | None:
             rate_hz=rate, delay_s=sim.delay_s, lag_s=sim.lag_s, ideal=sim.ideal_robot
         )
         if not t.failed:
-            keys = {"rate_hz": "rate_hz"}
-            _backstop(
-                [m for m in config.validate() if m.startswith("rate_hz")], "robot", keys, t.errors
-            )
+            own = [m for m in config.validate() if "rate_hz" in issue_fields(m)]
+            _backstop(own, t, {"rate_hz": "rate_hz"})
         return RobotSpec("sim", config, 0.0 if sim.ideal_robot else sim.lag_s)
     d = UrConfig(host="-")
     ur = UrConfig(
@@ -647,11 +425,11 @@ def _robot(t: _Table, sim: SimSpec) -> RobotSpec | None:
     t.done(" for kind = 'ur'")
     if not t.failed:
         keys = {f.name: _mm_key(f.name) for f in fields(UrConfig)}
-        _backstop(ur.validate(), "robot", keys, t.errors)
+        _backstop(ur.validate(), t, keys)
     return RobotSpec("ur", ur, lag)
 
 
-def _sensor(t: _Table, robot: RobotSpec | None) -> SensorSpec | None:
+def _sensor(t: TomlTable, robot: RobotSpec | None) -> SensorSpec | None:
     kind = t.string("kind", None, SENSOR_KINDS)
     if kind is None:
         return None
@@ -699,13 +477,11 @@ def _sensor(t: _Table, robot: RobotSpec | None) -> SensorSpec | None:
     )
     t.done(" for kind = 'netft'")
     if not t.failed:
-        _backstop(
-            netft.validate(), "sensor", {f.name: f.name for f in fields(NetFtConfig)}, t.errors
-        )
+        _backstop(netft.validate(), t, {f.name: f.name for f in fields(NetFtConfig)})
     return SensorSpec("netft", netft=netft)
 
 
-def _payload(t: _Table | None) -> Payload:
+def _payload(t: TomlTable | None) -> Payload:
     if t is None:
         return Payload()
     mass = t.real("mass_kg", 0.0, lo=0.0, hi=MAX_PAYLOAD_KG)
@@ -737,7 +513,7 @@ _LIMIT_RANGES: dict[str, dict[str, Any]] = {
 }
 
 
-def _limits(t: _Table | None) -> SafetyLimits:
+def _limits(t: TomlTable | None) -> SafetyLimits:
     """``[limits]``, one key per :class:`SafetyLimits` field, read from the dataclass itself
     so that a limit added there is configurable (and checked) here at once."""
     d = SafetyLimits()
@@ -766,7 +542,7 @@ def _limits(t: _Table | None) -> SafetyLimits:
             t.error(
                 "workspace_min_mm",
                 f"must be below workspace_max_mm on every axis (not on {', '.join(bad_axes)}: "
-                f"{_show(list(lo_mm))} and {_show(list(hi_mm))})",
+                f"{CELL_WORDING.show(list(lo_mm))} and {CELL_WORDING.show(list(hi_mm))})",
             )
             values["workspace_min_m"], values["workspace_max_m"] = (
                 d.workspace_min_m,
@@ -775,11 +551,11 @@ def _limits(t: _Table | None) -> SafetyLimits:
     limits = SafetyLimits(**values)
     if not t.failed:
         keys = {name: key for key, name in LIMIT_KEYS.items()}
-        _backstop(limits.validate(), "limits", keys, t.errors)
+        _backstop(limits.validate(), t, keys)
     return limits
 
 
-def _sim(t: _Table | None) -> SimSpec:
+def _sim(t: TomlTable | None) -> SimSpec:
     d = SimSpec()
     if t is None:
         return d
@@ -797,8 +573,8 @@ def _sim(t: _Table | None) -> SimSpec:
 
 
 def _parse(data: dict[str, Any], source: str, default_name: str) -> CellSpec:
-    errors: list[str] = []
-    top = _Table(data, "", errors)
+    errors: list[Issue] = []
+    top = _reader(data, "", errors)
     name = top.string("name", default_name) or default_name
     if not name.strip():
         top.error("name", "must not be empty")
@@ -822,20 +598,24 @@ def _parse(data: dict[str, Any], source: str, default_name: str) -> CellSpec:
 
     # [sim] first, the simulated arm's servo lives there; its errors are listed after the
     # robot's and the sensor's, in the order a file is usually written.
-    sim_errors: list[str] = []
-    sim = _sim(None if sim_table is None else _Table(sim_table.data, "sim", sim_errors))
+    sim_errors: list[Issue] = []
+    sim = _sim(None if sim_table is None else _reader(sim_table.data, "sim", sim_errors))
     robot = None
     if robot_table is None:
         if "robot" not in data:
-            errors.append("robot: required (a table with kind = 'sim' or 'ur')")
+            errors.append(Issue("robot", "required (a table with kind = 'sim' or 'ur')"))
     else:
         robot = _robot(robot_table, sim)
     if sim_table is not None and robot is not None and robot.kind != "sim":
-        errors.append(f"sim: only for robot.kind = 'sim' (this cell's arm is {robot.kind!r})")
+        errors.append(
+            Issue("sim", f"only for robot.kind = 'sim' (this cell's arm is {robot.kind!r})")
+        )
     sensor = None
     if sensor_table is None:
         if "sensor" not in data:
-            errors.append("sensor: required (a table with kind = 'sim', 'netft' or 'ur-tcp')")
+            errors.append(
+                Issue("sensor", "required (a table with kind = 'sim', 'netft' or 'ur-tcp')")
+            )
     else:
         sensor = _sensor(sensor_table, robot)
     payload = _payload(payload_table)
@@ -843,8 +623,12 @@ def _parse(data: dict[str, Any], source: str, default_name: str) -> CellSpec:
         # UR's TCP wrench has the controller's payload setting taken off already.
         if payload.mass_kg > 0:
             errors.append(
-                "payload.mass_kg: must be 0 with sensor.kind = 'ur-tcp': the controller "
-                "compensates the payload set on the pendant, and would be compensated twice"
+                Issue(
+                    "payload.mass_kg",
+                    "must be 0 with sensor.kind = 'ur-tcp': the controller compensates the "
+                    "payload set on the pendant, and would be compensated twice",
+                    payload.mass_kg,
+                )
             )
         for key, bias in (
             ("force_bias_n", payload.force_bias_n),
@@ -852,8 +636,11 @@ def _parse(data: dict[str, Any], source: str, default_name: str) -> CellSpec:
         ):
             if np.any(bias):
                 errors.append(
-                    f"payload.{key}: must be 0 with sensor.kind = 'ur-tcp': its wrench is in the "
-                    "base frame, and the worker takes nothing off it (ZeroSensor tares it)"
+                    Issue(
+                        f"payload.{key}",
+                        "must be 0 with sensor.kind = 'ur-tcp': its wrench is in the base "
+                        "frame, and the worker takes nothing off it (ZeroSensor tares it)",
+                    )
                 )
     limits = _limits(limits_table)
     errors += sim_errors
@@ -861,13 +648,10 @@ def _parse(data: dict[str, Any], source: str, default_name: str) -> CellSpec:
         # The servo's own cross-field checks (delay against the cycle, say).
         servo_keys = {"delay_s": "delay_s", "lag_s": "lag_s", "ideal": "ideal_robot"}
         assert isinstance(robot.config, SimRobotConfig)
-        if not any(e.startswith(("sim.", "robot.")) for e in errors):
-            _backstop(
-                [m for m in robot.config.servo.validate() if not m.startswith("sample_time_s")],
-                "sim",
-                servo_keys,
-                errors,
-            )
+        if not any(f.startswith(("sim.", "robot.")) for e in errors for f in e.fields):
+            servo = robot.config.servo.validate()
+            own = [m for m in servo if "sample_time_s" not in issue_fields(m)]
+            _backstop(own, _reader({}, "sim", errors), servo_keys)
     if errors or robot is None or sensor is None:
         raise CellConfigError(errors, source)
     return CellSpec(
@@ -907,14 +691,14 @@ def load_cell_config(
         try:
             text = file.read_text("utf-8")
         except FileNotFoundError:
-            raise CellConfigError(["no such file"], source) from None
+            raise CellConfigError([Issue((), "no such file")], source) from None
         except (OSError, UnicodeDecodeError) as e:
             reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
-            raise CellConfigError([f"cannot read: {reason}"], source) from None
+            raise CellConfigError([Issue((), f"cannot read: {reason}")], source) from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise CellConfigError([f"not valid TOML: {e}"], source) from None
+        raise CellConfigError([Issue((), f"not valid TOML: {e}")], source) from None
     return _parse(data, source, default_name)
 
 

@@ -131,7 +131,7 @@ import fnmatch
 import math
 import re
 import tomllib
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -150,6 +150,7 @@ from app.config.cell import (
     load_cell_config,
     resolve_cell_config,
 )
+from app.config.toml_table import SCENARIO_WORDING, TomlTable, is_number
 from app.formats.pose_csv import parse_ur_poses_csv
 from app.planning import (
     DEFAULT_RAMP_S,
@@ -185,6 +186,7 @@ from core.planner import (
     plan_trajectory,
 )
 from core.poses import pq_from_ur_pose_mm, quat_from_two_vectors, quat_multiply
+from core.validation import Issue
 from drivers.sim.robot import SimRobotConfig
 from drivers.sim.servo import UR_SERVO_DELAY_S, UR_SERVO_LAG_S
 
@@ -224,6 +226,11 @@ class ScenarioError(ValueError):
         super().__init__(f"{key}: {reason}")
         self.key = key
         self.reason = reason
+
+    @classmethod
+    def of(cls, issue: Issue) -> ScenarioError:
+        """An issue on dotted keys (``surface.ke_n_per_m``) as a ScenarioError."""
+        return cls(", ".join(issue.fields), issue.reason)
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,149 +274,16 @@ def match_builtins(pattern: str) -> list[str]:
 
 
 # --------------------------------------------------------------------------------------------
-# Reading tables with typed getters
+# Reading tables (app.config.toml_table)
 # --------------------------------------------------------------------------------------------
 
 
-def _show(value: object) -> str:
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, float):
-        return f"{value:g}"
-    return str(value)
+def _reader(data: dict[str, Any]) -> TomlTable:
+    """A scenario's top table: reading stops at the first problem, in the scenario's words."""
+    return TomlTable(data, "", wording=SCENARIO_WORDING, raise_as=ScenarioError.of)
 
 
-def _type_name(value: object) -> str:
-    if isinstance(value, bool):
-        return "a boolean"
-    if isinstance(value, int | float):
-        return "a number"
-    if isinstance(value, str):
-        return "a string"
-    if isinstance(value, list):
-        return "an array"
-    if isinstance(value, dict):
-        return "a table"
-    return type(value).__name__
-
-
-def _is_number(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
-
-
-class _Table:
-    """A TOML table read key by key; :meth:`done` reports the keys nobody asked for."""
-
-    def __init__(self, data: object, prefix: str) -> None:
-        if not isinstance(data, dict):
-            raise ScenarioError(prefix, f"must be a table (got {_type_name(data)})")
-        self.data: dict[str, Any] = data
-        self.prefix = prefix
-        self.known: list[str] = []
-
-    def key(self, k: str) -> str:
-        return f"{self.prefix}.{k}" if self.prefix else k
-
-    def has(self, k: str) -> bool:
-        if k not in self.known:
-            self.known.append(k)
-        return k in self.data
-
-    def error(self, k: str, reason: str) -> ScenarioError:
-        return ScenarioError(self.key(k), reason)
-
-    def number(
-        self,
-        k: str,
-        default: float | None = None,
-        *,
-        required: bool = False,
-        positive: bool = False,
-        nonneg: bool = False,
-        at_most: float | None = None,
-        below: float | None = None,
-        abs_below: float | None = None,
-    ) -> float | None:
-        if not self.has(k):
-            if required:
-                raise self.error(k, "required")
-            return default
-        v = self.data[k]
-        if not _is_number(v):
-            raise self.error(k, f"must be a number (got {_show(v)})")
-        x = float(v)
-        if not math.isfinite(x):
-            raise self.error(k, f"must be finite (got {_show(v)})")
-        if positive and x <= 0:
-            raise self.error(k, f"must be positive (got {_show(v)})")
-        if nonneg and x < 0:
-            raise self.error(k, f"must be zero or positive (got {_show(v)})")
-        if at_most is not None and x > at_most:
-            raise self.error(k, f"must be at most {at_most:g} (got {_show(v)})")
-        if below is not None and x >= below:
-            raise self.error(k, f"must be below {below:g} (got {_show(v)})")
-        if abs_below is not None and abs(x) >= abs_below:
-            raise self.error(k, f"must be less than {abs_below:g} in magnitude (got {_show(v)})")
-        return x
-
-    def req_number(self, k: str, default: float, **kw: Any) -> float:
-        x = self.number(k, default, **kw)
-        assert x is not None
-        return x
-
-    def integer(self, k: str, default: int, *, minimum: int = 0) -> int:
-        if not self.has(k):
-            return default
-        v = self.data[k]
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(k, f"must be an integer (got {_show(v)})")
-        if v < minimum:
-            raise self.error(k, f"must be at least {minimum} (got {v})")
-        return v
-
-    def string(self, k: str, default: str | None, choices: Sequence[str] | None = None) -> str:
-        if not self.has(k):
-            if default is None:
-                raise self.error(k, "required")
-            return default
-        v = self.data[k]
-        if not isinstance(v, str):
-            raise self.error(k, f"must be a string (got {_show(v)})")
-        if choices is not None and v not in choices:
-            raise self.error(k, f"must be one of {', '.join(choices)} (got {v!r})")
-        return v
-
-    def boolean(self, k: str, default: bool) -> bool:
-        if not self.has(k):
-            return default
-        v = self.data[k]
-        if not isinstance(v, bool):
-            raise self.error(k, f"must be true or false (got {_show(v)})")
-        return v
-
-    def numbers(self, k: str, length: int | None = None) -> list[float]:
-        """An array of finite numbers (of ``length`` if given)."""
-        v = self.data[k]
-        self.has(k)
-        if not isinstance(v, list) or (length is not None and len(v) != length):
-            what = f"an array of {length} numbers" if length else "an array of numbers"
-            raise self.error(k, f"must be {what} (got {_show(v)})")
-        for item in v:
-            if not _is_number(item) or not math.isfinite(float(item)):
-                raise self.error(k, f"must hold finite numbers (got {_show(item)})")
-        return [float(x) for x in v]
-
-    def table(self, k: str) -> _Table:
-        self.has(k)
-        return _Table(self.data.get(k, {}), self.key(k))
-
-    def done(self) -> None:
-        for k in self.data:
-            if k not in self.known:
-                expected = f" (expected one of {', '.join(self.known)})" if self.known else ""
-                raise self.error(k, f"unknown key{expected}")
+_show = SCENARIO_WORDING.show
 
 
 # --------------------------------------------------------------------------------------------
@@ -680,26 +554,26 @@ def load_scenario(name_or_path: str | Path, overrides: Iterable[str] = ()) -> Sc
 
 
 def _validate(data: dict[str, Any], path: Path | None, builtin: bool) -> Scenario:
-    top = _Table(data, "")
+    top = _reader(data)
     default_name = path.stem if path is not None else "scenario"
     name = top.string("name", default_name)
     if builtin and name != default_name:
-        raise top.error("name", f"must be the file name {default_name!r} (got {name!r})")
+        raise top.fail("name", f"must be the file name {default_name!r} (got {name!r})")
     description = top.string("description", "")
     if "\n" in description.strip():
-        raise top.error("description", "must be one line")
-    seed = top.integer("seed", 0)
+        raise top.fail("description", "must be one line")
+    seed = top.integer("seed", 0, lo=0)
     base_cell = _cell_file(top, path)
-    surface = _surface(top.table("surface"), path)
-    path_spec = _path(top.table("path"), surface)
-    teach_error = _teach_error(top.table("teach_error"), surface)
-    recipe = _recipe(top.table("recipe"))
-    controller = _controller(top.table("controller"))
-    robot = _robot(top.table("robot"))
-    sensor = _sensor(top.table("sensor"))
+    surface = _surface(top.table_or_empty("surface"), path)
+    path_spec = _path(top.table_or_empty("path"), surface)
+    teach_error = _teach_error(top.table_or_empty("teach_error"), surface)
+    recipe = _recipe(top.table_or_empty("recipe"))
+    controller = _controller(top.table_or_empty("controller"))
+    robot = _robot(top.table_or_empty("robot"))
+    sensor = _sensor(top.table_or_empty("sensor"))
     cell = scenario_cell(base_cell, data, surface, robot, sensor, path_spec)
     path_spec = dataclasses.replace(path_spec, rate_hz=cell.robot.rate_hz)
-    disturbance = _disturbance(top.table("disturbance"), recipe, path_spec)
+    disturbance = _disturbance(top.table_or_empty("disturbance"), recipe, path_spec)
     top.done()
     return Scenario(
         name=name,
@@ -719,7 +593,7 @@ def _validate(data: dict[str, Any], path: Path | None, builtin: bool) -> Scenari
     )
 
 
-def _cell_file(top: _Table, toml_path: Path | None) -> CellSpec:
+def _cell_file(top: TomlTable, toml_path: Path | None) -> CellSpec:
     """``cell = NAME | FILE`` or a ``[cell]`` table: a built-in cell (``sim``), a cell file
     relative to the scenario's, or a cell file's keys embedded; default the built-in ``sim``.
     It must be a simulated cell."""
@@ -731,14 +605,13 @@ def _cell_file(top: _Table, toml_path: Path | None) -> CellSpec:
         try:
             cell = cell_from_table(top.data["cell"], source, "embedded")
         except CellConfigError as exc:
-            # Each of the cell reader's errors starts with its dotted key.
-            key, _, reason = exc.errors[0].partition(": ")
-            raise ScenarioError(f"cell.{key}", reason) from None
+            # The cell reader's issues name its dotted keys; here they are under [cell].
+            raise ScenarioError.of(exc.errors[0].prefixed("cell")) from None
         return _simulated(top, cell)
     else:
         text = top.data["cell"]
         if not isinstance(text, str) or not text:
-            raise top.error(
+            raise top.fail(
                 "cell", f"must be a cell's name, a cell file or a table (got {_show(text)})"
             )
         name = text
@@ -746,17 +619,17 @@ def _cell_file(top: _Table, toml_path: Path | None) -> CellSpec:
             base = toml_path.parent if toml_path is not None else Path.cwd()
             name = (base / text).resolve()
             if not name.is_file():
-                raise top.error("cell", f"no such cell file {str(name)!r}")
+                raise top.fail("cell", f"no such cell file {str(name)!r}")
     try:
         cell = load_cell_config(resolve_cell_config(name))
     except CellConfigError as exc:
-        raise top.error("cell", "; ".join(exc.errors)) from None
+        raise top.fail("cell", "; ".join(exc.errors)) from None
     return _simulated(top, cell)
 
 
-def _simulated(top: _Table, cell: CellSpec) -> CellSpec:
+def _simulated(top: TomlTable, cell: CellSpec) -> CellSpec:
     if cell.robot.kind != "sim" or cell.sensor.kind != "sim":
-        raise top.error(
+        raise top.fail(
             "cell",
             f"{cell.name!r} is not a simulated cell (robot {cell.robot.kind!r}, sensor "
             f"{cell.sensor.kind!r}): a scenario runs on robot and sensor kind 'sim'",
@@ -827,7 +700,7 @@ def scenario_cell(
     )
 
 
-def _path(t: _Table, surface: SurfaceSpec) -> PathSpec:
+def _path(t: TomlTable, surface: SurfaceSpec) -> PathSpec:
     if not t.data:
         raise ScenarioError("path", "required (a table with table, points or on_surface)")
     sources = [k for k in ("table", "points", "on_surface") if t.has(k)]
@@ -840,33 +713,34 @@ def _path(t: _Table, surface: SurfaceSpec) -> PathSpec:
     extra: dict[str, Any] = {}
     if source == "table":
         table_name = t.string("table", None, PAPER_TABLES)
+        assert table_name is not None  # a scenario's reader raised at a missing key
         poses = tuple(tuple(float(x) for x in row) for row in paper_table_mm(table_name))
     elif source == "points":
         rows = t.data["points"]
         if not isinstance(rows, list) or len(rows) < 2:
-            raise t.error("points", f"must be an array of at least 2 poses (got {_show(rows)})")
+            raise t.fail("points", f"must be an array of at least 2 poses (got {_show(rows)})")
         out = []
         for i, row in enumerate(rows):
             ok = isinstance(row, list) and len(row) == 6
-            if not ok or not all(_is_number(x) and math.isfinite(float(x)) for x in row):
-                raise t.error(
+            if not ok or not all(is_number(x) and math.isfinite(float(x)) for x in row):
+                raise t.fail(
                     f"points[{i}]",
                     f"must be [x, y, z, rx, ry, rz] of finite numbers (got {_show(row)})",
                 )
             out.append(tuple(float(x) for x in row))
         poses = tuple(out)
     else:
-        extra = _on_surface(t.table("on_surface"), surface)
+        extra = _on_surface(t.table_or_empty("on_surface"), surface)
     fit = t.string("fit", "interpolate", ("interpolate", "approximate", "composite"))
     degree: int | None = None
     if t.has("degree"):
         if fit != "approximate":
-            raise t.error("degree", "only applies to fit 'approximate'")
-        degree = t.integer("degree", 0, minimum=1)
+            raise t.fail("degree", "only applies to fit 'approximate'")
+        degree = t.integer("degree", 0, lo=1)
     timing = t.string("timing", "accurate", ("accurate", "quintic"))
     spin = t.string("spin", "fixed", ("fixed", "free"))
-    vmax = t.number("vmax_mm_per_s", positive=True)
-    duration = t.number("duration_s", positive=True)
+    vmax = t.number("vmax_mm_per_s", lo=0.0, lo_open=True)
+    duration = t.number("duration_s", lo=0.0, lo_open=True)
     if vmax is not None and duration is not None:
         raise ScenarioError("path", "give one of vmax_mm_per_s, duration_s, not both")
     if vmax is None and duration is None:
@@ -878,31 +752,31 @@ def _path(t: _Table, surface: SurfaceSpec) -> PathSpec:
         options=PlannerOptions(fit=fit, degree=degree, timing=timing, spin=spin),  # type: ignore[arg-type]
         v_max_m_per_s=None if vmax is None else vmax * MM,
         duration_s=duration,
-        t_acc_s=t.req_number("t_acc_s", DEFAULT_RAMP_S, positive=True),
-        t_dec_s=t.req_number("t_dec_s", DEFAULT_RAMP_S, positive=True),
-        rate_hz=t.req_number("rate_hz", DEFAULT_RATE_HZ, positive=True, at_most=10000.0),
+        t_acc_s=t.real("t_acc_s", DEFAULT_RAMP_S, lo=0.0, lo_open=True),
+        t_dec_s=t.real("t_dec_s", DEFAULT_RAMP_S, lo=0.0, lo_open=True),
+        rate_hz=t.real("rate_hz", DEFAULT_RATE_HZ, lo=0.0, lo_open=True, hi=10000.0),
         **extra,
     )
     if degree is not None and spec.source != "on_surface" and degree > len(poses) - 1:
-        raise t.error("degree", f"{degree} needs at least {degree + 1} points, got {len(poses)}")
+        raise t.fail("degree", f"{degree} needs at least {degree + 1} points, got {len(poses)}")
     t.done()
     return spec
 
 
-def _on_surface(t: _Table, surface: SurfaceSpec) -> dict[str, Any]:
+def _on_surface(t: TomlTable, surface: SurfaceSpec) -> dict[str, Any]:
     if surface.shape in ("taught", "mesh"):
         raise ScenarioError(
             "path.on_surface",
             f"needs an analytic surface.shape (one of {', '.join(contact.SURFACES)}), "
             f"got {surface.shape!r}",
         )
-    n = t.integer("n_points", 0, minimum=2)
+    n = t.integer("n_points", 0, lo=2)
     if not t.has("n_points"):
-        raise t.error("n_points", "required")
+        raise t.fail("n_points", "required")
     tool = t.string("tool", "normal", ("normal", "vertical"))
-    length = t.number("length_mm", positive=True)
-    start = t.req_number("start_mm", 0.0)
-    origin = t.numbers("origin_xy_mm", 2) if t.has("origin_xy_mm") else None
+    length = t.number("length_mm", lo=0.0, lo_open=True)
+    start = t.real("start_mm", 0.0)
+    origin = t.vector("origin_xy_mm", (0.0, 0.0), 2) if t.has("origin_xy_mm") else None
     direction = t.number("direction_deg")
     t.done()
     return {
@@ -930,37 +804,38 @@ _GOT = re.compile(r"\s*\(got [^)]*\)\s*$|,\s*got .*$")
 def _core_messages(
     messages: Iterable[str], prefix: str, keys: Mapping[str, str], raw: Mapping[str, Any]
 ) -> ScenarioError | None:
-    """The first of core's ``"field: reason"`` messages as a ScenarioError on the file key,
-    showing the value as it was written in the file."""
+    """The first of core's issues as a ScenarioError on the file keys (``keys``: core field →
+    file key), showing the value as the file wrote it rather than core's in SI. An issue on no
+    field the file has a key for is the table's (``prefix``)."""
     for message in messages:
-        head, sep, reason = message.partition(": ")
-        head = head.split(".")[-1]
-        if not sep or head not in keys:
+        shown = message.renamed(keys) if isinstance(message, Issue) else None
+        if shown is None:
             return ScenarioError(prefix, message)
-        key = keys[head]
-        if key in raw and _GOT.search(reason):
-            reason = _GOT.sub("", reason) + f" (got {_show(raw[key])})"
-        return ScenarioError(f"{prefix}.{key}", reason)
+        reason = shown.reason
+        if len(shown.fields) == 1 and shown.fields[0] in raw and _GOT.search(reason):
+            reason = _GOT.sub("", reason) + f" (got {_show(raw[shown.fields[0]])})"
+        return ScenarioError.of(Issue(shown.prefixed(prefix).fields, reason))
     return None
 
 
-def _surface(t: _Table, toml_path: Path | None) -> SurfaceSpec:
+def _surface(t: TomlTable, toml_path: Path | None) -> SurfaceSpec:
     shapes = ("taught", *contact.SURFACES, "mesh")
     shape = t.string("shape", "mesh" if "mesh" in t.data else "taught", shapes)
-    ke = t.req_number("ke_n_per_m", 5000.0, positive=True)
-    de = t.req_number("de_n_s_per_m", 0.0, nonneg=True)
+    ke = t.real("ke_n_per_m", 5000.0, lo=0.0, lo_open=True)
+    de = t.real("de_n_s_per_m", 0.0, lo=0.0)
     params: dict[str, Any] = {}
     mesh: Path | None = None
     unit = MM
     if shape == "mesh":
         rel = t.string("mesh", None)
+        assert rel is not None  # a scenario's reader raised at a missing key
         base = toml_path.parent if toml_path is not None else Path.cwd()
         mesh = (base / rel).resolve()
         if not mesh.is_file():
-            raise t.error("mesh", f"no such file {str(mesh)!r}")
+            raise t.fail("mesh", f"no such file {str(mesh)!r}")
         unit = {"mm": MM, "m": 1.0}[t.string("mesh_unit", "mm", ("mm", "m"))]
     elif t.has("mesh"):
-        raise t.error("mesh", f"only with shape 'mesh' (got shape {shape!r})")
+        raise t.fail("mesh", f"only with shape 'mesh' (got shape {shape!r})")
     elif shape != "taught":
         # Every SURFACES factory is a dataclass: its fields are the surface's parameters.
         factory: Any = contact.SURFACES[shape]
@@ -975,59 +850,61 @@ def _surface(t: _Table, toml_path: Path | None) -> SurfaceSpec:
             raw[key] = value
             default = f.default
             if isinstance(default, tuple):
-                params[f.name] = tuple(x * scale for x in t.numbers(key, len(default)))
+                params[f.name] = tuple(x * scale for x in t.vector(key, default, len(default)))
             else:
-                params[f.name] = t.req_number(key, 0.0) * scale
+                params[f.name] = t.real(key, 0.0) * scale
         try:
-            contact.make_surface(shape, **params)
-        except ValueError as exc:
-            err = _core_messages(str(exc).split("; "), "surface", keys, raw)
-            raise err or ScenarioError("surface", str(exc)) from None
+            surface = factory(**params)
+        except TypeError as exc:  # what contact.make_surface reports as "params"
+            raise ScenarioError("surface", f"params: {exc}") from None
+        err = _core_messages(surface.validate(), "surface", keys, raw)
+        if err is not None:
+            raise err
     t.done()
     return SurfaceSpec(shape, params, mesh, unit, ke, de)
 
 
-def _teach_error(t: _Table, surface: SurfaceSpec) -> TeachErrorSpec:
+def _teach_error(t: TomlTable, surface: SurfaceSpec) -> TeachErrorSpec:
     direction = t.number("direction_deg")
     if direction is not None and surface.shape in ("taught", "mesh"):
-        raise t.error("direction_deg", "only applies to analytic surfaces (not along the path)")
+        raise t.fail("direction_deg", "only applies to analytic surfaces (not along the path)")
     spec = TeachErrorSpec(
-        offset_m=t.req_number("offset_mm", 0.0) * MM,
-        drift_m=t.req_number("drift_mm", 0.0) * MM,
-        tilt_rad=math.radians(t.req_number("tilt_deg", 0.0, abs_below=90.0)),
-        waviness_amplitude_m=t.req_number("waviness_mm", 0.0) * MM,
-        waviness_wavelength_m=t.req_number("waviness_wavelength_mm", 200.0, positive=True) * MM,
+        offset_m=t.real("offset_mm", 0.0) * MM,
+        drift_m=t.real("drift_mm", 0.0) * MM,
+        tilt_rad=math.radians(t.real("tilt_deg", 0.0, abs_below=90.0)),
+        waviness_amplitude_m=t.real("waviness_mm", 0.0) * MM,
+        waviness_wavelength_m=t.real("waviness_wavelength_mm", 200.0, lo=0.0, lo_open=True) * MM,
         direction_rad=None if direction is None else math.radians(direction),
     )
     t.done()
     return spec
 
 
-def _recipe(t: _Table) -> JobRecipe:
+def _recipe(t: TomlTable) -> JobRecipe:
     d = JobRecipe(force_n=1.0)
     kw: dict[str, float] = {}
     keys: dict[str, str] = {}
     spec = (
-        ("force_n", 1.0, {"positive": True, "required": True}),
-        ("contact_threshold_n", 1.0, {"positive": True}),
-        ("contact_confirm_s", 1.0, {"positive": True}),
-        ("approach_speed_m_per_s", MM, {"positive": True}),
-        ("standoff_m", MM, {"nonneg": True}),
-        ("contact_speed_m_per_s", MM, {"positive": True, "at_most": 10.0}),
-        ("max_search_m", MM, {"positive": True}),
-        ("ramp_s", 1.0, {"positive": True}),
-        ("ramp_tolerance", 1.0, {"positive": True}),
-        ("ramp_timeout_s", 1.0, {"positive": True}),
-        ("ramp_down_s", 1.0, {"positive": True}),
-        ("retract_m", MM, {"nonneg": True}),
-        ("retract_speed_m_per_s", MM, {"positive": True}),
+        ("force_n", 1.0, {"lo": 0.0, "lo_open": True, "required": True}),
+        ("contact_threshold_n", 1.0, {"lo": 0.0, "lo_open": True}),
+        ("contact_confirm_s", 1.0, {"lo": 0.0, "lo_open": True}),
+        ("approach_speed_m_per_s", MM, {"lo": 0.0, "lo_open": True}),
+        ("standoff_m", MM, {"lo": 0.0}),
+        ("contact_speed_m_per_s", MM, {"lo": 0.0, "lo_open": True, "hi": 10.0}),
+        ("max_search_m", MM, {"lo": 0.0, "lo_open": True}),
+        ("ramp_s", 1.0, {"lo": 0.0, "lo_open": True}),
+        ("ramp_tolerance", 1.0, {"lo": 0.0, "lo_open": True}),
+        ("ramp_timeout_s", 1.0, {"lo": 0.0, "lo_open": True}),
+        ("ramp_down_s", 1.0, {"lo": 0.0, "lo_open": True}),
+        ("retract_m", MM, {"lo": 0.0}),
+        ("retract_speed_m_per_s", MM, {"lo": 0.0, "lo_open": True}),
     )
     for name, scale, checks in spec:
         key = name.replace("_m_per_s", "_mm_per_s") if scale == MM else name
         if key.endswith("_m"):
             key = key[:-2] + "_mm"
         keys[name] = key
-        kw[name] = t.req_number(key, getattr(d, name) / scale, **checks) * scale
+        kw[name] = t.real(key, getattr(d, name) / scale, **checks) * scale
     recipe = JobRecipe(**kw)
     err = _core_messages(recipe.validate(), "recipe", keys, t.data)
     if err is not None:
@@ -1042,7 +919,7 @@ def gain_names(controller: str) -> tuple[str, ...]:
     return GAIN_NAMES.get(controller, ())
 
 
-def _controller(t: _Table) -> ControllerSpec:
+def _controller(t: TomlTable) -> ControllerSpec:
     name = t.string("name", "polishcell", tuple(CONTROLLERS))
     ke_known = t.boolean("ke_known", False)
     gains: dict[str, dict[str, float]] = {}
@@ -1050,70 +927,70 @@ def _controller(t: _Table) -> ControllerSpec:
         if key in ("name", "ke_known"):
             continue
         if key not in CONTROLLERS:
-            raise t.error(
+            raise t.fail(
                 key,
                 "unknown key (expected name, ke_known or a controller's gains table: "
                 f"{', '.join(CONTROLLERS)})",
             )
-        sub = t.table(key)
+        sub = t.table_or_empty(key)
         allowed = gain_names(key)
         if not allowed and sub.data:
-            raise sub.error(next(iter(sub.data)), "this controller takes no gains")
-        gains[key] = {g: sub.req_number(g, 0.0) for g in allowed if sub.has(g)}
+            raise sub.fail(next(iter(sub.data)), "this controller takes no gains")
+        gains[key] = {g: sub.real(g, 0.0) for g in allowed if sub.has(g)}
         sub.done()
     t.done()
     return ControllerSpec(name, ke_known, gains)
 
 
-def _robot(t: _Table) -> RobotSpec:
+def _robot(t: TomlTable) -> RobotSpec:
     model = t.string("model", "ur", ("ur", "ideal"))
     for k in ("delay_s", "lag_s"):
         if model == "ideal" and t.has(k):
-            raise t.error(k, "only applies to model 'ur' (this robot is ideal)")
+            raise t.fail(k, "only applies to model 'ur' (this robot is ideal)")
     spec = RobotSpec(
         ideal=model == "ideal",
-        delay_s=t.req_number("delay_s", UR_SERVO_DELAY_S, nonneg=True, at_most=1.0),
-        lag_s=t.req_number("lag_s", UR_SERVO_LAG_S, nonneg=True, at_most=1.0),
-        approach_m=t.req_number("approach_mm", 10.0, nonneg=True) * MM,
+        delay_s=t.real("delay_s", UR_SERVO_DELAY_S, lo=0.0, hi=1.0),
+        lag_s=t.real("lag_s", UR_SERVO_LAG_S, lo=0.0, hi=1.0),
+        approach_m=t.real("approach_mm", 10.0, lo=0.0) * MM,
         start=t.string("start", "approach", ("approach", "rest")),
     )
     if spec.start == "rest" and t.has("approach_mm"):
-        raise t.error("approach_mm", "only applies to start 'approach' (this job starts at rest)")
+        raise t.fail("approach_mm", "only applies to start 'approach' (this job starts at rest)")
     t.done()
     return spec
 
 
-def _sensor(t: _Table) -> SensorConfig:
+def _sensor(t: TomlTable) -> SensorConfig:
     d = SensorConfig()
     s = SensorConfig(
-        noise_n=t.req_number("noise_n", d.noise_n, nonneg=True),
-        bias_n=t.req_number("bias_n", d.bias_n),
-        quantisation_n=t.req_number("quantisation_n", d.quantisation_n, nonneg=True),
-        rate_hz=t.number("rate_hz", d.rate_hz, positive=True),
-        tool_mass_kg=t.req_number("tool_mass_kg", d.tool_mass_kg, nonneg=True),
-        compensation_mass_kg=t.number("compensation_mass_kg", d.compensation_mass_kg, nonneg=True),
+        noise_n=t.real("noise_n", d.noise_n, lo=0.0),
+        bias_n=t.real("bias_n", d.bias_n),
+        quantisation_n=t.real("quantisation_n", d.quantisation_n, lo=0.0),
+        rate_hz=t.number("rate_hz", d.rate_hz, lo=0.0, lo_open=True),
+        tool_mass_kg=t.real("tool_mass_kg", d.tool_mass_kg, lo=0.0),
+        compensation_mass_kg=t.number("compensation_mass_kg", d.compensation_mass_kg, lo=0.0),
     )
     t.done()
     return s
 
 
-def _disturbance(t: _Table, recipe: JobRecipe, path: PathSpec) -> DisturbanceSpec:
+def _disturbance(t: TomlTable, recipe: JobRecipe, path: PathSpec) -> DisturbanceSpec:
     d = DisturbanceSpec(
-        force_offset_n=t.req_number("force_offset_n", 0.0),
-        force_random_n=t.req_number("force_random_n", 0.0, nonneg=True),
-        force_random_hz=t.req_number("force_random_hz", 2.0, positive=True),
-        surface_sine_amplitude_m=t.req_number("surface_sine_amplitude_mm", 0.0) * MM,
-        surface_sine_hz=t.req_number("surface_sine_hz", 0.18, nonneg=True),
+        force_offset_n=t.real("force_offset_n", 0.0),
+        force_random_n=t.real("force_random_n", 0.0, lo=0.0),
+        force_random_hz=t.real("force_random_hz", 2.0, lo=0.0, lo_open=True),
+        surface_sine_amplitude_m=t.real("surface_sine_amplitude_mm", 0.0) * MM,
+        surface_sine_hz=t.real("surface_sine_hz", 0.18, lo=0.0),
     )
     if d.force_random_hz >= path.rate_hz / 2:
-        raise t.error(
+        raise t.fail(
             "force_random_hz",
             f"must be below half the control rate, {path.rate_hz / 2:g} Hz "
             f"(got {d.force_random_hz:g})",
         )
     tolerance_n = recipe.ramp_tolerance * recipe.force_n
     if abs(d.force_offset_n) > tolerance_n:
-        raise t.error(
+        raise t.fail(
             "force_offset_n",
             f"{d.force_offset_n:g} N is beyond the ramp's acceptance band (recipe.ramp_tolerance "
             f"× force_n = {tolerance_n:g} N): the job would never leave the ramp; raise "
