@@ -70,6 +70,7 @@ from core.stability import (
     polishcell_k_hats,
     scan_polishcell,
 )
+from core.validation import issue_fields
 
 READ_ROLES = ("operator", "engineer", "admin", "mes")
 WRITE_ROLES = ("engineer", "admin")
@@ -600,7 +601,8 @@ def _feasibility(data: VersionData, report: Report) -> None:
     if not messages:
         report.job_recipe = recipe
     for message in messages:
-        head = message.partition(":")[0].strip()
+        fields = issue_fields(message)
+        head = fields[0] if fields else "recipe"
         loc: Loc = (_JOB_FIELD.get(head, head),)
         if loc not in seen:
             errors.append(Finding(loc, f"{loc[0]}: {message}"))
