@@ -260,7 +260,13 @@ class JobSequencer:
         self.dt = sample_time_s
         if not (math.isfinite(servo_lag_s) and servo_lag_s >= 0):
             raise ValueError(f"servo_lag_s: must be ≥ 0 and finite (got {servo_lag_s})")
-        self.corner = _corner_cutting(p, self.axis, sample_time_s, servo_lag_s)
+        self.corner = _corner_cutting(
+            p, self.axis, sample_time_s, servo_lag_s, self._p_list, self._a_list
+        )
+        # The per-tick reads of these, as plain floats.
+        self._ref_rate: list[float] = self.ref_rate.tolist()
+        self._corner: list[float] = self.corner.tolist()
+        self._m = int(p.shape[0])
         self.recipe = recipe
         self.ctrl = controller
         self.inp = AxisInput()
@@ -293,7 +299,9 @@ class JobSequencer:
         offset along the axis. ``j`` only moves forward. The simulator asks for the same
         point the sequencer then steps with: the answer is kept for it.
         """
-        point = p_actual_m.tolist()
+        return self._track(p_actual_m.tolist())
+
+    def _track(self, point: list[float]) -> tuple[int, float]:
         if point != self._last_point:
             self.j, self._last_f = locate_on_plan(self._p_list, self._a_list, point, self.j, self.k)
             self._last_point = point
@@ -301,8 +309,11 @@ class JobSequencer:
 
     def actual_offset(self, p_actual_m: FloatArray) -> float:
         """The actual tool's offset along the tool axis from the plan where it really is, m."""
-        j, f = self.track(p_actual_m)
-        return offset_on_plan(self._p_list, self._a_list, p_actual_m.tolist(), j, f)
+        return self._actual_offset(p_actual_m.tolist())
+
+    def _actual_offset(self, point: list[float]) -> float:
+        j, f = self._track(point)
+        return offset_on_plan(self._p_list, self._a_list, point, j, f)
 
     @property
     def finished(self) -> bool:
@@ -353,54 +364,63 @@ class JobSequencer:
         return self.cmd
 
     def step(self, force_measured_n: float, p_actual_m: FloatArray) -> JobCommand:
-        """One tick: measured force (N, compressive positive) and actual TCP position (m)."""
+        """One tick: measured force (N, compressive positive) and actual TCP position (m).
+
+        Plain floats throughout (the plan's rows as lists, made once here at construction):
+        numpy's per-call overhead on 3-vectors would cost more than the arithmetic, every
+        tick. The same operations in the same order as numpy's on the rows: the same bits.
+        """
         r = self.recipe
         cmd = self.cmd
-        if self.finished:
+        phase = self.phase
+        if phase in (PHASE_DONE, PHASE_FAILED):
             return cmd
-        if not (math.isfinite(force_measured_n) and np.isfinite(p_actual_m).all()):
+        point = p_actual_m.tolist() if isinstance(p_actual_m, np.ndarray) else list(p_actual_m)
+        if not (math.isfinite(force_measured_n) and all(map(math.isfinite, point))):
             return self._fail("non-finite force or position")
-        self.phase_time += self.dt
-        if self.phase == PHASE_APPROACH:
-            to_go = self.standoff - cmd.p_cmd_m
-            dist = float(np.linalg.norm(to_go))
-            step = self._approach_speed(dist) * self.dt
+        dt = self.dt
+        self.phase_time += dt
+        if phase == PHASE_APPROACH:
+            p_cmd = cmd.p_cmd_m
+            cx, cy, cz = p_cmd.tolist()
+            sx, sy, sz = self.standoff.tolist()
+            tx, ty, tz = sx - cx, sy - cy, sz - cz
+            dist = math.sqrt(tx * tx + ty * ty + tz * tz)
+            step = self._approach_speed(dist) * dt
             if dist <= step:
-                cmd.p_cmd_m[:] = self.standoff
+                p_cmd[0], p_cmd[1], p_cmd[2] = sx, sy, sz
                 self._enter(PHASE_CONTACT)
                 self.above_s = 0.0
             else:
-                cmd.p_cmd_m += to_go * (step / dist)
+                s = step / dist
+                p_cmd[0], p_cmd[1], p_cmd[2] = cx + tx * s, cy + ty * s, cz + tz * s
             # The same confirmation as the guarded contact: one noisy reading is not a contact.
-            self.above_s = (
-                self.above_s + self.dt if force_measured_n > r.contact_threshold_n else 0.0
-            )
+            self.above_s = self.above_s + dt if force_measured_n > r.contact_threshold_n else 0.0
             if self.above_s >= r.contact_confirm_s - 1e-12:
                 return self._fail("contact during the free-space approach")
-        elif self.phase == PHASE_CONTACT:
-            self.above_s = (
-                self.above_s + self.dt if force_measured_n > r.contact_threshold_n else 0.0
-            )
+        elif phase == PHASE_CONTACT:
+            self.above_s = self.above_s + dt if force_measured_n > r.contact_threshold_n else 0.0
             if self.above_s >= r.contact_confirm_s - 1e-12:
-                actual_offset = self.actual_offset(p_actual_m)
-                self.ctrl.reset(self.dt, actual_offset)
+                actual_offset = self._actual_offset(point)
+                self.ctrl.reset(dt, actual_offset)
                 self.offset = actual_offset
                 self.contact_offset_m = actual_offset
                 self.f_start = force_measured_n
                 self._enter(PHASE_RAMP)
             else:
-                self.offset += r.contact_speed_m_per_s * self.dt
+                self.offset += r.contact_speed_m_per_s * dt
                 if self.offset > r.max_search_m:
                     return self._fail(f"no contact within {r.max_search_m * 1e3:.0f} mm")
-        if self.phase in (PHASE_RAMP, PHASE_POLISH) or (
-            self.phase == PHASE_RETRACT and self.phase_time <= self.ramp_down_s
+        phase = self.phase
+        if phase in (PHASE_RAMP, PHASE_POLISH) or (
+            phase == PHASE_RETRACT and self.phase_time <= self.ramp_down_s
         ):
-            if self.phase == PHASE_RAMP:
+            if phase == PHASE_RAMP:
                 x = min(self.phase_time / r.ramp_s, 1.0)
                 self.fd = self.f_start + (r.force_n - self.f_start) * 0.5 * (
                     1 - math.cos(math.pi * x)
                 )
-            elif self.phase == PHASE_POLISH:
+            elif phase == PHASE_POLISH:
                 self.fd = r.force_n
             else:
                 x = min(self.phase_time / self.ramp_down_s, 1.0)
@@ -408,14 +428,13 @@ class JobSequencer:
             inp = self.inp
             inp.force_measured_n = force_measured_n
             inp.force_desired_n = self.fd
-            inp.ref_velocity_m_per_s = (
-                float(self.ref_rate[self.k]) if self.phase == PHASE_POLISH else 0.0
-            )
-            inp.actual_offset_m = self.actual_offset(p_actual_m)
-            self.offset = self.ctrl.step(inp)
-            if self.ctrl.faulted:
-                return self._fail(f"controller: {self.ctrl.fault_reason}")
-            if self.phase == PHASE_RAMP and self.phase_time >= r.ramp_s:
+            inp.ref_velocity_m_per_s = self._ref_rate[self.k] if phase == PHASE_POLISH else 0.0
+            inp.actual_offset_m = self._actual_offset(point)
+            ctrl = self.ctrl
+            self.offset = ctrl.step(inp)
+            if ctrl.faulted:
+                return self._fail(f"controller: {ctrl.fault_reason}")
+            if phase == PHASE_RAMP and self.phase_time >= r.ramp_s:
                 if abs(force_measured_n - r.force_n) <= r.ramp_tolerance * r.force_n:
                     self._enter(PHASE_POLISH)
                 elif self.phase_time >= r.ramp_timeout_s:
@@ -424,29 +443,35 @@ class JobSequencer:
                         f"{r.ramp_tolerance * 100:.0f} % of {r.force_n:g} N after "
                         f"{r.ramp_timeout_s:g} s"
                     )
-            elif self.phase == PHASE_POLISH:
-                if self.k + 1 >= self.p_ref.shape[0]:
+            elif phase == PHASE_POLISH:
+                if self.k + 1 >= self._m:
                     self.retract_from = self.offset
                     self._enter(PHASE_RETRACT)
                 else:
                     self.k += 1
-        elif self.phase == PHASE_RETRACT:
+        elif phase == PHASE_RETRACT:
             self.fd = 0.0
-            self.offset -= r.retract_speed_m_per_s * self.dt
+            self.offset -= r.retract_speed_m_per_s * dt
             if self.offset <= self.retract_from - r.retract_m:
                 self._enter(PHASE_DONE)
-        if self.phase != PHASE_APPROACH:
+        phase = self.phase
+        k = self.k
+        p_cmd = cmd.p_cmd_m
+        if phase != PHASE_APPROACH:
             # Entering contact this tick lands exactly on the standoff point, offset -standoff.
             # In polish the command is pre-compensated for the lag's corner cutting.
-            pre = self.corner[self.k] if self.phase == PHASE_POLISH else 0.0
-            cmd.p_cmd_m[:] = self.p_ref[self.k] + (self.offset - pre) * self.axis[self.k]
-        cmd.phase = self.phase
-        cmd.force_desired_n = (
-            self.fd if self.phase in (PHASE_RAMP, PHASE_POLISH, PHASE_RETRACT) else 0.0
-        )
-        cmd.index = self.k
+            s = self.offset - (self._corner[k] if phase == PHASE_POLISH else 0.0)
+            pk, ak = self._p_list[k], self._a_list[k]
+            p_cmd[0] = px = pk[0] + s * ak[0]
+            p_cmd[1] = py = pk[1] + s * ak[1]
+            p_cmd[2] = pz = pk[2] + s * ak[2]
+        else:
+            px, py, pz = p_cmd.tolist()
+        cmd.phase = phase
+        cmd.force_desired_n = self.fd if phase in (PHASE_RAMP, PHASE_POLISH, PHASE_RETRACT) else 0.0
+        cmd.index = k
         cmd.offset_m = self.offset
-        if not np.isfinite(cmd.p_cmd_m).all():
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
             return self._fail("non-finite command")
         return cmd
 
@@ -571,7 +596,14 @@ def first_order_lag(rows: list[list[float]], alpha: float) -> list[list[float]]:
     return out
 
 
-def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) -> FloatArray:
+def _corner_cutting(
+    p: FloatArray,
+    axis: FloatArray,
+    dt: float,
+    lag_s: float,
+    p_list: list[list[float]] | None = None,
+    a_list: list[list[float]] | None = None,
+) -> FloatArray:
     """Depth error (m, (m,)) a first-order servo lag makes along the plan, per sample.
 
     The plan run through the lag, ``q_k = α q_{k-1} + (1-α) p_k``, trails the plan and cuts
@@ -582,7 +614,9 @@ def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) ->
     if lag_s <= 0.0:
         return np.zeros(n)
     alpha = math.exp(-dt / lag_s)
-    p_list, a_list = rows_as_lists(p), rows_as_lists(axis)
+    # The sequencer passes the lists it made of the same rows: one conversion, not two.
+    p_list = rows_as_lists(p) if p_list is None else p_list
+    a_list = rows_as_lists(axis) if a_list is None else a_list
     q_list = first_order_lag(p_list, alpha)
     out = np.empty(n)
     j = 0
