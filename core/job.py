@@ -252,6 +252,9 @@ class JobSequencer:
         # Plain-float copies for the per-tick geometry (see locate_on_plan).
         self._p_list: list[list[float]] = rows_as_lists(p)
         self._a_list: list[list[float]] = rows_as_lists(self.axis)
+        #: The same rows for readers outside (the worker's safety input, its telemetry row).
+        self.p_rows = self._p_list
+        self.axis_rows = self._a_list
         self._last_point: list[float] | None = None
         self._last_f = 0.0
         # The reference's own rate along its tool axis: what ABBIFC's corrector feeds forward.

@@ -42,6 +42,7 @@ BACKOFF_SETTLE_S = 0.1
 #: Relative tolerance on the plan's sample spacing against the loop period.
 _PERIOD_RTOL = 1e-6
 _NAN6 = (math.nan,) * 6
+_PHASE_CODES_F = {name: float(code) for name, code in PHASE_CODES.items()}
 
 
 def cap_norm(v: FloatArray, limit: float) -> FloatArray:
@@ -120,6 +121,10 @@ class JobRun:
             servo_lag_s=cmd.servo_lag_s,
         )
         self.axis: FloatArray = self.seq.axis
+        # The plan's rows as plain floats, for the per-tick reads (the safety input, the row).
+        self.p_rows: list[list[float]] = self.seq.p_rows
+        self.axis_rows: list[list[float]] = self.seq.axis_rows
+        self._v_plan: list[float] = self.v_plan.tolist()
         cap = limits.job_force_cap_n(recipe.force_n)
         self.force_cap_n = cap if cmd.force_cap_n is None else min(cap, cmd.force_cap_n)
         self._m = int(self.p_ref.shape[0])
@@ -185,16 +190,16 @@ class JobRun:
         k = self.index
         return (
             now_s,
-            float(PHASE_CODES[phase]),
+            _PHASE_CODES_F[phase],
             float(k),
             self.force_desired_n,
             force_n,
             *(_NAN6 if wrench_n is None else wrench_n.tolist()),
             *(_NAN6 if command is None else command.tolist()),
             *pose_act.tolist(),
-            *self.p_ref[k].tolist(),
-            *self.axis[k].tolist(),
-            float(self.v_plan[k]) if self.phase == PHASE_POLISH else 0.0,
+            *self.p_rows[k],
+            *self.axis_rows[k],
+            self._v_plan[k] if self.phase == PHASE_POLISH else 0.0,
             self.offset_m,
             self.stiffness_n_per_m,
             period_s,

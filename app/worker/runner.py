@@ -45,6 +45,8 @@ import time
 from collections.abc import Callable
 from contextlib import ExitStack
 
+import numpy as np
+
 from app.worker.commands import (
     Abort,
     Acknowledged,
@@ -213,6 +215,18 @@ class Worker(ModeControl):
         self.last_fault: str | None = None
         self._gaps = 0
         self.outbox = Outbox(events)
+        self._command_deque = commands.queue if isinstance(commands, queue.Queue) else None
+        self._safety_input = SafetyInput(
+            now_s=math.nan,
+            moving=False,
+            period_s=math.nan,
+            robot_connected=False,
+            robot_safety="",
+            robot_program_running=False,
+            pose_act=np.full(6, math.nan),
+            sample_present=False,
+            force_n=math.nan,
+        )
         self._next_snapshot_s = -math.inf
         self.ticks = 0
 
@@ -318,22 +332,38 @@ class Worker(ModeControl):
         return self.exit_reason is None
 
     def _cycle(self) -> bool:
+        # Per tick: the robot calls inlined (each raises as _robot_call would), one
+        # SafetyInput reused, the plan's rows read as the lists the sequencer made.
         now = self._clock()
-        period = math.nan if self._t_last is None else now - self._t_last
+        t_last = self._t_last
+        period = math.nan if t_last is None else now - t_last
         self._t_last = now
         if not math.isnan(period):
             self.stats.record(period)
         self.ticks += 1
         self._faulted_this_tick = False
-        self._poll_flushing()
+        if self._flushing:
+            self._poll_flushing()
         self.outbox.flush()
         robot = self.robot
-        self._robot_call("start_cycle", robot.start_cycle)
-        state: RobotState = self._robot_call("state", robot.state)
+        fn: Callable[[], object] = robot.start_cycle
+        try:
+            fn()
+        except Exception as e:
+            raise RobotCallError("start_cycle", e) from e
+        read_state = robot.state
+        try:
+            state = read_state()
+        except Exception as e:
+            raise RobotCallError("state", e) from e
         self._tick_state = state
         # Kicked first: whatever this tick does next (a shutdown, a failing servo), the robot
         # side has heard from the loop.
-        self._robot_call("keepalive", robot.keepalive)
+        fn = robot.keepalive
+        try:
+            fn()
+        except Exception as e:
+            raise RobotCallError("keepalive", e) from e
         sample, sensor_fault, missing = self._read_sensor(now)
         self._tick_sample = sample
         if self._shutdown_request is not None:
@@ -345,19 +375,23 @@ class Worker(ModeControl):
             stop = self._stop_word.poll()
             if stop is not None:
                 self._apply_stop(stop, state, now)
-        for _ in range(MAX_COMMANDS_PER_TICK):
-            try:
-                command = self.commands.get_nowait()
-            except queue.Empty:
-                break
-            if isinstance(command, StartJob) and command.job_id in self._early_stops:
-                # Stopped before it got here (the stop word outran the queue): it never moves.
-                why = self._early_stops.pop(command.job_id)
-                self._emit(JobFinished(command.job_id, "stopped", why, now))
-                continue
-            self._handle(command, state, now)
-            if self.exit_reason is not None:
-                return False
+        # A queue.Queue's own deque says it is empty without an exception raised and caught.
+        pending = self._command_deque
+        if pending is None or pending:
+            for _ in range(MAX_COMMANDS_PER_TICK):
+                try:
+                    command = self.commands.get_nowait()
+                except queue.Empty:
+                    break
+                if isinstance(command, StartJob) and command.job_id in self._early_stops:
+                    # Stopped before it got here (the stop word outran the queue): it never
+                    # moves.
+                    why = self._early_stops.pop(command.job_id)
+                    self._emit(JobFinished(command.job_id, "stopped", why, now))
+                    continue
+                self._handle(command, state, now)
+                if self.exit_reason is not None:
+                    return False
         if self._preparing is not None and self._preparing.done:
             self._begin_job(state, now)
         force = math.nan
@@ -369,44 +403,64 @@ class Worker(ModeControl):
         pose = self._step(now, state, force)
         job = self.job
         jog = self.jog
-        tick = SafetyInput(
-            now_s=now,
-            moving=self.moving,
-            period_s=period,
-            robot_connected=state.connected,
-            robot_safety=state.safety,
-            robot_program_running=state.program_running,
-            pose_act=state.pose_base_tcp,
-            sample_present=sample is not None,
-            force_n=force,
-            wrench_n=None if sample is None else sample.wrench_n,
-            sample_t_s=math.nan if sample is None else sample.t_s,
-            sample_status=0 if sample is None else sample.status,
-            sensor_fault=sensor_fault,
-            missing_samples=missing,
-            command=pose,
-            retracting=self.backoff is not None,
-            freedrive=self.mode == "freedrive",
-            away_from_part=jog is not None and jog.away_from_part(),
-        )
+        backoff = self.backoff
+        tick = self._safety_input
+        tick.now_s = now
+        tick.moving = job is not None or jog is not None or backoff is not None
+        tick.period_s = period
+        tick.robot_connected = state.connected
+        tick.robot_safety = state.safety
+        tick.robot_program_running = state.program_running
+        tick.pose_act = state.pose_base_tcp
+        if sample is None:
+            tick.sample_present = False
+            tick.wrench_n = None
+            tick.sample_t_s = math.nan
+            tick.sample_status = 0
+        else:
+            tick.sample_present = True
+            tick.wrench_n = sample.wrench_n
+            tick.sample_t_s = sample.t_s
+            tick.sample_status = sample.status
+        tick.force_n = force
+        tick.sensor_fault = sensor_fault
+        tick.missing_samples = missing
+        tick.command = pose
+        tick.retracting = backoff is not None
+        tick.freedrive = self.mode == "freedrive"
+        tick.away_from_part = jog is not None and jog.away_from_part()
         if job is not None:
             k = job.index
             tick.job_force_cap_n = job.force_cap_n
             tick.phase = job.phase
-            tick.plan_position_m = job.p_ref[k]
-            tick.plan_axis = job.axis[k]
+            tick.plan_position_m = job.p_rows[k]
+            tick.plan_axis = job.axis_rows[k]
             tick.plan_offset_m = job.offset_m
             tick.contact_threshold_n = job.recipe.contact_threshold_n
             tick.contact_offset_m = job.seq.contact_offset_m
-        reason = self.monitor.check(tick)
-        can_move = self.monitor.last_rule != "robot"
+        else:
+            tick.job_force_cap_n = None
+            tick.phase = None
+            tick.plan_position_m = None
+            tick.plan_axis = None
+            tick.plan_offset_m = 0.0
+            tick.contact_threshold_n = 0.0
+            tick.contact_offset_m = math.nan
+        monitor = self.monitor
+        reason = monitor.check(tick)
+        can_move = monitor.last_rule != "robot"
         if reason is None and job is not None and job.fault is not None:
             reason = job.fault
         sent = None if reason is not None else pose
         if sent is not None:
-            self._robot_call("servo", robot.servo, sent)
-        self.monitor.sent(sent)
-        self._last_command = None if sent is None else sent.copy()
+            servo = robot.servo
+            try:
+                servo(sent)
+            except Exception as e:
+                raise RobotCallError("servo", e) from e
+        monitor.sent(sent)
+        # The monitor's copy of what was sent: nothing changes either in place.
+        self._last_command = monitor.previous_command
         if job is not None:
             self._record(job, now, period, force, sample, sent, state, failed=reason is not None)
         if reason is not None:
@@ -418,9 +472,15 @@ class Worker(ModeControl):
             self._end_job(outcome, job.stop_reason or "finished", now)
         if not self._faulted_this_tick:
             self._fault_latched = None
-        self._check_shutdown(now)
-        self._snapshot(now, force, state)
-        self._robot_call("wait_cycle", robot.wait_cycle)
+        if self._shutdown is not None:
+            self._check_shutdown(now)
+        if not now < self._next_snapshot_s:
+            self._snapshot(now, force, state)
+        fn = robot.wait_cycle
+        try:
+            fn()
+        except Exception as e:
+            raise RobotCallError("wait_cycle", e) from e
         return self.paced_by_robot
 
     def _apply_stop(self, stop: StopRequest, state: RobotState, now: float) -> None:

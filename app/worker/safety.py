@@ -88,7 +88,7 @@ class SafetyInput:
         The pose about to be sent (None: nothing sent this tick).
     phase : str or None
         The job's phase.
-    plan_position_m, plan_axis : (3,) arrays or None
+    plan_position_m, plan_axis : (3,) arrays, three floats, or None
         The planned position and tool axis the command belongs to (job phases after approach).
     plan_offset_m : float
         The controller's offset along the plan's tool axis, m.
@@ -123,8 +123,8 @@ class SafetyInput:
     job_force_cap_n: float | None = None
     command: FloatArray | None = None
     phase: str | None = None
-    plan_position_m: FloatArray | None = None
-    plan_axis: FloatArray | None = None
+    plan_position_m: FloatArray | Sequence[float] | None = None
+    plan_axis: FloatArray | Sequence[float] | None = None
     plan_offset_m: float = 0.0
     contact_threshold_n: float = 0.0
     contact_offset_m: float = math.nan
@@ -226,10 +226,16 @@ class SafetyMonitor:
         self.below_contact_s = 0.0
         self.consecutive_overruns = 0
         self.previous_command: FloatArray | None = None
+        self._previous_floats: tuple[FloatArray | None, list[float]] = (None, [])
 
     def sent(self, command: FloatArray | None) -> None:
         """The command actually sent this tick (None: nothing), for the next step check."""
-        self.previous_command = None if command is None else command.copy()
+        if command is None:
+            self.previous_command = None
+            return
+        self.previous_command = command.copy()
+        # Its floats, for the next tick's step check (kept with the array they came from).
+        self._previous_floats = (self.previous_command, command.tolist())
 
     def check(self, tick: SafetyInput) -> str | None:
         """The first rule ``tick`` breaks, as a sentence with the numbers; None if none."""
@@ -399,7 +405,8 @@ class SafetyMonitor:
             reference = tick.pose_act
         if reference is not None:
             dt = self.nominal_period_s
-            r = reference.tolist()
+            kept, floats = self._previous_floats
+            r = floats if reference is kept else reference.tolist()
             dx, dy, dz = x - r[0], y - r[1], z - r[2]
             step = math.sqrt(dx * dx + dy * dy + dz * dz)
             if step > lim.max_command_speed_m_per_s * dt:
@@ -418,8 +425,8 @@ class SafetyMonitor:
             and tick.plan_position_m is not None
             and tick.plan_axis is not None
         ):
-            px, py, pz = tick.plan_position_m.tolist()
-            ax, ay, az = tick.plan_axis.tolist()
+            px, py, pz = tick.plan_position_m
+            ax, ay, az = tick.plan_axis
             offset = tick.plan_offset_m
             dx = x - px - offset * ax
             dy = y - py - offset * ay
