@@ -513,38 +513,53 @@ def locate_on_plan(
     control tick, where numpy's per-call overhead on 3-vectors would dominate.
     """
     x, y, z = point[0], point[1], point[2]
-
-    def line_dist(i: int) -> float:
-        pi, ai = p[i], axis[i]
+    # Inlined (no closures, no call per sample): the tool line's squared distance square to
+    # the axis, sample after sample.
+    pi, ai = p[j], axis[j]
+    dx, dy, dz = x - pi[0], y - pi[1], z - pi[2]
+    along = dx * ai[0] + dy * ai[1] + dz * ai[2]
+    dist = dx * dx + dy * dy + dz * dz - along * along
+    while j < k_max:
+        pi, ai = p[j + 1], axis[j + 1]
         dx, dy, dz = x - pi[0], y - pi[1], z - pi[2]
         along = dx * ai[0] + dy * ai[1] + dz * ai[2]
-        return dx * dx + dy * dy + dz * dz - along * along
-
-    dist = line_dist(j)
-    while j < k_max:
-        dist1 = line_dist(j + 1)
+        dist1 = dx * dx + dy * dy + dz * dz - along * along
         if dist1 > dist:
             break
         j, dist = j + 1, dist1
     n = len(p)
-
-    def fraction(i: int) -> float:
-        """Position of the point along segment i → i+1, square to axis i (unclipped)."""
-        pi, pn, ai = p[i], p[i + 1], axis[i]
-        sx, sy, sz = pn[0] - pi[0], pn[1] - pi[1], pn[2] - pi[2]
-        sa = sx * ai[0] + sy * ai[1] + sz * ai[2]
-        sx, sy, sz = sx - sa * ai[0], sy - sa * ai[1], sz - sa * ai[2]
-        den = sx * sx + sy * sy + sz * sz
-        if den <= 0.0:
-            return 0.0
-        return ((x - pi[0]) * sx + (y - pi[1]) * sy + (z - pi[2]) * sz) / den
-
     # The foot may lie on either side of sample j: take the segment it falls in.
-    if j > 0 and fraction(j - 1) < 1.0 and (j >= n - 1 or fraction(j) < 0.0):
-        j -= 1
     if j >= n - 1:
+        if j > 0:
+            f_before = _fraction(p, axis, j - 1, x, y, z)
+            if f_before < 1.0:
+                return j - 1, min(max(f_before, 0.0), 1.0)
         return n - 1, 0.0
-    return j, min(max(fraction(j), 0.0), 1.0)
+    f = _fraction(p, axis, j, x, y, z)
+    if j > 0 and f < 0.0:
+        f_before = _fraction(p, axis, j - 1, x, y, z)
+        if f_before < 1.0:
+            return j - 1, min(max(f_before, 0.0), 1.0)
+    return j, min(max(f, 0.0), 1.0)
+
+
+def _fraction(
+    p: Sequence[Sequence[float]],
+    axis: Sequence[Sequence[float]],
+    i: int,
+    x: float,
+    y: float,
+    z: float,
+) -> float:
+    """Position of point ``(x, y, z)`` along segment i → i+1, square to axis i (unclipped)."""
+    pi, pn, ai = p[i], p[i + 1], axis[i]
+    sx, sy, sz = pn[0] - pi[0], pn[1] - pi[1], pn[2] - pi[2]
+    sa = sx * ai[0] + sy * ai[1] + sz * ai[2]
+    sx, sy, sz = sx - sa * ai[0], sy - sa * ai[1], sz - sa * ai[2]
+    den = sx * sx + sy * sy + sz * sz
+    if den <= 0.0:
+        return 0.0
+    return ((x - pi[0]) * sx + (y - pi[1]) * sy + (z - pi[2]) * sz) / den
 
 
 def plan_point_and_axis(
