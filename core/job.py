@@ -202,6 +202,8 @@ class JobCommand:
     index: int
     offset_m: float
     fault: str = ""
+    #: ``p_cmd_m`` as three floats, set with it by every step that returns a command.
+    p_cmd_xyz: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
 class JobSequencer:
@@ -474,6 +476,7 @@ class JobSequencer:
         cmd.force_desired_n = self.fd if phase in (PHASE_RAMP, PHASE_POLISH, PHASE_RETRACT) else 0.0
         cmd.index = k
         cmd.offset_m = self.offset
+        cmd.p_cmd_xyz = (px, py, pz)
         if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
             return self._fail("non-finite command")
         return cmd
