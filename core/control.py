@@ -477,14 +477,17 @@ class PolishcellController:
     def step(self, inp: AxisInput) -> float:
         if self.faulted:
             return self.e
-        if not _finite(inp):
+        f = inp.force_measured_n
+        fd = inp.force_desired_n
+        e_a = inp.actual_offset_m
+        isfinite = math.isfinite
+        if not (
+            isfinite(f) and isfinite(fd) and isfinite(inp.ref_velocity_m_per_s) and isfinite(e_a)
+        ):
             self.faulted = True
             self.fault_reason = "non-finite controller input"
             return self.e
         g = self.gains
-        f = inp.force_measured_n
-        fd = inp.force_desired_n
-        e_a = inp.actual_offset_m
         if not self._started:
             self.fd_prev = fd
             self.s_obs = e_a - max(f, 0.0) / self.ke_hat

@@ -317,8 +317,23 @@ class JobSequencer:
         return self._actual_offset(p_actual_m.tolist())
 
     def _actual_offset(self, point: list[float]) -> float:
+        # offset_on_plan inlined (the same arithmetic): it runs every tick in contact.
         j, f = self._track(point)
-        return offset_on_plan(self._p_list, self._a_list, point, j, f)
+        pj, aj = self._p_list[j], self._a_list[j]
+        if f == 0.0:
+            bx, by, bz = pj[0], pj[1], pj[2]
+            ax, ay, az = aj[0], aj[1], aj[2]
+            norm = 1.0
+        else:
+            pn, an = self._p_list[j + 1], self._a_list[j + 1]
+            ax = aj[0] + f * (an[0] - aj[0])
+            ay = aj[1] + f * (an[1] - aj[1])
+            az = aj[2] + f * (an[2] - aj[2])
+            bx = pj[0] + f * (pn[0] - pj[0])
+            by = pj[1] + f * (pn[1] - pj[1])
+            bz = pj[2] + f * (pn[2] - pj[2])
+            norm = math.sqrt(ax * ax + ay * ay + az * az)
+        return ((point[0] - bx) * ax + (point[1] - by) * ay + (point[2] - bz) * az) / norm
 
     @property
     def finished(self) -> bool:
