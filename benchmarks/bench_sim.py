@@ -11,10 +11,13 @@ Measured on the shared 2-core machine (``--repeats 3``, load average 5–6), the
 the job: before the float fast paths of the simulated devices and the safety monitor (commit
 c5400a9) 1,235 ticks per CPU second (810 µs a tick, 2.5× real time on CPU time; 1.7× on the
 wall clock); after them 6,370 ticks per CPU second (157 µs a tick, 12.7×; 8.2× on the wall
-clock, 7.7× end to end with planning and the mesh). Same figures, bit for bit. The 69× target
-is not met: about half of what is left is the worker's own loop (sequencer, loop bookkeeping,
-telemetry row), the rest the simulated cell and the safety monitor (docs/simulation.md,
-"Speed").
+clock, 7.7× end to end with planning and the mesh). Then the worker's own tick on floats (the
+sequencer, its location on the plan, the tick's bookkeeping, the telemetry row; back to back,
+load average 13): 5,882 → 6,964 ticks per CPU second, 170 → 144 µs a tick, 11.8× → 13.9× on
+CPU time (3.7× → 4.4× on the wall clock); interleaved runs of the job alone, 189 → 152 µs a
+tick at best. Same figures, bit for bit, at every step. The 69× target is not met: the
+simulated cell is now 44 % of the tick, the safety monitor 16 %, the sequencer and controller
+14 % (docs/simulation.md, "Speed").
 
     .venv/bin/python benchmarks/bench_sim.py [--repeats N]
 """
