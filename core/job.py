@@ -236,6 +236,8 @@ class JobCommand:
     index: int
     offset_m: float
     fault: str = ""
+    #: ``p_cmd_m`` as three floats, set with it by every step that returns a command.
+    p_cmd_xyz: tuple[float, float, float] = (math.nan, math.nan, math.nan)
 
 
 class JobSequencer:
@@ -291,6 +293,9 @@ class JobSequencer:
         # Plain-float copies for the per-tick geometry (see locate_on_plan).
         self._p_list: list[list[float]] = rows_as_lists(p)
         self._a_list: list[list[float]] = rows_as_lists(self.axis)
+        #: The same rows for readers outside (the worker's safety input, its telemetry row).
+        self.p_rows = self._p_list
+        self.axis_rows = self._a_list
         self._last_point: list[float] | None = None
         self._last_f = 0.0
         # The reference's own rate along its tool axis: what ABBIFC's corrector feeds forward.
@@ -299,7 +304,13 @@ class JobSequencer:
         self.dt = sample_time_s
         if not (math.isfinite(servo_lag_s) and servo_lag_s >= 0):
             raise ValueError(f"servo_lag_s: must be ≥ 0 and finite (got {servo_lag_s})")
-        self.corner = _corner_cutting(p, self.axis, sample_time_s, servo_lag_s)
+        self.corner = _corner_cutting(
+            p, self.axis, sample_time_s, servo_lag_s, self._p_list, self._a_list
+        )
+        # The per-tick reads of these, as plain floats.
+        self._ref_rate: list[float] = self.ref_rate.tolist()
+        self._corner: list[float] = self.corner.tolist()
+        self._m = int(p.shape[0])
         self.recipe = recipe
         self.ctrl = controller
         self.inp = AxisInput()
@@ -332,7 +343,9 @@ class JobSequencer:
         offset along the axis. ``j`` only moves forward. The simulator asks for the same
         point the sequencer then steps with: the answer is kept for it.
         """
-        point = p_actual_m.tolist()
+        return self._track(p_actual_m.tolist())
+
+    def _track(self, point: list[float]) -> tuple[int, float]:
         if point != self._last_point:
             self.j, self._last_f = locate_on_plan(self._p_list, self._a_list, point, self.j, self.k)
             self._last_point = point
@@ -340,8 +353,26 @@ class JobSequencer:
 
     def actual_offset(self, p_actual_m: FloatArray) -> float:
         """The actual tool's offset along the tool axis from the plan where it really is, m."""
-        j, f = self.track(p_actual_m)
-        return offset_on_plan(self._p_list, self._a_list, p_actual_m.tolist(), j, f)
+        return self._actual_offset(p_actual_m.tolist())
+
+    def _actual_offset(self, point: list[float]) -> float:
+        # offset_on_plan inlined (the same arithmetic): it runs every tick in contact.
+        j, f = self._track(point)
+        pj, aj = self._p_list[j], self._a_list[j]
+        if f == 0.0:
+            bx, by, bz = pj[0], pj[1], pj[2]
+            ax, ay, az = aj[0], aj[1], aj[2]
+            norm = 1.0
+        else:
+            pn, an = self._p_list[j + 1], self._a_list[j + 1]
+            ax = aj[0] + f * (an[0] - aj[0])
+            ay = aj[1] + f * (an[1] - aj[1])
+            az = aj[2] + f * (an[2] - aj[2])
+            bx = pj[0] + f * (pn[0] - pj[0])
+            by = pj[1] + f * (pn[1] - pj[1])
+            bz = pj[2] + f * (pn[2] - pj[2])
+            norm = math.sqrt(ax * ax + ay * ay + az * az)
+        return ((point[0] - bx) * ax + (point[1] - by) * ay + (point[2] - bz) * az) / norm
 
     @property
     def finished(self) -> bool:
@@ -392,54 +423,63 @@ class JobSequencer:
         return self.cmd
 
     def step(self, force_measured_n: float, p_actual_m: FloatArray) -> JobCommand:
-        """One tick: measured force (N, compressive positive) and actual TCP position (m)."""
+        """One tick: measured force (N, compressive positive) and actual TCP position (m).
+
+        Plain floats throughout (the plan's rows as lists, made once here at construction):
+        numpy's per-call overhead on 3-vectors would cost more than the arithmetic, every
+        tick. The same operations in the same order as numpy's on the rows: the same bits.
+        """
         r = self.recipe
         cmd = self.cmd
-        if self.finished:
+        phase = self.phase
+        if phase in (PHASE_DONE, PHASE_FAILED):
             return cmd
-        if not (math.isfinite(force_measured_n) and np.isfinite(p_actual_m).all()):
+        point = p_actual_m.tolist() if isinstance(p_actual_m, np.ndarray) else list(p_actual_m)
+        if not (math.isfinite(force_measured_n) and all(map(math.isfinite, point))):
             return self._fail("non-finite force or position")
-        self.phase_time += self.dt
-        if self.phase == PHASE_APPROACH:
-            to_go = self.standoff - cmd.p_cmd_m
-            dist = float(np.linalg.norm(to_go))
-            step = self._approach_speed(dist) * self.dt
+        dt = self.dt
+        self.phase_time += dt
+        if phase == PHASE_APPROACH:
+            p_cmd = cmd.p_cmd_m
+            cx, cy, cz = p_cmd.tolist()
+            sx, sy, sz = self.standoff.tolist()
+            tx, ty, tz = sx - cx, sy - cy, sz - cz
+            dist = math.sqrt(tx * tx + ty * ty + tz * tz)
+            step = self._approach_speed(dist) * dt
             if dist <= step:
-                cmd.p_cmd_m[:] = self.standoff
+                p_cmd[0], p_cmd[1], p_cmd[2] = sx, sy, sz
                 self._enter(PHASE_CONTACT)
                 self.above_s = 0.0
             else:
-                cmd.p_cmd_m += to_go * (step / dist)
+                s = step / dist
+                p_cmd[0], p_cmd[1], p_cmd[2] = cx + tx * s, cy + ty * s, cz + tz * s
             # The same confirmation as the guarded contact: one noisy reading is not a contact.
-            self.above_s = (
-                self.above_s + self.dt if force_measured_n > r.contact_threshold_n else 0.0
-            )
+            self.above_s = self.above_s + dt if force_measured_n > r.contact_threshold_n else 0.0
             if self.above_s >= r.contact_confirm_s - 1e-12:
                 return self._fail("contact during the free-space approach")
-        elif self.phase == PHASE_CONTACT:
-            self.above_s = (
-                self.above_s + self.dt if force_measured_n > r.contact_threshold_n else 0.0
-            )
+        elif phase == PHASE_CONTACT:
+            self.above_s = self.above_s + dt if force_measured_n > r.contact_threshold_n else 0.0
             if self.above_s >= r.contact_confirm_s - 1e-12:
-                actual_offset = self.actual_offset(p_actual_m)
-                self.ctrl.reset(self.dt, actual_offset)
+                actual_offset = self._actual_offset(point)
+                self.ctrl.reset(dt, actual_offset)
                 self.offset = actual_offset
                 self.contact_offset_m = actual_offset
                 self.f_start = force_measured_n
                 self._enter(PHASE_RAMP)
             else:
-                self.offset += r.contact_speed_m_per_s * self.dt
+                self.offset += r.contact_speed_m_per_s * dt
                 if self.offset > r.max_search_m:
                     return self._fail(f"no contact within {r.max_search_m * 1e3:.0f} mm")
-        if self.phase in (PHASE_RAMP, PHASE_POLISH) or (
-            self.phase == PHASE_RETRACT and self.phase_time <= self.ramp_down_s
+        phase = self.phase
+        if phase in (PHASE_RAMP, PHASE_POLISH) or (
+            phase == PHASE_RETRACT and self.phase_time <= self.ramp_down_s
         ):
-            if self.phase == PHASE_RAMP:
+            if phase == PHASE_RAMP:
                 x = min(self.phase_time / r.ramp_s, 1.0)
                 self.fd = self.f_start + (r.force_n - self.f_start) * 0.5 * (
                     1 - math.cos(math.pi * x)
                 )
-            elif self.phase == PHASE_POLISH:
+            elif phase == PHASE_POLISH:
                 self.fd = r.force_n
             else:
                 x = min(self.phase_time / self.ramp_down_s, 1.0)
@@ -447,14 +487,13 @@ class JobSequencer:
             inp = self.inp
             inp.force_measured_n = force_measured_n
             inp.force_desired_n = self.fd
-            inp.ref_velocity_m_per_s = (
-                float(self.ref_rate[self.k]) if self.phase == PHASE_POLISH else 0.0
-            )
-            inp.actual_offset_m = self.actual_offset(p_actual_m)
-            self.offset = self.ctrl.step(inp)
-            if self.ctrl.faulted:
-                return self._fail(f"controller: {self.ctrl.fault_reason}")
-            if self.phase == PHASE_RAMP and self.phase_time >= r.ramp_s:
+            inp.ref_velocity_m_per_s = self._ref_rate[self.k] if phase == PHASE_POLISH else 0.0
+            inp.actual_offset_m = self._actual_offset(point)
+            ctrl = self.ctrl
+            self.offset = ctrl.step(inp)
+            if ctrl.faulted:
+                return self._fail(f"controller: {ctrl.fault_reason}")
+            if phase == PHASE_RAMP and self.phase_time >= r.ramp_s:
                 if abs(force_measured_n - r.force_n) <= r.ramp_tolerance * r.force_n:
                     self._enter(PHASE_POLISH)
                 elif self.phase_time >= r.ramp_timeout_s:
@@ -463,29 +502,36 @@ class JobSequencer:
                         f"{r.ramp_tolerance * 100:.0f} % of {r.force_n:g} N after "
                         f"{r.ramp_timeout_s:g} s"
                     )
-            elif self.phase == PHASE_POLISH:
-                if self.k + 1 >= self.p_ref.shape[0]:
+            elif phase == PHASE_POLISH:
+                if self.k + 1 >= self._m:
                     self.retract_from = self.offset
                     self._enter(PHASE_RETRACT)
                 else:
                     self.k += 1
-        elif self.phase == PHASE_RETRACT:
+        elif phase == PHASE_RETRACT:
             self.fd = 0.0
-            self.offset -= r.retract_speed_m_per_s * self.dt
+            self.offset -= r.retract_speed_m_per_s * dt
             if self.offset <= self.retract_from - r.retract_m:
                 self._enter(PHASE_DONE)
-        if self.phase != PHASE_APPROACH:
+        phase = self.phase
+        k = self.k
+        p_cmd = cmd.p_cmd_m
+        if phase != PHASE_APPROACH:
             # Entering contact this tick lands exactly on the standoff point, offset -standoff.
             # In polish the command is pre-compensated for the lag's corner cutting.
-            pre = self.corner[self.k] if self.phase == PHASE_POLISH else 0.0
-            cmd.p_cmd_m[:] = self.p_ref[self.k] + (self.offset - pre) * self.axis[self.k]
-        cmd.phase = self.phase
-        cmd.force_desired_n = (
-            self.fd if self.phase in (PHASE_RAMP, PHASE_POLISH, PHASE_RETRACT) else 0.0
-        )
-        cmd.index = self.k
+            s = self.offset - (self._corner[k] if phase == PHASE_POLISH else 0.0)
+            pk, ak = self._p_list[k], self._a_list[k]
+            p_cmd[0] = px = pk[0] + s * ak[0]
+            p_cmd[1] = py = pk[1] + s * ak[1]
+            p_cmd[2] = pz = pk[2] + s * ak[2]
+        else:
+            px, py, pz = p_cmd.tolist()
+        cmd.phase = phase
+        cmd.force_desired_n = self.fd if phase in (PHASE_RAMP, PHASE_POLISH, PHASE_RETRACT) else 0.0
+        cmd.index = k
         cmd.offset_m = self.offset
-        if not np.isfinite(cmd.p_cmd_m).all():
+        cmd.p_cmd_xyz = (px, py, pz)
+        if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
             return self._fail("non-finite command")
         return cmd
 
@@ -524,38 +570,53 @@ def locate_on_plan(
     control tick, where numpy's per-call overhead on 3-vectors would dominate.
     """
     x, y, z = point[0], point[1], point[2]
-
-    def line_dist(i: int) -> float:
-        pi, ai = p[i], axis[i]
+    # Inlined (no closures, no call per sample): the tool line's squared distance square to
+    # the axis, sample after sample.
+    pi, ai = p[j], axis[j]
+    dx, dy, dz = x - pi[0], y - pi[1], z - pi[2]
+    along = dx * ai[0] + dy * ai[1] + dz * ai[2]
+    dist = dx * dx + dy * dy + dz * dz - along * along
+    while j < k_max:
+        pi, ai = p[j + 1], axis[j + 1]
         dx, dy, dz = x - pi[0], y - pi[1], z - pi[2]
         along = dx * ai[0] + dy * ai[1] + dz * ai[2]
-        return dx * dx + dy * dy + dz * dz - along * along
-
-    dist = line_dist(j)
-    while j < k_max:
-        dist1 = line_dist(j + 1)
+        dist1 = dx * dx + dy * dy + dz * dz - along * along
         if dist1 > dist:
             break
         j, dist = j + 1, dist1
     n = len(p)
-
-    def fraction(i: int) -> float:
-        """Position of the point along segment i → i+1, square to axis i (unclipped)."""
-        pi, pn, ai = p[i], p[i + 1], axis[i]
-        sx, sy, sz = pn[0] - pi[0], pn[1] - pi[1], pn[2] - pi[2]
-        sa = sx * ai[0] + sy * ai[1] + sz * ai[2]
-        sx, sy, sz = sx - sa * ai[0], sy - sa * ai[1], sz - sa * ai[2]
-        den = sx * sx + sy * sy + sz * sz
-        if den <= 0.0:
-            return 0.0
-        return ((x - pi[0]) * sx + (y - pi[1]) * sy + (z - pi[2]) * sz) / den
-
     # The foot may lie on either side of sample j: take the segment it falls in.
-    if j > 0 and fraction(j - 1) < 1.0 and (j >= n - 1 or fraction(j) < 0.0):
-        j -= 1
     if j >= n - 1:
+        if j > 0:
+            f_before = _fraction(p, axis, j - 1, x, y, z)
+            if f_before < 1.0:
+                return j - 1, min(max(f_before, 0.0), 1.0)
         return n - 1, 0.0
-    return j, min(max(fraction(j), 0.0), 1.0)
+    f = _fraction(p, axis, j, x, y, z)
+    if j > 0 and f < 0.0:
+        f_before = _fraction(p, axis, j - 1, x, y, z)
+        if f_before < 1.0:
+            return j - 1, min(max(f_before, 0.0), 1.0)
+    return j, min(max(f, 0.0), 1.0)
+
+
+def _fraction(
+    p: Sequence[Sequence[float]],
+    axis: Sequence[Sequence[float]],
+    i: int,
+    x: float,
+    y: float,
+    z: float,
+) -> float:
+    """Position of point ``(x, y, z)`` along segment i → i+1, square to axis i (unclipped)."""
+    pi, pn, ai = p[i], p[i + 1], axis[i]
+    sx, sy, sz = pn[0] - pi[0], pn[1] - pi[1], pn[2] - pi[2]
+    sa = sx * ai[0] + sy * ai[1] + sz * ai[2]
+    sx, sy, sz = sx - sa * ai[0], sy - sa * ai[1], sz - sa * ai[2]
+    den = sx * sx + sy * sy + sz * sz
+    if den <= 0.0:
+        return 0.0
+    return ((x - pi[0]) * sx + (y - pi[1]) * sy + (z - pi[2]) * sz) / den
 
 
 def plan_point_and_axis(
@@ -610,7 +671,14 @@ def first_order_lag(rows: list[list[float]], alpha: float) -> list[list[float]]:
     return out
 
 
-def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) -> FloatArray:
+def _corner_cutting(
+    p: FloatArray,
+    axis: FloatArray,
+    dt: float,
+    lag_s: float,
+    p_list: list[list[float]] | None = None,
+    a_list: list[list[float]] | None = None,
+) -> FloatArray:
     """Depth error (m, (m,)) a first-order servo lag makes along the plan, per sample.
 
     The plan run through the lag, ``q_k = α q_{k-1} + (1-α) p_k``, trails the plan and cuts
@@ -621,7 +689,9 @@ def _corner_cutting(p: FloatArray, axis: FloatArray, dt: float, lag_s: float) ->
     if lag_s <= 0.0:
         return np.zeros(n)
     alpha = math.exp(-dt / lag_s)
-    p_list, a_list = rows_as_lists(p), rows_as_lists(axis)
+    # The sequencer passes the lists it made of the same rows: one conversion, not two.
+    p_list = rows_as_lists(p) if p_list is None else p_list
+    a_list = rows_as_lists(axis) if a_list is None else a_list
     q_list = first_order_lag(p_list, alpha)
     out = np.empty(n)
     j = 0

@@ -21,7 +21,14 @@ from app.worker.limits import SafetyLimits
 from app.worker.loop import normal_priority
 from app.worker.telemetry import PHASE_CODES
 from core.control import build_controller
-from core.job import PHASE_APPROACH, PHASE_DONE, PHASE_FAILED, PHASE_POLISH, JobSequencer
+from core.job import (
+    PHASE_APPROACH,
+    PHASE_DONE,
+    PHASE_FAILED,
+    PHASE_POLISH,
+    JobSequencer,
+    rows_as_lists,
+)
 from core.poses import (
     matrix_from_quat,
     quat_angle_between,
@@ -42,6 +49,7 @@ BACKOFF_SETTLE_S = 0.1
 #: Relative tolerance on the plan's sample spacing against the loop period.
 _PERIOD_RTOL = 1e-6
 _NAN6 = (math.nan,) * 6
+_PHASE_CODES_F = {name: float(code) for name, code in PHASE_CODES.items()}
 
 
 def cap_norm(v: FloatArray, limit: float) -> FloatArray:
@@ -123,6 +131,11 @@ class JobRun:
             recipe_checked=True,
         )
         self.axis: FloatArray = self.seq.axis
+        # The plan's rows as plain floats, for the per-tick reads (the safety input, the row).
+        self.p_rows: list[list[float]] = self.seq.p_rows
+        self.axis_rows: list[list[float]] = self.seq.axis_rows
+        self._v_plan: list[float] = self.v_plan.tolist()
+        self._rotvec_rows: list[list[float]] = rows_as_lists(self.rotvec)
         cap = limits.job_force_cap_n(recipe.force_n)
         self.force_cap_n = cap if cmd.force_cap_n is None else min(cap, cmd.force_cap_n)
         self._m = int(self.p_ref.shape[0])
@@ -188,16 +201,16 @@ class JobRun:
         k = self.index
         return (
             now_s,
-            float(PHASE_CODES[phase]),
+            _PHASE_CODES_F[phase],
             float(k),
             self.force_desired_n,
             force_n,
             *(_NAN6 if wrench_n is None else wrench_n.tolist()),
             *(_NAN6 if command is None else command.tolist()),
             *pose_act.tolist(),
-            *self.p_ref[k].tolist(),
-            *self.axis[k].tolist(),
-            float(self.v_plan[k]) if self.phase == PHASE_POLISH else 0.0,
+            *self.p_rows[k],
+            *self.axis_rows[k],
+            self._v_plan[k] if self.phase == PHASE_POLISH else 0.0,
             self.offset_m,
             self.stiffness_n_per_m,
             period_s,
@@ -233,8 +246,10 @@ class JobRun:
             return None
         if cmd.phase == PHASE_DONE:
             return None
-        pose[:3] = cmd.p_cmd_m
-        pose[3:] = self.rotvec[cmd.index]
+        # Element by element from floats: a third of the time of two slice assignments.
+        x, y, z = cmd.p_cmd_xyz
+        rx, ry, rz = self._rotvec_rows[cmd.index]
+        pose[0], pose[1], pose[2], pose[3], pose[4], pose[5] = x, y, z, rx, ry, rz
         return pose
 
 
