@@ -46,10 +46,10 @@ ready or cancelled); a running job's plots show what is committed so far.
 The CSV export is one long ("tidy") table, ``section,point,metric,stage,quantity,value,unit``,
 so one CSV reader (or a pivot) takes all of it; :func:`report_csv` lists the rows.
 
-Plots are matplotlib (Agg, no pyplot: :mod:`app.sim.plots`, whose phase shading and decimation
-they reuse), each series decimated to at most :data:`PLOT_POINTS` points; matplotlib is
-imported on first use and rendering is serialised by a lock (its caches are not made for
-concurrent threads).
+This module gathers; :mod:`app.render` draws. The plots (:func:`plot_svg`) and the PDF
+(:func:`report_pdf`) check the job and read its telemetry here, then hand plain data to
+:mod:`app.render.plots` (the same plots ``polishcell simulate`` writes as PNG) and
+:mod:`app.render.pdf`; matplotlib is imported on their first use.
 """
 
 from __future__ import annotations
@@ -57,19 +57,15 @@ from __future__ import annotations
 import csv
 import io
 import math
-import textwrap
-import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from datetime import UTC, datetime
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import Engine, delete, insert, select
 from sqlalchemy.orm import Session
 
-from app import labels
 from app.formats.roughness_csv import (
     HeightMap,
     RoughnessCsvError,
@@ -89,6 +85,8 @@ from app.models import (
     User,
     Workpiece,
 )
+from app.render import CONTACT_PHASES, PLOTS
+from app.render.text import fmt
 from app.services import job_results
 from app.services import jobs as job_svc
 from app.services.common import (
@@ -102,8 +100,7 @@ from app.services.common import (
 )
 from app.services.verdict import verdict
 from app.worker.telemetry import PHASE_CODES, read_telemetry
-from core.metrics import METRIC_NAMES, PHASES, tangential
-from core.poses import MM_PER_M
+from core.metrics import METRIC_NAMES, PHASES
 from core.roughness import (
     MIN_SAMPLES,
     PairedResult,
@@ -112,10 +109,6 @@ from core.roughness import (
     check_roughness_input,
     roughness_table,
 )
-
-if TYPE_CHECKING:
-    from matplotlib.axes import Axes
-    from matplotlib.figure import Figure
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -127,7 +120,6 @@ __all__ = [
     "check_points",
     "compare",
     "finished_jobs",
-    "fmt_p",
     "plot_svg",
     "removal_view",
     "replace_roughness",
@@ -147,7 +139,6 @@ OBJECT_TYPE = "job"
 NOT_RUN_STATES = job_results.NOT_RUN_STATES
 #: Jobs that ran and ended: their part can be measured.
 FINISHED_STATES = ("done", "stopped", "failed", "interrupted")
-PLOTS = ("force", "position", "speed", "path3d")
 HOLM_FAMILIES = ("table", "comparison")
 METRICS = ("Ra", "Rz")
 STAGES = ("before", "baseline", "after")
@@ -157,8 +148,6 @@ MAX_POINTS = 100
 MAX_VALUES_PER_STAGE = 1000
 MAX_VALUES = 100_000
 MAX_NODES = 1_000_000
-#: A plotted series keeps at most this many samples (the PDF and the SVGs alike).
-PLOT_POINTS = 2500
 
 METRIC_UNITS: dict[str, str] = {
     "samples": "",
@@ -187,8 +176,6 @@ REMOVAL_UNITS: dict[str, str] = {
     "time_s": "s",
     "mrr_mm3_per_s": "mm³/s",
 }
-
-_RENDER_LOCK = threading.Lock()
 
 #: ``points[point][metric][stage]``: the sub-measurements, µm.
 PointsInput = Sequence[tuple[str, Mapping[str, Mapping[str, Sequence[float]]]]]
@@ -865,7 +852,7 @@ def _missing(job: Job, telemetry: Mapping[str, Any], metrics: Mapping[str, Any])
         )
     elif job.state in ("stopped", "failed", "interrupted"):
         out.append(
-            f"The path was not finished: {_ended(job)} after {_fmt(phases['polish'])} s of "
+            f"The path was not finished: {_ended(job)} after {fmt(phases['polish'])} s of "
             "polishing. The metrics cover what was polished."
         )
     if not any(p in phases for p in CONTACT_PHASES):
@@ -1148,245 +1135,7 @@ def report_csv(report: Mapping[str, Any]) -> str:
     return out.getvalue()
 
 
-# --- plots ------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class _Series:
-    """A job's telemetry, decimated and in plot units (s, N, mm, mm/s)."""
-
-    t: FloatArray
-    phases: list[str]
-    force_measured_n: FloatArray
-    force_desired_n: FloatArray
-    along_act_mm: FloatArray
-    along_cmd_mm: FloatArray
-    lateral_mm: FloatArray
-    v_plan_mm_per_s: FloatArray
-    v_act_mm_per_s: FloatArray
-    p_act_mm: FloatArray
-    force_error_n: FloatArray
-
-    @property
-    def n(self) -> int:
-        return int(self.t.shape[0])
-
-
-def _xyz(cols: Mapping[str, FloatArray], prefix: str) -> FloatArray:
-    return np.column_stack([cols[f"{prefix}_x_m"], cols[f"{prefix}_y_m"], cols[f"{prefix}_z_m"]])
-
-
-def _series(cols: Mapping[str, FloatArray], max_points: int = PLOT_POINTS) -> _Series:
-    from app.sim.plots import decimate
-    from app.worker.telemetry import phase_names
-
-    t_all = cols.get("t_s", np.empty(0))
-    n = int(t_all.shape[0])
-    k = decimate(max(n, 1), max_points)
-    t = t_all[k] - (t_all[0] if n else 0.0)
-    plan = _xyz(cols, "plan")[k]
-    act = _xyz(cols, "act")[k]
-    cmd = _xyz(cols, "cmd")[k]
-    axis = np.column_stack([cols["axis_x"], cols["axis_y"], cols["axis_z"]])[k]
-    norm = np.linalg.norm(axis, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        axis = axis / np.where(norm > 0, norm, np.nan)[:, np.newaxis]
-    d_act = act - plan
-    d_cmd = cmd - plan
-    along_act = np.einsum("ij,ij->i", d_act, axis)
-    along_cmd = np.einsum("ij,ij->i", d_cmd, axis)
-    lateral = np.linalg.norm(tangential(d_act, axis), axis=1)
-    if t.shape[0] > 1:
-        dt = np.diff(t)
-        step = tangential(np.diff(act, axis=0), axis[:-1])
-        with np.errstate(invalid="ignore", divide="ignore"):
-            v = np.linalg.norm(step, axis=1) / dt
-        v_act = np.append(v, np.nan)
-    else:
-        v_act = np.full(t.shape[0], np.nan)
-    f_meas = cols["force_measured_n"][k]
-    f_des = cols["force_desired_n"][k]
-    return _Series(
-        t=t,
-        phases=phase_names(cols["phase"][k]),
-        force_measured_n=f_meas,
-        force_desired_n=f_des,
-        along_act_mm=along_act * MM_PER_M,
-        along_cmd_mm=along_cmd * MM_PER_M,
-        lateral_mm=lateral * MM_PER_M,
-        v_plan_mm_per_s=cols["v_plan_m_per_s"][k] * MM_PER_M,
-        v_act_mm_per_s=v_act * MM_PER_M,
-        p_act_mm=act * MM_PER_M,
-        force_error_n=np.abs(f_meas - f_des),
-    )
-
-
-def _figure(rows: int) -> tuple[Figure, list[Axes]]:
-    """:func:`app.sim.plots._figure` without its layout engine: fixed margins cost nothing, the
-    constrained layout measures every tick label first and takes half the drawing time."""
-    from matplotlib.figure import Figure
-
-    height = 3.2 * rows
-    fig = Figure(figsize=(10, height), dpi=100)
-    fig.subplots_adjust(
-        left=0.08, right=0.98, top=1 - 0.35 / height, bottom=0.45 / height, hspace=0.25
-    )
-    axes = [fig.add_subplot(rows, 1, i + 1) for i in range(rows)]
-    return fig, axes
-
-
-def _empty(ax: Axes, what: str = "no telemetry recorded") -> None:
-    ax.text(0.5, 0.5, what, ha="center", va="center", transform=ax.transAxes, color="0.4")
-
-
-def _finish_axes(axes: list[Axes], title: str) -> None:
-    """Title, labels, grid and legends. The title and the axis labels get fixed places: left
-    to themselves, matplotlib measures every tick label to place them, a third of a plot's
-    drawing time."""
-    axes[0].set_title(title, y=1.0, pad=6)
-    axes[-1].set_xlabel("t (s)")
-    bottom = axes[-1]
-    height_in = bottom.get_position().height * float(bottom.get_figure().get_figheight())  # type: ignore[union-attr]
-    bottom.xaxis.set_label_coords(0.5, -0.36 / height_in)
-    for ax in axes:
-        ax.yaxis.set_label_coords(-0.055, 0.5)
-        ax.locator_params(nbins=6)  # each tick is a line, a grid line and a text to lay out
-        ax.grid(True, lw=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="lower right", fontsize=8)
-
-
-def _force_figure(s: _Series, title: str) -> Figure:
-    from app.sim.plots import _phase_spans
-
-    fig, (ax,) = _figure(1)
-    if s.n > 1:
-        _phase_spans(ax, s.t, s.phases)
-        ax.plot(s.t, s.force_measured_n, lw=0.7, color="C0", label="measured")
-        ax.plot(s.t, s.force_desired_n, lw=1.0, color="C3", label="desired")
-    else:
-        _empty(ax)
-    ax.set_ylabel("force along tool axis (N)")
-    _finish_axes([ax], f"{title}: force")
-    return fig
-
-
-def _position_figure(s: _Series, title: str) -> Figure:
-    from app.sim.plots import _phase_spans
-
-    fig, (top, bottom) = _figure(2)
-    if s.n > 1:
-        _phase_spans(top, s.t, s.phases)
-        top.plot(s.t, s.along_cmd_mm, lw=1.0, color="C1", label="commanded - planned")
-        top.plot(s.t, s.along_act_mm, lw=1.0, color="C0", label="actual - planned")
-        _phase_spans(bottom, s.t, s.phases, label=False)
-        bottom.plot(s.t, s.lateral_mm, lw=1.0, color="C2", label="actual - planned, lateral")
-    else:
-        _empty(top)
-        _empty(bottom)
-    top.set_ylabel("along the tool axis (mm)")
-    bottom.set_ylabel("lateral, tangent plane (mm)")
-    _finish_axes([top, bottom], f"{title}: deviation from the plan")
-    return fig
-
-
-def _speed_figure(s: _Series, title: str) -> Figure:
-    from app.sim.plots import _phase_spans
-
-    fig, (ax,) = _figure(1)
-    if s.n > 1:
-        _phase_spans(ax, s.t, s.phases)
-        ax.plot(s.t, s.v_act_mm_per_s, lw=0.8, color="C0", label="actual TCP (tangential)")
-        ax.plot(s.t, s.v_plan_mm_per_s, lw=1.0, color="C3", label="planned")
-    else:
-        _empty(ax)
-    ax.set_ylabel("path speed (mm/s)")
-    _finish_axes([ax], f"{title}: speed")
-    return fig
-
-
-CONTACT_PHASES = ("contact", "ramp", "polish")
-
-
-def _path3d_figure(s: _Series, title: str) -> Figure:
-    from matplotlib.colors import Normalize
-    from matplotlib.figure import Figure
-    from mpl_toolkits.mplot3d.art3d import Line3DCollection  # type: ignore[import-untyped]
-
-    fig = Figure(figsize=(9, 6.4), dpi=100)
-    fig.subplots_adjust(left=0.0, right=0.95, top=0.93, bottom=0.02)
-    ax = fig.add_subplot(1, 1, 1, projection="3d")
-    fig.suptitle(f"{title}: TCP path", fontsize=12)
-    p = s.p_act_mm
-    ok: npt.NDArray[np.bool_] = np.all(np.isfinite(p), axis=1)
-    if s.n > 1 and ok.sum() > 1:
-        seg = np.stack([p[:-1], p[1:]], axis=1)
-        good = ok[:-1] & ok[1:]
-        contact: npt.NDArray[np.bool_] = np.isin(np.asarray(s.phases[:-1]), CONTACT_PHASES) & good
-        other = good & ~contact
-        if other.any():
-            free = Line3DCollection(seg[other], colors="0.65", linewidths=0.8)
-            ax.add_collection3d(free)
-        err = s.force_error_n[:-1]
-        coloured = contact & np.isfinite(err)
-        if coloured.any():
-            # The scale ends at the 95th percentile: the spikes of first contact and the ramp
-            # would otherwise leave the whole polish in the bottom colour.
-            top = float(np.percentile(err[coloured], 95))
-            peak = float(np.max(err[coloured]))
-            norm = Normalize(vmin=0.0, vmax=top if top > 0 else 1.0)
-            lines = Line3DCollection(
-                seg[coloured], cmap="viridis", norm=norm, linewidths=2.5, rasterized=True
-            )
-            lines.set_array(err[coloured])
-            ax.add_collection3d(lines)
-            fig.colorbar(
-                lines,
-                ax=ax,
-                orientation="horizontal",
-                location="bottom",
-                shrink=0.5,
-                pad=0.02,
-                aspect=40,
-                extend="max" if peak > top else "neither",
-                label="|F measured - F desired| in contact (N); grey: not in contact",
-            )
-        else:
-            # An empty 3D collection cannot be projected (matplotlib concatenates its
-            # segments): a job that ended before contact shows its free-space path only.
-            fig.text(
-                0.5,
-                0.04,
-                "grey: the path in free space; the tool never touched the part",
-                ha="center",
-                color="0.35",
-            )
-        # True scale, but no axis shorter than 30 % of the longest: a flat path stays
-        # readable as a path on a plane, not a line on a degenerate box.
-        lo, hi = np.min(p[ok], axis=0), np.max(p[ok], axis=0)
-        centre = 0.5 * (lo + hi)
-        big = max(float(np.max(hi - lo)), 1.0)
-        half = np.maximum(0.5 * (hi - lo), 0.15 * big) * 1.05
-        ax.set_xlim(centre[0] - half[0], centre[0] + half[0])
-        ax.set_ylim(centre[1] - half[1], centre[1] + half[1])
-        ax.set_zlim(centre[2] - half[2], centre[2] + half[2])
-        ax.set_box_aspect((float(half[0]), float(half[1]), float(half[2])), zoom=1.15)
-        ax.locator_params(nbins=5)
-        ax.view_init(elev=28, azim=-55)
-    else:
-        ax.text2D(0.5, 0.5, "no positions recorded", ha="center", transform=ax.transAxes)
-    ax.set_xlabel("x (mm)", labelpad=10)
-    ax.set_ylabel("y (mm)", labelpad=10)
-    ax.set_zlabel("z (mm)", labelpad=10)
-    return fig
-
-
-_FIGURES = {
-    "force": _force_figure,
-    "position": _position_figure,
-    "speed": _speed_figure,
-    "path3d": _path3d_figure,
-}
+# --- plots and PDF: the data here, the drawing in app.render ---------------------------------
 
 
 def _title(session: Session, job: Job) -> str:
@@ -1395,377 +1144,19 @@ def _title(session: Session, job: Job) -> str:
 
 
 def plot_svg(session: Session, engine: Engine, actor: User, job_id: int, name: str) -> bytes:
-    """One plot of the job as SVG: ``force`` (measured and desired force, phases shaded),
-    ``position`` (deviation from the plan along the tool axis and laterally, mm), ``speed``
-    (planned and actual tangential TCP speed), ``path3d`` (the actual TCP path, coloured by
-    ``|F measured - F desired|`` in contact). 404 no job, 409 a job that never ran."""
-    if name not in _FIGURES:
+    """One plot of the job as SVG (:mod:`app.render.plots`): ``force`` (measured and desired
+    force, phases shaded), ``position`` (deviation from the plan along the tool axis and
+    laterally, mm), ``speed`` (planned and actual tangential TCP speed), ``path3d`` (the actual
+    TCP path, coloured by ``|F measured - F desired|`` in contact). 404 no job, 409 a job that
+    never ran."""
+    if name not in PLOTS:
         raise InvalidInputError([(("path", "plot"), f"plot: one of {', '.join(PLOTS)}")])
     job = _job(session, actor, job_id)
     _has_run(job)
-    series = _series(read_telemetry(engine, job.id))
-    title = _title(session, job)
-    with _RENDER_LOCK:
-        import matplotlib
+    from app.render import plots  # matplotlib on first use
 
-        fig = _FIGURES[name](series, title)
-        buf = io.BytesIO()
-        with matplotlib.rc_context({"svg.fonttype": "none", "svg.hashsalt": "polishcell"}):
-            fig.savefig(buf, format="svg", metadata={"Date": None})
-    return buf.getvalue()
-
-
-# --- PDF export -------------------------------------------------------------------------------
-
-A4_LANDSCAPE = (11.69, 8.27)
-#: The depth map in the PDF keeps at most this many nodes along each axis.
-MAP_PIXELS = 300
-TABLE_ROWS_PER_PAGE = 24
-
-
-def _fmt(value: object) -> str:
-    """A number for a table: integers as such, else four significant digits."""
-    if value is None:
-        return "–"
-    if isinstance(value, int) and not isinstance(value, bool):
-        return str(value)
-    if isinstance(value, float):
-        if not math.isfinite(value):
-            return "–"
-        if value.is_integer() and abs(value) < 1e9:
-            return str(int(value))
-        return f"{value:.4g}"
-    return str(value)
-
-
-def _when(value: object) -> str:
-    """A time as ``2024-05-01 08:00:00 UTC`` (an ISO text or a datetime), ``–`` for none."""
-    if value is None or value == "":
-        return "–"
-    when = value if isinstance(value, datetime) else datetime.fromisoformat(str(value))
-    if when.tzinfo is not None:
-        when = when.astimezone(UTC)
-    return when.strftime("%Y-%m-%d %H:%M:%S UTC")
-
-
-def fmt_p(p: float | None) -> str:
-    """A p-value as the paper prints it: ``<0.001`` below a thousandth."""
-    if p is None or not math.isfinite(p):
-        return "–"
-    return "<0.001" if p < 0.001 else f"{p:.3f}"
-
-
-def _mean_sd(s: dict[str, Any] | None) -> str:
-    if s is None:
-        return "–"
-    return f"{_fmt(s['mean'])} ± {_fmt(s['sd'])}"
-
-
-def _table(
-    fig: Figure,
-    x: float,
-    top: float,
-    header: list[str],
-    rows: list[list[str]],
-    *,
-    linespacing: float = 2.5,
-) -> float:
-    """A table at ``(x, top)``: one multi-line text per column (header first), in a
-    monospaced font, and rules between the rows. A text per cell, as a matplotlib ``Table``
-    draws it, or one per row padded with spaces, would be most of the PDF's time. Returns
-    the figure fraction where the table ends (its last rule)."""
-    from matplotlib.collections import LineCollection
-
-    # A 9 pt monospaced character, figure fraction: 0.6 em is DejaVu Sans Mono's advance;
-    # the margin keeps columns apart where another monospaced font is found first.
-    char = 0.65 * 9 / 72 / A4_LANDSCAPE[0]
-    step = linespacing * 9 / 72 / A4_LANDSCAPE[1]  # the pitch of 9 pt lines
-    em = 9 / 72 / A4_LANDSCAPE[1]  # the first line's middle is about this far below top
-    left = x
-    for column in zip(header, *rows, strict=True):
-        fig.text(
-            left,
-            top,
-            "\n".join(column),
-            family="monospace",
-            fontsize=9,
-            va="top",
-            linespacing=linespacing,
-        )
-        left += char * (max(len(c) for c in column) + 2)
-    ys = [top - em - step * (k + 0.5) for k in range(len(rows) + 1)]
-    fig.add_artist(
-        LineCollection(
-            [[(x, y), (left, y)] for y in ys],
-            linewidths=[0.8] + [0.4] * len(rows),
-            colors=["0.3"] + ["0.8"] * len(rows),
-            transform=fig.transFigure,
-        )
-    )
-    return ys[-1]
-
-
-def _table_page(
-    title: str, header: list[str], rows: list[list[str]], note: str = "", x: float = 0.05
-) -> Figure:
-    """A page with a title, a table (:func:`_table`) and a note at the foot."""
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=A4_LANDSCAPE, dpi=100)
-    fig.text(0.05, 0.93, title, fontsize=15, weight="bold")
-    _table(fig, x, 0.875, header, rows)
-    if note:
-        _note(fig, note)
-    return fig
-
-
-#: Characters of a foot note's line (8 pt, proportional): the page's width, with margins.
-NOTE_CHARS = 170
-
-
-def _note(fig: Figure, note: str) -> None:
-    lines = textwrap.wrap(note, NOTE_CHARS, max_lines=3, placeholder=" …")
-    fig.text(0.05, 0.03, "\n".join(lines), fontsize=8, color="0.35", va="bottom")
-
-
-#: The title page's text blocks, monospaced so that their width and height are known before
-#: drawing: points, line pitch (figure fraction) and characters a line.
-FACT_PT = 8.5
-FACT_PITCH = 1.5 * FACT_PT / 72 / A4_LANDSCAPE[1]
-FACT_KEY_CHARS = 11
-FACT_CHARS = 52
-VERDICT_CHARS = 100
-
-
-def _block(fig: Figure, x: float, y: float, lines: list[str], **style: Any) -> float:
-    """``lines`` from ``(x, y)`` down, monospaced at :data:`FACT_PT`; the y below them."""
-    if lines:
-        fig.text(
-            x,
-            y,
-            "\n".join(lines),
-            family="monospace",
-            fontsize=FACT_PT,
-            va="top",
-            linespacing=1.5,
-            **style,
-        )
-    return y - len(lines) * FACT_PITCH
-
-
-def _fact_lines(facts: list[tuple[str, str]], max_lines: int = 2) -> list[str]:
-    """``key  value`` lines, values wrapped under themselves (at most ``max_lines`` each)."""
-    out = []
-    for key, value in facts:
-        wrapped = textwrap.wrap(value, FACT_CHARS, max_lines=max_lines, placeholder=" …") or ["–"]
-        out.append(f"{key:<{FACT_KEY_CHARS}}{wrapped[0]}")
-        out.extend(" " * FACT_KEY_CHARS + rest for rest in wrapped[1:])
-    return out
-
-
-def _title_page(report: Mapping[str, Any]) -> Figure:
-    """The first page: the verdict; who, what, on which part, when; the metrics; what is
-    missing and why. Every block has a known size (monospaced, wrapped), so that nothing
-    runs off the page whatever the names and reasons."""
-    from matplotlib.figure import Figure
-
-    job = report["job"]
-    recipe = job["recipe"]
-    tel = report["telemetry"]
-    speed = (
-        f"{_fmt(recipe['v_max_mm_per_s'])} mm/s"
-        if recipe["v_max_mm_per_s"] is not None
-        else f"the path in {_fmt(recipe['duration_s'])} s"
-    )
-    controller = labels.CONTROLLERS.get(recipe["controller"])
-    workpiece = job["workpiece"]
-    facts = [
-        ("Job", f"{job['id']}, {job['state']}" + (f": {job['reason']}" if job["reason"] else "")),
-        ("Operator", job["operator"] or "–"),
-        ("Workpiece", "–" if workpiece is None else f"{workpiece['name']} (#{workpiece['id']})"),
-        (
-            "Path",
-            f"{job['path_name'] or 'path'} (#{job['path_id']}), version {job['path_version']}",
-        ),
-        ("Recipe", f"{recipe['name']} (#{recipe['id']}), version {recipe['version']}"),
-        ("", f"{_fmt(recipe['force_n'])} N at {speed}"),
-        (
-            "",
-            f"P{recipe['abrasive_grit']}, {_fmt(recipe['air_pressure_bar'])} bar, "
-            f"{_fmt(recipe['tool_speed_rpm'])} rpm",
-        ),
-        ("Controller", recipe["controller"] if controller is None else controller.text),
-        ("Cell", job["cell"]),
-        *([("MES order", job["mes_reference"])] if job["mes_reference"] else []),
-        ("Started", _when(job["started_at"])),
-        ("Finished", _when(job["finished_at"])),
-        (
-            "Telemetry",
-            f"{tel['rows']} ticks over {_fmt(tel['duration_s'])} s, "
-            + (
-                "no polishing"
-                if tel["polish_time_s"] is None
-                else f"polishing {_fmt(tel['polish_time_s'])} s"
-            ),
-        ),
-    ]
-    fig = Figure(figsize=A4_LANDSCAPE, dpi=100)
-    fig.text(0.05, 0.93, f"polishcell report: job {job['id']}", fontsize=15, weight="bold")
-    verdict = report["verdict"]
-    met = verdict["met"]
-    colours = {True: ("#1a7f37", "#dafbe1"), False: ("#cf222e", "#ffebe9"), None: ("0.2", "0.92")}
-    ink, paper = colours[met]
-    lines = textwrap.wrap(verdict["summary"], VERDICT_CHARS, max_lines=2, placeholder=" …")
-    # Bold sans, as the title: one font fewer to embed (each costs the PDF ~10 ms).
-    fig.text(
-        0.05,
-        0.895,
-        "\n".join(lines),
-        fontsize=10,
-        weight="bold",
-        va="top",
-        color=ink,
-        bbox={"boxstyle": "round,pad=0.4", "facecolor": paper, "edgecolor": ink},
-    )
-    top = 0.895 - (len(lines) + 1.5) * 1.2 * 10 / 72 / A4_LANDSCAPE[1]
-    y = _block(fig, 0.05, top, _fact_lines(facts))
-    missing = report["missing"]
-    if missing:
-        fig.text(0.05, y - FACT_PITCH, "What is missing, and why:", weight="bold", va="top")
-        y -= 2 * FACT_PITCH
-        notes: list[str] = []
-        for sentence in missing:
-            notes.extend(
-                textwrap.wrap(sentence, FACT_KEY_CHARS + FACT_CHARS, max_lines=5, placeholder=" …")
-            )
-        _block(fig, 0.05, y, notes, color="0.25")
-    rows = [
-        [labels.METRICS[name].text, _fmt(report["metrics"]["values"][name]), METRIC_UNITS[name]]
-        for name in METRIC_NAMES
-    ]
-    _table(fig, 0.52, top, ["metric", "value", "unit"], rows, linespacing=2.0)
-    _note(
-        fig,
-        "Metrics over the polish phase unless named otherwise; – : not defined for this run. "
-        'Definitions: docs/reports.md, "Metrics". The verdict: the job ran its whole path and '
-        "held the force (force error, RMS ≤ max(1 % of the set force, 0.2 N), overshoot ≤ 5 %, "
-        "no time without contact).",
-    )
-    return fig
-
-
-def _roughness_pages(rough: Mapping[str, Any]) -> list[Figure]:
-    header = [
-        "point",
-        "metric",
-        "before [µm]",
-        "baseline [µm]",
-        "after [µm]",
-        "N",
-        "d_z",
-        "d_av",
-        "p (adj.)",
-        "vs baseline: d_z",
-        "p (adj.)",
-    ]
-    rows = []
-    for r in rough["table"]:
-        ab = r["after_vs_before"]
-        al = r["after_vs_baseline"]
-        rows.append(
-            [
-                r["point"],
-                r["metric"],
-                _mean_sd(r["before"]),
-                _mean_sd(r["baseline"]),
-                _mean_sd(r["after"]),
-                str(r["n"]),
-                _fmt(ab["d_z"]),
-                _fmt(ab["d_av"]),
-                fmt_p(ab["p_adj"]),
-                "–" if al is None else _fmt(al["d_z"]),
-                "–" if al is None else fmt_p(al["p_adj"]),
-            ]
-        )
-    family = {"table": "every test in the table", "comparison": "each comparison on its own"}
-    st = labels.STATISTICS
-    note = (
-        f"Mean ± SD per stage; paired t-tests of after vs before and after vs baseline. "
-        f"d_z: {st['d_z'].hint}. d_av: {st['d_av'].hint}. p (adj.): {st['p_adj'].hint}, "
-        f"over {rough['tests']} tests (Holm family: {family[rough['holm_family']]})."
-    )
-    pages = []
-    for start in range(0, max(len(rows), 1), TABLE_ROWS_PER_PAGE):
-        pages.append(
-            _table_page(
-                "Surface roughness (as the paper's Table 6)",
-                header,
-                rows[start : start + TABLE_ROWS_PER_PAGE],
-                note=note,
-            )
-        )
-    return pages
-
-
-def _ticks(values: FloatArray, n: int = 5) -> list[float]:
-    """``n`` round ticks over the range of ``values`` (fewer ticks, fewer texts to lay out)."""
-    from matplotlib.ticker import MaxNLocator
-
-    lo, hi = float(np.min(values)), float(np.max(values))
-    ticks = MaxNLocator(nbins=n - 1).tick_values(lo, hi)
-    return [float(t) for t in ticks if lo - 1e-12 <= t <= hi + 1e-12]
-
-
-def _removal_page(rem: Mapping[str, Any]) -> Figure:
-    grid = rem["grid"]
-    rows = [[labels.REMOVAL[key].text, _fmt(rem[key]), unit] for key, unit in REMOVAL_UNITS.items()]
-    sources = {"given": "given with the maps", "polish_phase": "the polish phase"}
-    rows.append(
-        [labels.REMOVAL["time_source"].text, sources.get(rem["time_source"] or "", "–"), ""]
-    )
-    rows.append(
-        [
-            labels.REMOVAL["grid"].text,
-            f"{grid['nx']} × {grid['ny']} nodes, {_fmt(grid['dx_mm'])} × {_fmt(grid['dy_mm'])}",
-            "mm",
-        ]
-    )
-    fig = _table_page(
-        "Material removal (as the paper's Table 7, eqs. 34–36)",
-        ["quantity", "value", "unit"],
-        rows,
-        note="Removed volume counts positive depths only (eq. 35); net = removed - added. "
-        "MRR = removed volume / polishing time (eq. 36).",
-    )
-    depth = rem.get("_depth_mm")
-    if depth is not None:
-        ax = fig.add_axes((0.5, 0.15, 0.36, 0.65))
-        x0, y0 = grid["x0_mm"], grid["y0_mm"]
-        extent = (
-            x0 - 0.5 * grid["dx_mm"],
-            x0 + (grid["nx"] - 0.5) * grid["dx_mm"],
-            y0 - 0.5 * grid["dy_mm"],
-            y0 + (grid["ny"] - 0.5) * grid["dy_mm"],
-        )
-        # A map of a million nodes shows as well at 300 × 300 and embeds in a fraction.
-        rows_step = max(math.ceil(depth.shape[0] / MAP_PIXELS), 1)
-        cols_step = max(math.ceil(depth.shape[1] / MAP_PIXELS), 1)
-        shown = depth[::rows_step, ::cols_step]
-        image = ax.imshow(
-            shown,
-            origin="lower",
-            extent=extent,
-            cmap="magma",
-            aspect="equal",
-            interpolation="nearest",
-        )
-        ax.locator_params(nbins=5)
-        bar = fig.add_axes((0.88, 0.15, 0.012, 0.65))
-        fig.colorbar(image, cax=bar, label="removed depth ΔZ (mm)", ticks=_ticks(depth))
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
-        ax.set_title("ΔZ = before - after", fontsize=10)
-    return fig
+    series = plots.series(read_telemetry(engine, job.id))
+    return plots.svg(series, name, _title(session, job))
 
 
 def report_pdf(
@@ -1777,9 +1168,9 @@ def report_pdf(
     nominal_period_s: float | None = None,
     holm_family: str = "table",
 ) -> bytes:
-    """The report as PDF: a title page (job, recipe version, metrics), the force, position,
-    speed and 3D path plots, the roughness table and the removal (with the depth map). 404 no
-    job, 409 a job that never ran."""
+    """The report as PDF (:mod:`app.render.pdf`): a title page (job, recipe version, metrics),
+    the force, position, speed and 3D path plots, the roughness table and the removal (with
+    the depth map). 404 no job, 409 a job that never ran."""
     _check_family(holm_family)
     job = _job(session, actor, job_id)
     _has_run(job)
@@ -1787,29 +1178,8 @@ def report_pdf(
     report = _report(
         session, engine, actor, job, nominal_period_s, holm_family, with_depth=True, cols=cols
     )
-    series = _series(cols)
-    title = _title(session, job)
-    buf = io.BytesIO()
-    with _RENDER_LOCK:
-        import matplotlib
-        from matplotlib.backends.backend_pdf import PdfPages
+    from app.render import pdf, plots  # matplotlib on first use
 
-        metadata = {
-            "Title": f"polishcell report: {title}",
-            "Creator": "polishcell",
-            "CreationDate": None,
-        }
-        # Light compression: a third of the time of the default level, 7 % larger.
-        with (
-            matplotlib.rc_context({"pdf.compression": 1}),
-            PdfPages(buf, metadata=metadata) as pdf,
-        ):
-            pdf.savefig(_title_page(report))
-            for name in PLOTS:
-                pdf.savefig(_FIGURES[name](series, title))
-            if report["roughness"] is not None:
-                for page in _roughness_pages(report["roughness"]):
-                    pdf.savefig(page)
-            if report["removal"] is not None:
-                pdf.savefig(_removal_page(report["removal"]))
-    return buf.getvalue()
+    return pdf.report_pdf(
+        report, plots.series(cols), _title(session, job), removal_units=REMOVAL_UNITS
+    )

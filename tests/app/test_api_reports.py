@@ -943,6 +943,7 @@ def test_the_pdfs_first_page_has_the_verdict_operator_workpiece_and_fits(
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     from app.models import TaughtPath, User
+    from app.render.pdf import title_page
     from app.services.common import audit
     from tests.app.test_api_workpieces import _created
 
@@ -960,7 +961,7 @@ def test_the_pdfs_first_page_has_the_verdict_operator_workpiece_and_fits(
     rep = client.get(f"{REPORTS}/{job_id}", headers=h["operator"]).json()
     assert rep["job"]["operator"] == "root"  # who started it, not ada who created it
     assert rep["job"]["workpiece"]["name"].startswith("door panel left")
-    fig = svc._title_page(rep)
+    fig = title_page(rep)
     renderer = FigureCanvasAgg(fig).get_renderer()
     width, height = fig.bbox.width, fig.bbox.height
     texts = [t for t in fig.findobj(lambda a: hasattr(a, "get_text")) if t.get_text()]
