@@ -2,9 +2,10 @@
 
 ``polishcell simulate NAME|FILE.toml [--controller NAME] [--set KEY=VALUE ...] -o DIR`` writes
 ``DIR/telemetry.csv`` (columns in :mod:`app.sim.files`), ``DIR/metrics.json`` and
-``force.png``, ``position.png``, ``speed.png`` (:mod:`app.sim.plots`), then one summary line (and
-the planner's warnings, one ``warning:`` line each, as ``polishcell plan`` prints them) on
-stderr. ``--list`` prints the built-in scenarios, one a line with its description.
+``force.png``, ``position.png``, ``speed.png`` (:mod:`app.render.plots`: a served job's report
+plots, with the true force), then one summary line (and the planner's warnings, one
+``warning:`` line each, as ``polishcell plan`` prints them) on stderr. ``--list`` prints the
+built-in scenarios, one a line with its description.
 
 The job runs on the worker's own loop against the scenario's cell, in virtual time
 (:func:`app.sim.scenario.simulate`), with the cell's safety limits: a job they stop ends
@@ -140,11 +141,12 @@ def run(args: argparse.Namespace) -> int:
     )
 
     def write(tmp: Path) -> None:
-        from app.sim.plots import write_plots  # matplotlib only when plotting
+        from app.render.plots import write_pngs  # matplotlib only when plotting
 
         write_telemetry_csv(tmp / "telemetry.csv", r)
         write_metrics_json(tmp / "metrics.json", doc)
-        write_plots(tmp, r, f"{scenario.name} / {sim.controller_name}", sim.force_desired_seen_n)
+        title = f"{scenario.name} / {sim.controller_name}"
+        write_pngs(tmp, r.columns, title, force_seen_n=sim.force_desired_seen_n)
 
     _write_into_place(out, write)
     m = r.metrics

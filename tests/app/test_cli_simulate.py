@@ -24,6 +24,7 @@ import pytest
 
 from app.cli.main import main
 from app.cli.simulate import OUTPUT_FILES
+from app.render.plots import write_pngs
 from app.sim import scenario as sc
 from app.sim.files import TELEMETRY_COLUMNS
 from core.metrics import METRIC_NAMES
@@ -83,6 +84,12 @@ def simulated(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Run]:
     return out, run
 
 
+@pytest.fixture(scope="module")
+def fresh() -> sc.Simulation:
+    """The run ``simulated`` wrote, again in-process."""
+    return sc.simulate(sc.load_scenario("realistic-table2-ke5000-f10"))
+
+
 # --------------------------------------------------------------------------------------------
 # simulate: what it writes
 
@@ -105,7 +112,9 @@ def _umask() -> int:
     return mask
 
 
-def test_telemetry_has_the_documented_columns_and_phases(simulated: tuple[Path, Run]) -> None:
+def test_telemetry_has_the_documented_columns_and_phases(
+    simulated: tuple[Path, Run], fresh: sc.Simulation
+) -> None:
     out, _ = simulated
     header, rows = read_telemetry(out / "telemetry.csv")
     assert ",".join(header) == COLUMNS == ",".join(TELEMETRY_COLUMNS)
@@ -138,8 +147,7 @@ def test_telemetry_has_the_documented_columns_and_phases(simulated: tuple[Path, 
     f_true = data[:, col["force_true_n"]]
     np.testing.assert_allclose(f_true, 5000.0 * np.maximum(pen, 0.0), rtol=1e-6, atol=1e-6)
     # The force plot's true force matches a fresh in-process run of the same scenario.
-    r = sc.run(sc.load_scenario("realistic-table2-ke5000-f10"))
-    np.testing.assert_allclose(f_true, r.force_true_n, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(f_true, fresh.result.force_true_n, rtol=1e-8, atol=1e-8)
 
 
 def test_metrics_json_has_every_metric_and_the_run(simulated: tuple[Path, Run]) -> None:
@@ -169,6 +177,22 @@ def test_the_plots_are_real_pngs(simulated: tuple[Path, Run]) -> None:
         data = (out / name).read_bytes()
         assert data[:8] == PNG_MAGIC, name
         assert data[12:16] == b"IHDR" and len(data) > 10_000
+
+
+def test_the_plots_are_the_report_plots_of_the_run(
+    simulated: tuple[Path, Run], fresh: sc.Simulation, tmp_path: Path
+) -> None:
+    """One plotting module: simulate's PNGs are what app.render.plots draws from the run's
+    telemetry columns (a served job's report draws its SVGs with the same functions)."""
+    out, _ = simulated
+    title = f"realistic-table2-ke5000-f10 / {fresh.controller_name}"
+    paths = write_pngs(tmp_path, fresh.result.columns, title)
+    assert [p.name for p in paths] == ["force.png", "position.png", "speed.png"]
+    for p in paths:
+        assert (out / p.name).read_bytes() == p.read_bytes(), p.name
+    # A different title is a different picture: the comparison can fail.
+    other = write_pngs(tmp_path, fresh.result.columns, "another run")
+    assert other[0].read_bytes() != (out / "force.png").read_bytes()
 
 
 def test_one_summary_line_then_the_planner_warnings(simulated: tuple[Path, Run]) -> None:
