@@ -116,7 +116,7 @@ def parse_roughness_csv(text: str) -> RoughnessInput:
 
     for point, metrics in values.items():
         for metric, stages in metrics.items():
-            where = f"point {point!r}, metric {metric}"
+            where = f"measuring point {point}, {metric}"
             for stage in ("before", "after"):
                 if stage not in stages:
                     raise RoughnessCsvError(f"{where}: no rows with stage {stage}")
@@ -124,7 +124,7 @@ def parse_roughness_csv(text: str) -> RoughnessInput:
             for stage in STAGES:
                 if stage in counts and counts[stage] < MIN_SAMPLES:
                     raise RoughnessCsvError(
-                        f"{where}, stage {stage} (row {first_line[point, metric, stage]}): "
+                        f"{where}, {stage} (row {first_line[point, metric, stage]}): "
                         f"{counts[stage]} row, need at least {MIN_SAMPLES} for a sample SD"
                     )
             if len(set(counts.values())) > 1:
@@ -303,15 +303,15 @@ def check_same_grid(before: HeightMap, after: HeightMap) -> None:
         )
     nx, ny = before.z_mm.shape[1], before.z_mm.shape[0]
     for name, a, b, step, lines in (
-        ("x0_mm", before.x0_mm, after.x0_mm, before.dx_mm, 1),
-        ("y0_mm", before.y0_mm, after.y0_mm, before.dy_mm, 1),
-        ("dx_mm", before.dx_mm, after.dx_mm, before.dx_mm, nx),
-        ("dy_mm", before.dy_mm, after.dy_mm, before.dy_mm, ny),
+        ("the grid's first x", before.x0_mm, after.x0_mm, before.dx_mm, 1),
+        ("the grid's first y", before.y0_mm, after.y0_mm, before.dy_mm, 1),
+        ("the grid's step along x", before.dx_mm, after.dx_mm, before.dx_mm, nx),
+        ("the grid's step along y", before.dy_mm, after.dy_mm, before.dy_mm, ny),
     ):
         # A spacing error adds up over the grid: compare it at the far edge.
         if abs(a - b) * lines > GRID_TOLERANCE * step:
             raise ValueError(
-                f"{name}: after has {b:g} but before has {a:g}: the maps must share one grid"
+                f"{name}: after has {b:g} mm but before has {a:g} mm: the maps must share one grid"
             )
 
 

@@ -17,12 +17,12 @@ numbers and the choices behind them (Holm family, polishing time, CSV layout) ar
 from __future__ import annotations
 
 import email.message
+from collections.abc import Mapping
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import Body, Form, HTTPException, Query, Request, Response, UploadFile
 from fastapi import Path as PathParam
-from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from app.api.cell import Runtime
@@ -676,6 +676,66 @@ def get_roughness(
     return RoughnessOut.model_validate(svc.roughness_view(session, user, job_id, holm_family))
 
 
+def _plain_message(err: Mapping[str, Any], labels: list[object]) -> str:
+    """A refusal of the roughness JSON's schema in the words of :func:`svc.check_points`: where
+    (:func:`svc.point_words`) and what, not pydantic's type names or the JSON path."""
+    loc = tuple(err.get("loc", ()))
+    kind = str(err.get("type", ""))
+    ctx = err.get("ctx") or {}
+    given = err.get("input")
+    last = loc[-1] if loc else None
+    on_stage = len(loc) == 4  # ("points", k, metric, stage)
+    on_points = loc == ("points",)
+    if kind == "missing":
+        what = {
+            "point": "needs a label",
+            "points": "give the measuring points",
+        }.get(str(last), "required: each metric needs before and after")
+    elif kind == "too_short":
+        what = (
+            "give at least one measuring point"
+            if on_points
+            else f"needs at least {ctx.get('min_length')} sub-measurements for an SD, "
+            f"got {ctx.get('actual_length')}"
+        )
+    elif kind == "too_long":
+        unit = "measuring points" if on_points else "sub-measurements"
+        what = f"at most {ctx.get('max_length')} {unit}, got {ctx.get('actual_length')}"
+    elif kind in ("string_too_short", "string_pattern_mismatch"):
+        what = "must not be blank or hold control characters"
+    elif kind == "string_too_long":
+        what = f"at most {ctx.get('max_length')} characters"
+    elif kind == "greater_than_equal":
+        what = f"must be ≥ 0 µm, got {given}"
+    elif kind == "finite_number":
+        what = "must be finite"
+    elif kind in ("float_type", "float_parsing"):
+        what = f"must be a number (µm), got {given!r}"
+    elif kind == "list_type":
+        what = "must be a list of measuring points" if on_points else "must be a list of numbers"
+    elif kind == "extra_forbidden":
+        what = (
+            f"unknown stage, expected {', '.join(svc.STAGES)}"
+            if on_stage
+            else f"unknown metric, expected {' or '.join(svc.METRICS)}"
+            if len(loc) == 3
+            else "unknown field, expected points"
+        )
+    elif kind in ("model_type", "dict_type", "model_attributes_type"):
+        what = "must be an object (in JSON: {…})"
+    else:  # text where a list belongs and the like: pydantic's own sentence
+        text = str(err.get("msg", "invalid"))
+        what = text[:1].lower() + text[1:]
+    return f"{svc.point_words(loc, labels)}: {what}"
+
+
+def _labels(body: Any) -> list[object]:
+    points = body.get("points") if isinstance(body, dict) else None
+    if not isinstance(points, list):
+        return []
+    return [p.get("point") if isinstance(p, dict) else None for p in points]
+
+
 def _content_type(request: Request) -> tuple[str, str]:
     message = email.message.Message()
     message["content-type"] = request.headers.get("content-type", "application/json")
@@ -691,8 +751,8 @@ def _content_type(request: Request) -> tuple[str, str]:
         409: _409_WRITE,
         415: _415,
         422: _csv_422(
-            "points[0].Ra.after: has 26 values but before has 27: paired stages need one "
-            "value per sub-measurement each",
+            "Measuring point MP1, Ra, after: 26 values, but before has 27: paired stages "
+            "need one value per sub-measurement each",
             ["body", "points", 0, "Ra", "after"],
         ),
     },
@@ -708,7 +768,8 @@ def put_roughness(
     """Replace the job's roughness data: JSON (measuring points, per metric per stage the
     sub-measurements in µm) or ``text/csv`` with the header ``point,metric,stage,value``
     (docs/reports.md). Answers the stored data with its statistics; bad input is a 422 naming
-    the field or CSV row, and stores nothing."""
+    the field (``loc``) or CSV row, its message in words (the point's label, the metric and
+    the stage), and stores nothing."""
     if isinstance(body, bytes):
         maintype, subtype = _content_type(request)
         if maintype != "text":
@@ -718,17 +779,20 @@ def put_roughness(
         try:
             text = body.decode("utf-8")
         except UnicodeDecodeError:
-            raise InvalidInputError([(("body",), "body: not UTF-8 text")]) from None
+            raise InvalidInputError([(("body",), "CSV file: not UTF-8 text")]) from None
         view = svc.replace_roughness_csv(session, user, job_id, text, holm_family)
     else:
         try:
             parsed = _ROUGHNESS_BODY.validate_python(body)
         except ValidationError as e:
-            errors = [
-                {**err, "loc": ("body", *err["loc"])}
-                for err in e.errors(include_url=False, include_context=False)
-            ]
-            raise RequestValidationError(errors) from None
+            # The report page shows the messages: in words, the loc for clients.
+            labels = _labels(body)
+            raise InvalidInputError(
+                [
+                    (("body", *err["loc"]), _plain_message(err, labels))
+                    for err in e.errors(include_url=False)
+                ]
+            ) from None
         points = [
             (
                 p.point,
@@ -755,8 +819,8 @@ def put_roughness(
         404: _404,
         409: _409_WRITE,
         422: _csv_422(
-            "after: row 17, column x_mm: 12.7 is 0.2 mm off the regular grid from 0 in steps "
-            "of 0.5 mm",
+            "Height map after: row 17, column x_mm: 12.7 is 0.2 mm off the regular grid "
+            "from 0 in steps of 0.5 mm",
             ["body", "after"],
         ),
     },
@@ -777,7 +841,9 @@ def put_height_maps(
         try:
             texts[name] = upload.file.read().decode("utf-8")
         except UnicodeDecodeError:
-            raise InvalidInputError([((name,), f"{name}: not a UTF-8 text file")]) from None
+            raise InvalidInputError(
+                [((name,), f"Height map {name}: not a UTF-8 text file")]
+            ) from None
     view = svc.store_height_maps(
         session,
         request.app.state.engine,

@@ -248,6 +248,30 @@ def _label_error(label: object) -> str | None:
     return None
 
 
+def point_words(loc: Loc, labels: Sequence[object]) -> str:
+    """Where a roughness problem is, in the words of the report page's entry.
+
+    ``loc`` is the machine path of the problem JSON without ``body`` (``("points", 0, "Ra",
+    "after", 3)``), ``labels`` the points' labels as given. The point is named by its label
+    (its place in the table, from 1, when the label is the problem or unusable), then the
+    metric, the stage and the value (from 1): "Measuring point MP1, Ra, after, value 4".
+    """
+    if len(loc) < 2 or not isinstance(loc[1], int):
+        return ", ".join(["Roughness data", *(str(p) for p in loc if p != "points")])
+    k = loc[1]
+    label = labels[k] if 0 <= k < len(labels) else None
+    usable = isinstance(label, str) and _label_error(label) is None and loc[2:3] != ("point",)
+    words = [f"Measuring point {label if usable else k + 1}"]
+    for part in loc[2:]:
+        if part == "point":
+            words.append("label")
+        elif isinstance(part, int):
+            words.append(f"value {part + 1}")
+        else:
+            words.append(str(part))
+    return ", ".join(words)
+
+
 def _value_error(values: object) -> tuple[int | None, str] | None:
     """The first problem of a stage's values: ``(index or None, message)``."""
     if not isinstance(values, Sequence) or isinstance(values, str | bytes):
@@ -281,10 +305,11 @@ def check_points(points: PointsInput) -> dict[str, dict[str, dict[str, FloatArra
         :data:`MAX_VALUES` values in all.
     """
     errors: list[tuple[Loc, str]] = []
+    labels = [label for label, _metrics in points]
 
     def bad(loc: Loc, message: str) -> None:
-        name = "points" + "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in loc[1:])
-        errors.append((loc, f"{name}: {message}"))
+        # The loc stays a machine path for clients; the message is for the operator.
+        errors.append((loc, f"{point_words(loc, labels)}: {message}"))
 
     if len(points) == 0:
         bad(("points",), "give at least one measuring point")
@@ -299,7 +324,10 @@ def check_points(points: PointsInput) -> dict[str, dict[str, dict[str, FloatArra
         if problem is not None:
             bad((*where, "point"), problem)
         elif label in seen:
-            bad((*where, "point"), f"{label!r} is given twice (also points[{seen[label]}])")
+            bad(
+                (*where, "point"),
+                f"{label} is given twice (also measuring point {seen[label] + 1})",
+            )
         else:
             seen[label] = k
         if not metrics:
@@ -308,7 +336,7 @@ def check_points(points: PointsInput) -> dict[str, dict[str, dict[str, FloatArra
         checked: dict[str, dict[str, FloatArray]] = {}
         for metric, stages in metrics.items():
             if metric not in METRICS:
-                bad((*where, metric), f"unknown metric, expected one of {', '.join(METRICS)}")
+                bad((*where, metric), f"unknown metric, expected {' or '.join(METRICS)}")
                 continue
             ok = True
             for stage in ("before", "after"):
@@ -335,7 +363,7 @@ def check_points(points: PointsInput) -> dict[str, dict[str, dict[str, FloatArra
                 if stage in stages and len(stages[stage]) != n_before:
                     bad(
                         (*where, metric, stage),
-                        f"has {len(stages[stage])} values but before has {n_before}: paired "
+                        f"{len(stages[stage])} values, but before has {n_before}: paired "
                         "stages need one value per sub-measurement each",
                     )
                     ok = False
@@ -454,15 +482,18 @@ def replace_roughness_csv(
     try:
         parsed = parse_roughness_csv(text)
     except RoughnessCsvError as e:
-        raise InvalidInputError([(("body",), f"body: {e}")]) from None
+        raise InvalidInputError([(("body",), f"CSV file: {e}")]) from None
     for label in parsed:
         problem = _label_error(label)
         if problem is not None:
-            raise InvalidInputError([(("body",), f"body: point {label[:80]!r}: {problem}")])
+            raise InvalidInputError(
+                [(("body",), f"CSV file: measuring point {label[:80]!r}: {problem}")]
+            )
     try:
         data = check_points(_points_of(parsed))
     except InvalidInputError as e:
-        raise InvalidInputError([(("body",), f"body: {msg}") for _loc, msg in e.errors]) from None
+        # The messages name the point, metric and stage in words; a CSV's loc is its body.
+        raise InvalidInputError([(("body",), msg) for _loc, msg in e.errors]) from None
     _check_family(holm_family)
     _store(session, actor, job, data)
     return _points_json(_roughness_of(job.id, data, holm_family))
@@ -597,21 +628,21 @@ def store_height_maps(
     maps: dict[str, HeightMap] = {}
     for stage, text in (("before", before), ("after", after)):
         if _count_rows(text) > MAX_NODES + 1:
-            errors.append(((stage,), f"{stage}: more than {MAX_NODES:,} nodes"))
+            errors.append(((stage,), f"Height map {stage}: more than {MAX_NODES:,} nodes"))
             continue
         try:
             maps[stage] = parse_height_map_csv(text)
         except RoughnessCsvError as e:
-            errors.append(((stage,), f"{stage}: {e}"))
+            errors.append(((stage,), f"Height map {stage}: {e}"))
     if time_s is not None and (
         isinstance(time_s, bool) or not math.isfinite(time_s) or not time_s > 0
     ):
-        errors.append((("time_s",), f"time_s: must be a finite time > 0 s, got {time_s}"))
+        errors.append((("time_s",), f"Polishing time: must be a finite time > 0 s, got {time_s}"))
     if not errors:
         try:
             check_same_grid(maps["before"], maps["after"])
         except ValueError as e:
-            errors.append((("after",), f"after: {e}"))
+            errors.append((("after",), f"Height maps: {e}"))
     if errors:
         raise InvalidInputError(errors)
 

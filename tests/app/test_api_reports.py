@@ -343,8 +343,22 @@ def test_bad_roughness_csv_is_422_naming_the_row_and_stores_nothing(
     body = problem(r, 422)
     assert fragment in body["detail"], body["detail"]
     assert locs(body) == {("body",)}
+    (error,) = body["errors"]
+    assert error["msg"].startswith("CSV file: "), error
+    _assert_plain(error["msg"])
     assert _count(db, RoughnessMeasurement) == 0
     assert _audit(db, "report.roughness") == []
+
+
+#: What an operator must not read in a message: a JSON path (``points[0].Ra.after``,
+#: ``body.points.0``), the body's name, pydantic's sentences or type names.
+CODE_WORDS = re.compile(
+    r"points\[|\.(Ra|Rz|after|before|baseline)\b|\bbody\b|[a-z]\.\d|Input should|_type\b"
+)
+
+
+def _assert_plain(message: str) -> None:
+    assert CODE_WORDS.search(message) is None, message
 
 
 def _point(**metrics: Any) -> dict[str, Any]:
@@ -352,37 +366,56 @@ def _point(**metrics: Any) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize(
-    ("body", "loc", "fragment"),
+    ("body", "loc", "message"),
     [
         (
             _point(Ra={"before": [1.0, 2.0], "after": [1.0]}),
             ("body", "points", 0, "Ra", "after"),
-            "",
+            "Measuring point MP1, Ra, after: needs at least 2 sub-measurements for an SD, got 1",
         ),
         (
             _point(Ra={"before": [1.0, 2.0, 3.0], "after": [1.0, 2.0]}),
             ("body", "points", 0, "Ra", "after"),
-            "has 2 values but before has 3",
+            "Measuring point MP1, Ra, after: 2 values, but before has 3: paired stages need one "
+            "value per sub-measurement each",
         ),
         (
             _point(Ra={"before": [1.0, 2.0], "baseline": [1.0, 2.0, 3.0], "after": [1.0, 2.0]}),
             ("body", "points", 0, "Ra", "baseline"),
-            "has 3 values but before has 2",
+            "Measuring point MP1, Ra, baseline: 3 values, but before has 2: paired stages need "
+            "one value per sub-measurement each",
         ),
         (
             _point(Ra={"before": [1.0, -2.0], "after": [1.0, 1.0]}),
             ("body", "points", 0, "Ra", "before", 1),
-            "",
+            "Measuring point MP1, Ra, before, value 2: must be ≥ 0 µm, got -2.0",
         ),
         (
             _point(Ra={"before": [1.0, "2"], "after": [1.0, 1.0]}),
             ("body", "points", 0, "Ra", "before", 1),
-            "",
+            "Measuring point MP1, Ra, before, value 2: must be a number (µm), got '2'",
         ),
-        (_point(Ra={"before": [1.0, 2.0]}), ("body", "points", 0, "Ra", "after"), ""),
-        (_point(), ("body", "points", 0), "give Ra or Rz"),
-        (_point(Rq={"before": [1.0, 2.0], "after": [1.0, 1.0]}), ("body", "points", 0, "Rq"), ""),
-        ({"points": []}, ("body", "points"), ""),
+        (
+            _point(Ra={"before": [1.0, 2.0]}),
+            ("body", "points", 0, "Ra", "after"),
+            "Measuring point MP1, Ra, after: required: each metric needs before and after",
+        ),
+        (_point(), ("body", "points", 0), "Measuring point MP1: give Ra or Rz (or both)"),
+        (
+            _point(Rq={"before": [1.0, 2.0], "after": [1.0, 1.0]}),
+            ("body", "points", 0, "Rq"),
+            "Measuring point MP1, Rq: unknown metric, expected Ra or Rz",
+        ),
+        (
+            _point(Ra={"before": [1.0, 2.0], "after": [1.0, 1.0], "later": [1.0, 1.0]}),
+            ("body", "points", 0, "Ra", "later"),
+            "Measuring point MP1, Ra, later: unknown stage, expected before, baseline, after",
+        ),
+        (
+            {"points": []},
+            ("body", "points"),
+            "Roughness data: give at least one measuring point",
+        ),
         (
             {
                 "points": [
@@ -391,12 +424,17 @@ def _point(**metrics: Any) -> dict[str, Any]:
                 ]
             },
             ("body", "points", 1, "point"),
-            "given twice",
+            "Measuring point 2, label: MP1 is given twice (also measuring point 1)",
         ),
         (
             {"points": [{"point": " ", "Ra": {"before": [1, 2], "after": [1, 1]}}]},
             ("body", "points", 0, "point"),
-            "",
+            "Measuring point 1, label: must not be blank or hold control characters",
+        ),
+        (
+            {"points": [{"Ra": {"before": [1, 2], "after": [1, 1]}}]},
+            ("body", "points", 0, "point"),
+            "Measuring point 1, label: needs a label",
         ),
     ],
 )
@@ -407,14 +445,56 @@ def test_bad_roughness_json_is_422_naming_the_field_and_stores_nothing(
     job: int,
     body: dict[str, Any],
     loc: tuple[Any, ...],
-    fragment: str,
+    message: str,
 ) -> None:
+    """The loc is the machine path; the message, which the report page shows, is in words:
+    the point's label (its number when the label is the problem), the metric, the stage."""
     r = client.put(f"{REPORTS}/{job}/roughness", json=body, headers=h["operator"])
     out = problem(r, 422)
     assert loc in locs(out), out
-    assert fragment in out["detail"]
+    messages = {tuple(e["loc"]): e["msg"] for e in out["errors"]}
+    assert messages[loc] == message
+    for text in (*messages.values(), out["detail"]):
+        _assert_plain(text)
     assert _count(db, RoughnessMeasurement) == 0
     assert _audit(db, "report.roughness") == []
+
+
+def test_a_roughness_message_names_the_point_by_its_label_the_metric_and_the_stage(
+    client: TestClient, h: Headers, job: int
+) -> None:
+    """The issue's example: 26 values after, 27 before, at the second point (MP2) of a table,
+    once as JSON and once as CSV (which names the point the same way)."""
+    body = roughness_body(points=2, n=27, baseline=False)
+    body["points"][1]["Ra"]["after"] = body["points"][1]["Ra"]["after"][:26]
+    r = client.put(f"{REPORTS}/{job}/roughness", json=body, headers=h["operator"])
+    out = problem(r, 422)
+    expected = (
+        "Measuring point MP2, Ra, after: 26 values, but before has 27: paired stages need one "
+        "value per sub-measurement each"
+    )
+    assert out["errors"] == [
+        {"loc": ["body", "points", 1, "Ra", "after"], "msg": expected, "type": "value_error"}
+    ]
+    assert out["detail"] == expected
+    # The CSV: its parser names the row counts of MP2's Ra in words too.
+    rows = ["point,metric,stage,value"] + [
+        f"{p['point']},{metric},{stage},{v}"
+        for p in body["points"]
+        for metric in ("Ra", "Rz")
+        for stage in ("before", "after")
+        for v in p[metric][stage]
+    ]
+    r = client.put(
+        f"{REPORTS}/{job}/roughness",
+        content="\n".join(rows) + "\n",
+        headers={**h["operator"], "Content-Type": "text/csv"},
+    )
+    out = problem(r, 422)
+    assert out["detail"] == (
+        "CSV file: measuring point MP2, Ra: stages have unequal row counts (before 27, "
+        "after 26); paired stages need one row per sub-measurement each"
+    )
 
 
 def test_put_roughness_refuses_other_media_types(client: TestClient, h: Headers, job: int) -> None:
@@ -445,13 +525,16 @@ def test_roughness_of_a_job_that_has_not_ended_is_409(
 # --- height maps and removal ------------------------------------------------------------------
 
 
-def height_map_csv(depth_mm: float = 0.0, nx: int = 21, ny: int = 11, noise: float = 0.0) -> str:
-    """A tilted plate on a 0.5 mm grid, lowered by a Gaussian dimple of ``depth_mm``."""
+def height_map_csv(
+    depth_mm: float = 0.0, nx: int = 21, ny: int = 11, noise: float = 0.0, x0_mm: float = 10.0
+) -> str:
+    """A tilted plate on a 0.5 mm grid from ``x0_mm``, lowered by a Gaussian dimple of
+    ``depth_mm``."""
     rng = np.random.default_rng(7)
     lines = ["x_mm,y_mm,z_mm"]
     for j in range(ny):
         for i in range(nx):
-            x, y = 10.0 + 0.5 * i, -3.0 + 0.5 * j
+            x, y = x0_mm + 0.5 * i, -3.0 + 0.5 * j
             dimple = depth_mm * math.exp(-((x - 15.0) ** 2 + (y + 0.5) ** 2) / 4.0)
             z = 1.0 + 0.01 * x - dimple + noise * rng.normal()
             lines.append(f"{x:.3f},{y:.3f},{z:.6f}")
@@ -522,6 +605,13 @@ def test_height_maps_give_the_volume_and_the_mrr_over_the_polish_time(
     ("before", "after", "data", "loc", "fragment"),
     [
         (height_map_csv(), height_map_csv(nx=20), {}, ("body", "after"), "share one grid"),
+        (
+            height_map_csv(),
+            height_map_csv(x0_mm=10.2),
+            {},
+            ("body", "after"),
+            "Height maps: the grid's first x: after has 10.2 mm but before has 10 mm",
+        ),
         (height_map_csv(), "x_mm,y_mm\n1,2\n", {}, ("body", "after"), "missing column z_mm"),
         (
             height_map_csv(),
@@ -552,6 +642,13 @@ def test_bad_height_maps_are_422_and_store_nothing(
     out = problem(r, 422)
     assert loc in locs(out), out
     assert fragment in out["detail"], out["detail"]
+    # In words: which map (or the polishing time), then the row and column of its file. (A
+    # time that is not > 0 is refused by the form's schema, in pydantic's words: the report
+    # page checks it before it sends, web/static/js/report.js.)
+    (error,) = out["errors"]
+    if loc != ("body", "time_s"):
+        assert error["msg"].startswith("Height map"), error
+        assert re.search(r"\b([xy]0|d[xy])_mm\b", error["msg"]) is None, error
     assert _count(db, JobHeightMap) == 0
     assert _audit(db, "report.height_maps") == []
 

@@ -112,15 +112,15 @@ GOOD = "MP1,Ra,before,3\nMP1,Ra,before,4\nMP1,Ra,after,1\nMP1,Ra,after,2\n"
         ("point,metric,stage,value\n" + GOOD + "MP1,Ra\n", "row 6, column stage: missing"),
         (
             "point,metric,stage,value\n" + GOOD + "MP1,Ra,after,2\n",
-            r"point 'MP1', metric Ra: stages have unequal row counts \(before 2, after 3\)",
+            r"measuring point MP1, Ra: stages have unequal row counts \(before 2, after 3\)",
         ),
         (
             "point,metric,stage,value\n" + GOOD + "MP1,Rz,before,3\nMP1,Rz,before,3\n",
-            "point 'MP1', metric Rz: no rows with stage after",
+            "measuring point MP1, Rz: no rows with stage after",
         ),
         (
             "point,metric,stage,value\n" + GOOD + "MP1,Ra,baseline,3\n",
-            r"stage baseline \(row 6\): 1 row, need at least 2",
+            r"MP1, Ra, baseline \(row 6\): 1 row, need at least 2",
         ),
     ],
 )
@@ -209,8 +209,8 @@ def test_height_maps_to_removal(tmp_path: Path) -> None:
     ("change", "message"),
     [
         ({"z_mm": np.zeros((4, 5))}, r"after has 5 × 4 nodes but before has 6 × 4"),
-        ({"x0_mm": 0.05}, "x0_mm: after has 0.05 but before has 0"),
-        ({"dy_mm": 0.2 * (1 + 0.01)}, "dy_mm: after has"),
+        ({"x0_mm": 0.05}, "first x: after has 0.05 mm but before has 0 mm"),
+        ({"dy_mm": 0.2 * (1 + 0.01)}, "step along y: after has"),
     ],
 )
 def test_maps_on_different_grids_are_refused(change: dict[str, object], message: str) -> None:

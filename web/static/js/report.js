@@ -13,6 +13,7 @@
   const METRICS = ["Ra", "Rz"];
   const STAGES = ["before", "baseline", "after"];
   const MAX_N = 1000;
+  const MAX_TIME_S = 1e7; // the height-map form's bound on time_s (app/api/reports.py)
 
   const el = polishcell.el;
 
@@ -265,7 +266,7 @@
             const text = input.value.trim().replace(",", ".");
             if (text === "") return;
             const value = Number(text);
-            if (!Number.isFinite(value)) throw new Error(`${point} ${metric} ${stage} #${k + 1}: '${input.value}' is not a number`);
+            if (!Number.isFinite(value)) throw new Error(`Measuring point ${point}, ${metric}, ${stage}, value ${k + 1}: '${input.value}' is not a number`);
             values.push(value);
           });
           if (values.length) stages[stage] = values;
@@ -341,7 +342,13 @@
   $("maps-form").addEventListener("submit", async (event) => {
     event.preventDefault();
     const form = new FormData(event.target);
-    if (!String(form.get("time_s") || "").trim()) form.delete("time_s");
+    const time = String(form.get("time_s") || "").trim();
+    if (!time) form.delete("time_s");
+    // The form's schema refuses a time that is not > 0 in its own words: say it in ours.
+    else if (!(Number(time) > 0 && Number(time) <= MAX_TIME_S)) {
+      showError("maps-error", `Polishing time: must be more than 0 s and at most ${MAX_TIME_S.toLocaleString("en")} s, got ${time} s`);
+      return;
+    }
     try {
       renderRemoval(await polishcell.api("PUT", `${base}/height-maps`, form));
       showError("maps-error", "");
