@@ -8,9 +8,10 @@ machine, see tests/app/test_cell_jobs.py). Users ``ada`` (operator), ``eng`` (en
 API.
 
 ``page`` is a fresh browser context per test on Debian's Chromium (``executable_path``: no
-downloaded browser). Every console error and uncaught page error fails the test, and
-:func:`shot` writes screenshots under ``tests/browser/artifacts/`` (ignored by git). Without
-Chromium the tests skip, except in CI, where they fail: CI must install it (``.ci/run``).
+downloaded browser), ``sized_page`` the same at each of issue 19's :data:`WIDTHS`. Every
+console error and uncaught page error fails the test, and :func:`shot` writes screenshots
+under ``tests/browser/artifacts/`` (ignored by git). Without Chromium the tests skip, except in
+CI, where they fail: CI must install it (``.ci/run``).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
 CELL_FILE = ROOT / "tests" / "fixtures" / "cells" / "sim-ci.toml"
 PASSWORD = "correct horse battery"
 USERS = {"ada": "operator", "eng": "engineer", "root": "admin"}
+#: Both widths issue 19 names: the cell PC's 1280×800 and a narrow 800 px.
+WIDTHS = {"1280": {"width": 1280, "height": 800}, "800": {"width": 800, "height": 800}}
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -204,6 +207,22 @@ def page(browser: Any, server: Server, console: ConsoleLog) -> Iterator[Any]:
     yield pg
     context.close()
     assert console.unexpected() == [], f"console errors: {console.unexpected()}"
+
+
+@pytest.fixture(params=sorted(WIDTHS), ids=lambda w: f"{w}px")
+def sized_page(page: Any, request: pytest.FixtureRequest) -> Any:
+    """``page`` at each of :data:`WIDTHS` (a test that covers an issue-19 item runs at both)."""
+    page.set_viewport_size(WIDTHS[str(request.param)])
+    return page
+
+
+def within_width(page: Any, *selectors: str) -> None:
+    """Each selected element lies inside the window's width: nothing to scroll sideways to."""
+    width = page.viewport_size["width"]
+    for selector in selectors:
+        box = page.locator(selector).first.bounding_box()
+        assert box is not None, f"{selector} is not shown"
+        assert box["x"] >= 0 and box["x"] + box["width"] <= width, (selector, box, width)
 
 
 def shot(page: Any, name: str) -> Path:

@@ -19,13 +19,18 @@ from typing import Any
 
 import pytest
 
-from tests.browser.conftest import PASSWORD, ConsoleLog, Server, _session, shot, sim_recipe_version
+from tests.browser.conftest import (
+    PASSWORD,
+    WIDTHS,
+    ConsoleLog,
+    Server,
+    _session,
+    shot,
+    sim_recipe_version,
+)
 from tests.browser.test_report_pages import _run_job
 
 API = "/api/v1"
-
-#: Both widths the issue names: the cell PC's 1280×800 and a narrow 800 px.
-WIDTHS = {"1280": {"width": 1280, "height": 800}, "800": {"width": 800, "height": 800}}
 
 #: Every page of the application, as an admin sees it (admins see every page).
 PAGES = [

@@ -23,7 +23,14 @@ import httpx2 as httpx
 import pytest
 
 from tests.browser import conftest
-from tests.browser.conftest import ROOT, ConsoleLog, Server, shot, sim_recipe_version
+from tests.browser.conftest import (
+    ROOT,
+    ConsoleLog,
+    Server,
+    shot,
+    sim_recipe_version,
+    within_width,
+)
 
 TABLE1 = ROOT / "tests" / "fixtures" / "paper-table1.csv"
 API = "/api/v1"
@@ -294,8 +301,10 @@ def test_preview_table1_with_a_recipe(
 
 
 def test_create_a_job_in_the_preview_and_run_it_to_done(
-    page: Any, server: Server, tokens: Tokens, no_scene: None
+    sized_page: Any, server: Server, tokens: Tokens, no_scene: None
 ) -> None:
+    """At both widths (issue 19: the job page shows how far the job really got)."""
+    page = sized_page
     path_id = _short_path(server, tokens)
     _rid, version_id = _recipe(server, tokens)
     # A link with the recipe version plans at once.
@@ -328,6 +337,9 @@ def test_create_a_job_in_the_preview_and_run_it_to_done(
     page.wait_for_selector("#job-result:not([hidden])")
     assert page.inner_text("#job-result-reason") == "finished"
     assert page.get_attribute("#job-progress", "aria-valuenow") == "100"
+    assert page.inner_text("#job-progress-line") == "100 % of the path polished"
+    assert page.inner_text("#job-phase") == "done: the whole path polished"
+    within_width(page, "#job-progress", "#job-result", "#job-report")
     assert page.get_attribute("#job-report", "href") == f"/reports/{job_id}"
     assert float(page.inner_text("#force-desired")) >= 0
     page.wait_for_timeout(100)
@@ -337,14 +349,20 @@ def test_create_a_job_in_the_preview_and_run_it_to_done(
 
 @pytest.mark.parametrize(("button", "reason"), [("#job-stop", "stop"), ("#job-abort", "abort")])
 def test_stop_and_abort_a_running_job(
-    page: Any, server: Server, tokens: Tokens, button: str, reason: str, no_scene: None
+    sized_page: Any, server: Server, tokens: Tokens, button: str, reason: str, no_scene: None
 ) -> None:
+    """At both widths (issue 19: both named for what they do, where an operator looks; the
+    halt asks first)."""
+    page = sized_page
     job_id = _ready_job(server, tokens, passes=10)  # long enough to be stopped midway
     login(page, "ada", f"/jobs/{job_id}")
     page.wait_for_selector("#job-start:not([hidden])")
     _wait_cell_idle(server, tokens)
     page.click("#job-start")
     page.wait_for_selector(f"{button}:not([hidden])")
+    assert page.inner_text("#job-stop") == "Stop: ramp down, retract"
+    assert page.inner_text("#job-abort") == "Halt now: no retract"
+    within_width(page, "#job-stop", "#job-abort", "#stop-button", "#halt-button")
     if reason == "stop":
         page.wait_for_function("Number(document.getElementById('force-chart').dataset.points) > 20")
         _shot(page, "job-running")
@@ -358,6 +376,10 @@ def test_stop_and_abort_a_running_job(
     shown = page.inner_text("#job-result-reason")
     assert shown and (reason != "abort" or shown == "aborted"), shown
     assert page.is_hidden("#job-stop") and page.is_hidden("#job-abort")
+    # How far it really got (it said "done, 100 %" after a stop).
+    line = page.inner_text("#job-progress-line")
+    assert re.fullmatch(r"stopped at \d+ % of the path: the rest was not polished", line), line
+    within_width(page, "#job-result", "#job-progress-line")
     with _client(server, tokens, "ada") as c:
         job = c.get(f"{API}/jobs/{job_id}").json()
     assert job["state"] == "stopped"

@@ -10,6 +10,7 @@ waits and tries again.
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Iterator
 from contextlib import closing
@@ -19,7 +20,7 @@ from urllib.parse import parse_qs, urlparse
 
 import pytest
 
-from tests.browser.conftest import Server, _session, login, sim_recipe_version
+from tests.browser.conftest import WIDTHS, ConsoleLog, Server, _session, login, sim_recipe_version
 from tests.browser.conftest import shot as _shot
 
 API = "/api/v1"
@@ -249,20 +250,113 @@ def test_compare_two_jobs(page: Any, jobs: tuple[int, int]) -> None:
     shot(page, "report-compare")
 
 
-def test_the_pdf_downloads(page: Any, jobs: tuple[int, int]) -> None:
+def test_the_pdf_downloads(page: Any, jobs: tuple[int, int], tmp_path: Path) -> None:
+    """At both widths the export links are on screen and the PDF downloads by a click (a
+    failed export said so in raw problem JSON, issue 19); the CSV export too."""
     job_id, _ = jobs
     _open(page, "ada", f"/reports/{job_id}")
     href = page.get_attribute("#export-pdf", "href")
     assert href == f"{API}/reports/{job_id}/report.pdf"
+    for name, size in WIDTHS.items():
+        page.set_viewport_size(size)
+        for link in ("#export-pdf", "#export-csv"):
+            box = page.locator(link).bounding_box()
+            assert box is not None and box["x"] >= 0 and box["x"] + box["width"] <= size["width"]
+        with page.expect_download() as download:
+            page.click("#export-pdf")
+        saved = tmp_path / f"report-{name}.pdf"
+        download.value.save_as(saved)
+        assert saved.read_bytes().startswith(b"%PDF")
+        assert page.inner_text("#export-status") == ""
     r = page.request.get(href)  # the page's own session cookie
     assert r.status == 200
     assert r.headers["content-type"] == "application/pdf"
-    assert r.body().startswith(b"%PDF")
     csv_text = page.request.get(page.get_attribute("#export-csv", "href")).text()
     assert csv_text.startswith("section,point,metric,stage,quantity,value,unit")
 
 
-WIDTHS = ((1280, 800), (800, 900))
+#: A JSON path or the body's name in a message (``points[0].Ra.after``, ``body:``).
+CODE_PATH = re.compile(r"points\[|\.(Ra|Rz|after|before|baseline)\b|\bbody\b|[a-z]\.\d")
+
+
+def _error_beside(page: Any, error: str, entry: str, width: int) -> str:
+    """The message shown in ``error``, checked to be in words, on screen, and right below the
+    entry it is about."""
+    page.wait_for_selector(f"{error}:not([hidden])")
+    text = str(page.inner_text(error))
+    assert CODE_PATH.search(text) is None, text
+    page.locator(error).scroll_into_view_if_needed()
+    shown = page.locator(error).bounding_box()
+    above = page.locator(entry).bounding_box()
+    assert shown is not None and above is not None
+    assert shown["x"] >= 0 and shown["x"] + shown["width"] <= width, (width, shown)
+    assert 0 <= shown["y"] - (above["y"] + above["height"]) < 60, (above, shown)
+    return text
+
+
+def test_a_bad_roughness_or_height_map_entry_is_told_in_words_beside_it(
+    page: Any, console: ConsoleLog, jobs: tuple[int, int], tmp_path: Path
+) -> None:
+    """Issue 19, "Words": the entry's messages said ``points[0].Ra.after: has 2 values but
+    before has 3``. A table with a missing value after, a CSV with a word for a number and
+    height maps on different grids, at both widths: each message names the measuring point by
+    its label, the metric and the stage (or the map) in words, under the entry, and nothing is
+    stored."""
+    console.allow("422")  # the refused saves' own status
+    _, job_id = jobs
+    _open(page, "ada", f"/reports/{job_id}")
+    bad_csv = tmp_path / "roughness.csv"
+    bad_csv.write_text(
+        "point,metric,stage,value\nnorth edge,Ra,before,54.2\nnorth edge,Ra,before,about 60\n"
+    )
+    before = _height_map(tmp_path / "before.csv", 0.0)
+    coarse = tmp_path / "coarse.csv"
+    coarse.write_text("x_mm,y_mm,z_mm\n0,0,1\n1,0,1\n0,1,1\n1,1,1\n")
+    for size in WIDTHS.values():
+        page.set_viewport_size(size)
+        width = size["width"]
+        page.goto(f"/reports/{job_id}")
+        page.wait_for_selector(".rough-point")
+        page.fill("#rough-n", "3")
+        page.dispatch_event("#rough-n", "change")
+        block = page.locator(".rough-point").first
+        block.locator(".point-label").fill("north edge")
+        for stage, values in (("before", ["54.2", "61.0", "48.7"]), ("after", ["11.8", "12.9"])):
+            cells = block.locator(f'tr[data-metric="Ra"][data-stage="{stage}"] input.rv')
+            for i, value in enumerate(values):
+                cells.nth(i).fill(value)
+        page.click("#rough-save")
+        text = _error_beside(page, "#rough-error", "#rough-editor", width)
+        assert text == (
+            "Measuring point north edge, Ra, after: 2 values, but before has 3: paired "
+            "stages need one value per sub-measurement each"
+        )
+        shot(page, f"report-rough-error-{width}")
+
+        page.set_input_files("#rough-csv", str(bad_csv))
+        page.wait_for_function(
+            "() => document.getElementById('rough-error').textContent.startsWith('CSV file')"
+        )
+        text = _error_beside(page, "#rough-error", "#rough-editor", width)
+        assert text == "CSV file: row 3, column value: 'about 60' is not a number", text
+        assert page.is_visible("#roughness-empty")  # nothing stored
+
+        page.set_input_files("#map-before", str(before))
+        page.set_input_files("#map-after", str(coarse))
+        page.click("#maps-upload")
+        text = _error_beside(page, "#maps-error", "#maps-form", width)
+        assert text == (
+            "Height maps: after has 2 × 2 nodes but before has 25 × 15: the maps must share "
+            "one grid"
+        ), text
+        page.fill("#map-time", "0")
+        page.click("#maps-upload")
+        page.wait_for_function(
+            "() => document.getElementById('maps-error').textContent.startsWith('Polishing')"
+        )
+        text = _error_beside(page, "#maps-error", "#maps-form", width)
+        assert text.startswith("Polishing time: must be more than 0 s"), text
+        assert page.is_visible("#removal-empty")
 
 
 def _start_and_spike(op: Any, eng: Any, path_id: int, version_id: int) -> int:
@@ -333,8 +427,9 @@ def test_a_failed_jobs_report_shows_what_there_is_and_why(
     answered 500 and showed raw problem JSON), and the page says why the metrics are
     missing and that the job did not meet its recipe; at both widths."""
     _open(page, "ada", f"/reports/{failed_job}")
-    for width, height in WIDTHS:
-        page.set_viewport_size({"width": width, "height": height})
+    for size in WIDTHS.values():
+        page.set_viewport_size(size)
+        width = size["width"]
         assert page.inner_text("#report-state") == "failed"
         verdict = page.locator("#report-verdict")
         assert verdict.inner_text().startswith("Did not meet its recipe: ended failed")
@@ -367,8 +462,9 @@ def test_lists_and_the_report_speak_names_and_words(
     with closing(_session(server, "ada")) as op:
         job = op.get(f"{API}/jobs/{a}").json()
     _open(page, "ada", "/jobs")
-    for width, height in WIDTHS:
-        page.set_viewport_size({"width": width, "height": height})
+    for size in WIDTHS.values():
+        page.set_viewport_size(size)
+        width = size["width"]
         page.goto("/jobs")
         row = page.locator(f'#job-table tr[data-id="{a}"]')
         path = row.locator("td.path").inner_text()
@@ -414,8 +510,9 @@ def test_a_new_recipe_starts_from_a_template_or_an_existing_version(
         assert r.status_code == 201, r.text
         recipe_id = int(r.json()["id"])
     _open(page, "eng", "/recipes")
-    for width, height in WIDTHS:
-        page.set_viewport_size({"width": width, "height": height})
+    for size in WIDTHS.values():
+        page.set_viewport_size(size)
+        width = size["width"]
         page.goto("/recipes")
         page.wait_for_selector("#recipe-form-force_n")
         assert page.input_value("#recipe-form-force_n") == "10"

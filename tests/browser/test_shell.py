@@ -4,14 +4,19 @@ from __future__ import annotations
 
 from typing import Any
 
-from tests.browser.conftest import ConsoleLog, login, shot
+from tests.browser.conftest import ConsoleLog, login, shot, within_width
 
 
-def test_login_shows_the_header_with_the_live_cell_and_stop(page: Any, console: ConsoleLog) -> None:
+def test_login_shows_the_header_with_the_live_cell_and_stop(
+    sized_page: Any, console: ConsoleLog
+) -> None:
+    """At both widths (issue 19: the header's STOP and HALT say what they do, the cell's
+    state, and log out, all on screen)."""
+    page = sized_page
     console.allow("401")  # the wrong password below
     page.goto("/")
     page.wait_for_url("**/login?next=%2F")
-    shot(page, "login")
+    shot(page, f"login-{page.viewport_size['width']}")
     page.fill("#username", "ada")
     page.fill("#password", "wrong")
     page.click("#login-submit")
@@ -24,10 +29,14 @@ def test_login_shows_the_header_with_the_live_cell_and_stop(page: Any, console: 
     page.wait_for_function("document.getElementById('cell-mode').textContent === 'idle'")
     assert page.inner_text("#cell-safety") == "normal"
     assert page.inner_text("#cell-driver") == "sim/sim"
+    assert "ramp down, retract" in page.inner_text("#stop-button")
+    assert "no retract" in page.inner_text("#halt-button")
+    assert page.is_hidden("#cell-fault")  # no fault: no banner
+    within_width(page, "#stop-button", "#halt-button", "#cell-safety", "#logout-button")
     page.click("#stop-button")
     page.wait_for_selector("#toast:not([hidden])")
     assert "Stop sent" in page.inner_text("#toast")
-    shot(page, "home")
+    shot(page, f"home-{page.viewport_size['width']}")
     page.click("#logout-button")
     page.wait_for_url("**/login")
 

@@ -20,8 +20,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from core.poses import matrix_from_rotvec
-from tests.browser.conftest import ConsoleLog, Server, _session, sim_recipe_version
-from tests.browser.test_layout import WIDTHS
+from tests.browser.conftest import WIDTHS, ConsoleLog, Server, _session, sim_recipe_version
 from tests.browser.test_operator_pages import login
 
 API = "/api/v1"
