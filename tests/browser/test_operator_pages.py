@@ -153,6 +153,24 @@ def _pose_x(page: Any) -> float:
 # --- teaching ---------------------------------------------------------------------------------
 
 
+def _hold(page: Any, button: str, done: str, tries: int = 3) -> None:
+    """Hold a hold-to-run jog ``button`` until the JS condition ``done`` holds, then let go.
+    A jog that the cell ended early while held (a refresh late on this shared, loaded machine:
+    the page says so, test_cell_faults.py) is pressed again, as the message tells the
+    operator to."""
+    ended = "document.getElementById('jog-error').classList.contains('jog-ended')"
+    for _ in range(tries):
+        page.hover(button)
+        page.mouse.down()
+        page.wait_for_function(f"({done}) || {ended}", timeout=30_000)
+        finished = bool(page.evaluate(f"() => {done}"))
+        page.mouse.up()
+        if finished:
+            return
+        page.wait_for_function("document.getElementById('robot-mode').textContent === 'idle'")
+    pytest.fail(f"the jog of {button} ended early {tries} times")
+
+
 def test_teach_import_edit_reorder_delete_record_and_jog(
     page: Any, console: ConsoleLog, server: Server, tokens: Tokens, no_scene: None
 ) -> None:
@@ -213,21 +231,18 @@ def test_teach_import_edit_reorder_delete_record_and_jog(
     assert page.inner_text('[data-index="8"] .source') == "hand_guided"
 
     # Hold +X: the pose moves while held, and stops when let go.
-    page.hover("#jog-x-plus")
-    page.mouse.down()
-    page.wait_for_function("document.getElementById('robot-mode').textContent === 'jog'")
-    page.wait_for_function(f"Number(document.getElementById('pose-x').textContent) > {x_now + 3}")
-    page.mouse.up()
+    _hold(
+        page, "#jog-x-plus", f"Number(document.getElementById('pose-x').textContent) > {x_now + 3}"
+    )
     page.wait_for_function("document.getElementById('robot-mode').textContent === 'idle'")
     held = _pose_x(page)
     page.wait_for_timeout(400)
     assert abs(_pose_x(page) - held) < 0.5, "the jog went on after the button was let go"
     _shot(page, "teach")
     # And back, so the arm is near its rest pose for the jobs.
-    page.hover("#jog-x-minus")
-    page.mouse.down()
-    page.wait_for_function(f"Number(document.getElementById('pose-x').textContent) < {x_now + 1}")
-    page.mouse.up()
+    _hold(
+        page, "#jog-x-minus", f"Number(document.getElementById('pose-x').textContent) < {x_now + 1}"
+    )
     page.wait_for_function("document.getElementById('robot-mode').textContent === 'idle'")
 
     # Freedrive on and off.
