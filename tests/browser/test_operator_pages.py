@@ -372,9 +372,15 @@ def test_stop_and_abort_a_running_job(
     job_id = _ready_job(server, tokens, passes=10)  # long enough to be stopped midway
     login(page, "ada", f"/jobs/{job_id}")
     page.wait_for_selector("#job-start:not([hidden])")
-    _wait_cell_idle(server, tokens)
-    page.click("#job-start")
-    page.wait_for_selector(f"{button}:not([hidden])")
+    # Started through the API, again while the cell is still busy with another test's job
+    # (a 409): the page's own start is test_create_a_job_in_the_preview_and_run_it_to_done's.
+    with _client(server, tokens, "ada") as c:
+        deadline = time.monotonic() + 120
+        while (r := c.post(f"{API}/jobs/{job_id}/start")).status_code != 200:
+            assert r.status_code in (409, 503), r.text
+            assert time.monotonic() < deadline, f"the cell stayed busy: {r.text}"
+            time.sleep(0.5)
+    page.wait_for_selector(f"{button}:not([hidden])", timeout=30_000)
     assert page.inner_text("#job-stop") == "Stop: ramp down, retract"
     assert page.inner_text("#job-abort") == "Halt now: no retract"
     within_width(page, "#job-stop", "#job-abort", "#stop-button", "#halt-button")

@@ -262,7 +262,8 @@ def test_the_pdf_downloads(page: Any, jobs: tuple[int, int], tmp_path: Path) -> 
         for link in ("#export-pdf", "#export-csv"):
             box = page.locator(link).bounding_box()
             assert box is not None and box["x"] >= 0 and box["x"] + box["width"] <= size["width"]
-        with page.expect_download() as download:
+        # The PDF is rendered on demand: seconds, more on a loaded machine.
+        with page.expect_download(timeout=90_000) as download:
             page.click("#export-pdf")
         saved = tmp_path / f"report-{name}.pdf"
         download.value.save_as(saved)
