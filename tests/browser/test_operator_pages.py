@@ -23,7 +23,14 @@ import httpx2 as httpx
 import pytest
 
 from tests.browser import conftest
-from tests.browser.conftest import ROOT, ConsoleLog, Server, shot, sim_recipe_version
+from tests.browser.conftest import (
+    ROOT,
+    ConsoleLog,
+    Server,
+    shot,
+    sim_recipe_version,
+    within_width,
+)
 
 TABLE1 = ROOT / "tests" / "fixtures" / "paper-table1.csv"
 API = "/api/v1"
@@ -146,6 +153,24 @@ def _pose_x(page: Any) -> float:
 # --- teaching ---------------------------------------------------------------------------------
 
 
+def _hold(page: Any, button: str, done: str, tries: int = 3) -> None:
+    """Hold a hold-to-run jog ``button`` until the JS condition ``done`` holds, then let go.
+    A jog that the cell ended early while held (a refresh late on this shared, loaded machine:
+    the page says so, test_cell_faults.py) is pressed again, as the message tells the
+    operator to."""
+    ended = "document.getElementById('jog-error').classList.contains('jog-ended')"
+    for _ in range(tries):
+        page.hover(button)
+        page.mouse.down()
+        page.wait_for_function(f"({done}) || {ended}", timeout=30_000)
+        finished = bool(page.evaluate(f"() => {done}"))
+        page.mouse.up()
+        if finished:
+            return
+        page.wait_for_function("document.getElementById('robot-mode').textContent === 'idle'")
+    pytest.fail(f"the jog of {button} ended early {tries} times")
+
+
 def test_teach_import_edit_reorder_delete_record_and_jog(
     page: Any, console: ConsoleLog, server: Server, tokens: Tokens, no_scene: None
 ) -> None:
@@ -206,21 +231,18 @@ def test_teach_import_edit_reorder_delete_record_and_jog(
     assert page.inner_text('[data-index="8"] .source') == "hand_guided"
 
     # Hold +X: the pose moves while held, and stops when let go.
-    page.hover("#jog-x-plus")
-    page.mouse.down()
-    page.wait_for_function("document.getElementById('robot-mode').textContent === 'jog'")
-    page.wait_for_function(f"Number(document.getElementById('pose-x').textContent) > {x_now + 3}")
-    page.mouse.up()
+    _hold(
+        page, "#jog-x-plus", f"Number(document.getElementById('pose-x').textContent) > {x_now + 3}"
+    )
     page.wait_for_function("document.getElementById('robot-mode').textContent === 'idle'")
     held = _pose_x(page)
     page.wait_for_timeout(400)
     assert abs(_pose_x(page) - held) < 0.5, "the jog went on after the button was let go"
     _shot(page, "teach")
     # And back, so the arm is near its rest pose for the jobs.
-    page.hover("#jog-x-minus")
-    page.mouse.down()
-    page.wait_for_function(f"Number(document.getElementById('pose-x').textContent) < {x_now + 1}")
-    page.mouse.up()
+    _hold(
+        page, "#jog-x-minus", f"Number(document.getElementById('pose-x').textContent) < {x_now + 1}"
+    )
     page.wait_for_function("document.getElementById('robot-mode').textContent === 'idle'")
 
     # Freedrive on and off.
@@ -294,8 +316,10 @@ def test_preview_table1_with_a_recipe(
 
 
 def test_create_a_job_in_the_preview_and_run_it_to_done(
-    page: Any, server: Server, tokens: Tokens, no_scene: None
+    sized_page: Any, server: Server, tokens: Tokens, no_scene: None
 ) -> None:
+    """At both widths (issue 19: the job page shows how far the job really got)."""
+    page = sized_page
     path_id = _short_path(server, tokens)
     _rid, version_id = _recipe(server, tokens)
     # A link with the recipe version plans at once.
@@ -328,6 +352,9 @@ def test_create_a_job_in_the_preview_and_run_it_to_done(
     page.wait_for_selector("#job-result:not([hidden])")
     assert page.inner_text("#job-result-reason") == "finished"
     assert page.get_attribute("#job-progress", "aria-valuenow") == "100"
+    assert page.inner_text("#job-progress-line") == "100 % of the path polished"
+    assert page.inner_text("#job-phase") == "done: the whole path polished"
+    within_width(page, "#job-progress", "#job-result", "#job-report")
     assert page.get_attribute("#job-report", "href") == f"/reports/{job_id}"
     assert float(page.inner_text("#force-desired")) >= 0
     page.wait_for_timeout(100)
@@ -337,14 +364,26 @@ def test_create_a_job_in_the_preview_and_run_it_to_done(
 
 @pytest.mark.parametrize(("button", "reason"), [("#job-stop", "stop"), ("#job-abort", "abort")])
 def test_stop_and_abort_a_running_job(
-    page: Any, server: Server, tokens: Tokens, button: str, reason: str, no_scene: None
+    sized_page: Any, server: Server, tokens: Tokens, button: str, reason: str, no_scene: None
 ) -> None:
+    """At both widths (issue 19: both named for what they do, where an operator looks; the
+    halt asks first)."""
+    page = sized_page
     job_id = _ready_job(server, tokens, passes=10)  # long enough to be stopped midway
     login(page, "ada", f"/jobs/{job_id}")
     page.wait_for_selector("#job-start:not([hidden])")
-    _wait_cell_idle(server, tokens)
-    page.click("#job-start")
-    page.wait_for_selector(f"{button}:not([hidden])")
+    # Started through the API, again while the cell is still busy with another test's job
+    # (a 409): the page's own start is test_create_a_job_in_the_preview_and_run_it_to_done's.
+    with _client(server, tokens, "ada") as c:
+        deadline = time.monotonic() + 120
+        while (r := c.post(f"{API}/jobs/{job_id}/start")).status_code != 200:
+            assert r.status_code in (409, 503), r.text
+            assert time.monotonic() < deadline, f"the cell stayed busy: {r.text}"
+            time.sleep(0.5)
+    page.wait_for_selector(f"{button}:not([hidden])", timeout=30_000)
+    assert page.inner_text("#job-stop") == "Stop: ramp down, retract"
+    assert page.inner_text("#job-abort") == "Halt now: no retract"
+    within_width(page, "#job-stop", "#job-abort", "#stop-button", "#halt-button")
     if reason == "stop":
         page.wait_for_function("Number(document.getElementById('force-chart').dataset.points) > 20")
         _shot(page, "job-running")
@@ -358,6 +397,10 @@ def test_stop_and_abort_a_running_job(
     shown = page.inner_text("#job-result-reason")
     assert shown and (reason != "abort" or shown == "aborted"), shown
     assert page.is_hidden("#job-stop") and page.is_hidden("#job-abort")
+    # How far it really got (it said "done, 100 %" after a stop).
+    line = page.inner_text("#job-progress-line")
+    assert re.fullmatch(r"stopped at \d+ % of the path: the rest was not polished", line), line
+    within_width(page, "#job-result", "#job-progress-line")
     with _client(server, tokens, "ada") as c:
         job = c.get(f"{API}/jobs/{job_id}").json()
     assert job["state"] == "stopped"
