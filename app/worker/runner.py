@@ -215,7 +215,8 @@ class Worker(ModeControl):
         self.last_fault: str | None = None
         self._gaps = 0
         self.outbox = Outbox(events)
-        self._command_deque = commands.queue if isinstance(commands, queue.Queue) else None
+        # Only a plain queue.Queue: a subclass may hand out items its deque does not hold.
+        self._command_deque = commands.queue if type(commands) is queue.Queue else None
         self._safety_input = SafetyInput(
             now_s=math.nan,
             moving=False,
